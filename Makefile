@@ -1,0 +1,37 @@
+# The two commands of the README: `make demo` and `make test`.
+# libtorch 2.13.0 comes from PyPI into a project-local venv (.venv), created once.
+# TORCH_VARIANT=cpu (default): torch without its CUDA dependencies plus the two small CUDA
+# runtime libraries libtorch_cpu links against (~1.2 GB). TORCH_VARIANT=cuda: the full wheel.
+
+PYTHON ?= python3
+VENV := .venv
+TORCH_VARIANT ?= cpu
+STAMP := $(VENV)/.torch-2.13.0-$(TORCH_VARIANT)
+CARGO ?= cargo
+
+.PHONY: demo test build venv clean-venv
+
+venv: $(STAMP)
+
+$(STAMP):
+	$(PYTHON) -m venv $(VENV)
+	@if [ "$(TORCH_VARIANT)" = "cuda" ]; then \
+		$(VENV)/bin/pip install --disable-pip-version-check torch==2.13.0 ; \
+	else \
+		$(VENV)/bin/pip install --disable-pip-version-check --no-deps torch==2.13.0 && \
+		$(VENV)/bin/pip install --disable-pip-version-check "cuda-toolkit[cudart,cupti]==13.0.3" ; \
+	fi
+	@test -d $(VENV)/lib/python3.11/site-packages/torch/lib || { echo "torch not found under $(VENV)/lib/python3.11 (this Makefile expects Python 3.11)"; exit 1; }
+	touch $@
+
+build: $(STAMP)
+	$(CARGO) build --release
+
+demo: $(STAMP)
+	$(CARGO) run --release -p coudepth-cli -- demo $(ARGS)
+
+test: $(STAMP)
+	$(CARGO) test --release --workspace
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,12 @@
+//! `coudepth demo`.
+
+use anyhow::Result;
+
+/// Arguments of `coudepth demo`.
+#[derive(clap::Args)]
+pub struct Args {}
+
+/// Runs the command.
+pub fn run(_a: Args) -> Result<()> {
+    anyhow::bail!("not built yet")
+}

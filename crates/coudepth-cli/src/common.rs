@@ -1,0 +1,71 @@
+//! Pieces shared by the commands: config resolution and progress bars.
+
+use anyhow::{Context, Result};
+use coudepth::Config;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+/// Config options every learning command takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ConfigArgs {
+    /// Preset to start from: `tiny` (tests, demo) or `paper` (256×320, ResNet18).
+    #[arg(long, default_value = "tiny")]
+    pub preset: String,
+    /// A TOML config file (overrides the preset).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override any config key, e.g. `--set pretrain.lr=1e-4` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Device: cpu, cuda or cuda:N (overrides runtime.device).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch CPU threads, 0 = all cores (overrides runtime.threads).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Master seed (overrides `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl ConfigArgs {
+    /// The resolved config: preset or file, then `--set` overrides, then the flags.
+    pub fn resolve(&self) -> Result<Config> {
+        let mut c = match &self.config {
+            Some(p) => Config::load(p)?,
+            None => Config::preset(&self.preset)?,
+        };
+        for s in &self.overrides {
+            c.set(s)?;
+        }
+        if let Some(d) = &self.device {
+            c.runtime.device = d.clone();
+        }
+        if let Some(t) = self.threads {
+            c.runtime.threads = t;
+        }
+        if let Some(s) = self.seed {
+            c.seed = s;
+        }
+        c.validate()?;
+        coudepth::device::set_threads(c.runtime.threads);
+        Ok(c)
+    }
+}
+
+/// A progress bar with a uniform style (hidden when stderr is not a terminal).
+pub fn bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta} {per_sec}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Creates a directory (and parents), naming it on failure.
+pub fn mkdir(p: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(p).with_context(|| format!("creating {}", p.display()))
+}

@@ -1,0 +1,57 @@
+//! `coudepth`: the command line of the coudepth library. It only parses arguments and wires
+//! library calls together; the method lives in the `coudepth` crate.
+
+mod commands;
+mod common;
+
+use clap::{Parser, Subcommand};
+
+/// Continual, online, self-supervised depth estimation (stereo and structure-from-motion).
+#[derive(Parser)]
+#[command(name = "coudepth", version, about, long_about = None)]
+struct Cli {
+    /// Log level filter (error, warn, info, debug, trace); RUST_LOG overrides it.
+    #[arg(long, global = true, default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The main job: pre-train and evaluate on the embedded synthetic world, print the tables,
+    /// write a report directory.
+    Demo(commands::demo::Args),
+    /// Render synthetic-world sequences to disk, or list the domains.
+    Synth(commands::synth::Args),
+    /// Self-supervised pre-training on the pre-training split.
+    Pretrain(commands::pretrain::Args),
+    /// Evaluate a checkpoint on the test split (AbsRel, SqRel, RMSE, RMSE-log, δ thresholds).
+    Eval(commands::eval::Args),
+    /// Print a run directory's metrics as tables.
+    Report(commands::report::Args),
+    /// Benchmarks: renderer, training step, inference.
+    Bench(commands::bench::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.log.clone()));
+    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
+    let result = match cli.command {
+        Command::Demo(a) => commands::demo::run(a),
+        Command::Synth(a) => commands::synth::run(a),
+        Command::Pretrain(a) => commands::pretrain::run(a),
+        Command::Eval(a) => commands::eval::run(a),
+        Command::Report(a) => commands::report::run(a),
+        Command::Bench(a) => commands::bench::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,393 @@
+//! Configuration: serde structs loaded from TOML (unknown keys rejected), the `paper` and `tiny`
+//! presets, and dotted command-line overrides (`--set train.lr=1e-4`).
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which half of the method: stereo pairs or structure-from-motion on monocular video.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Rectified stereo pairs.
+    Stereo,
+    /// Monocular video (structure from motion).
+    Sfm,
+}
+
+/// The whole configuration of a run.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Name of the preset this config started from (informative).
+    pub preset: String,
+    /// Master seed: every random draw derives from it.
+    pub seed: u64,
+    /// Stereo or SfM.
+    pub mode: Mode,
+    /// Data and splits.
+    pub data: DataConfig,
+    /// Networks.
+    pub model: ModelConfig,
+    /// Loss weights.
+    pub loss: LossConfig,
+    /// Pre-training.
+    pub pretrain: PretrainConfig,
+    /// Evaluation protocol.
+    pub eval: EvalConfig,
+    /// Device and threads.
+    pub runtime: RuntimeConfig,
+}
+
+/// Data source, resolution and split sizes.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// `synthetic` (embedded) or `folder`.
+    pub dataset: String,
+    /// Network input height, pixels (multiple of 32).
+    pub height: u32,
+    /// Network input width, pixels (multiple of 32).
+    pub width: u32,
+    /// Frames per synthetic sequence.
+    pub frames_per_sequence: usize,
+    /// Sequences per pre-training domain.
+    pub pretrain_sequences: usize,
+    /// Sequences per online domain (streamed in order).
+    pub online_sequences: usize,
+    /// Test sequences per domain (scenes never trained on).
+    pub test_sequences: usize,
+    /// Every `test_stride`-th frame of a test sequence is a test frame.
+    pub test_stride: usize,
+    /// The group trained online (`outdoor`, `indoor` or `weather`).
+    pub online_group: String,
+    /// The other pre-training group (NDP is measured on it).
+    pub other_group: String,
+}
+
+/// Network shapes.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// `resnet18` (the proposed network).
+    pub network: String,
+    /// Encoder channels of the stem and the four ResNet stages (paper: 64, 64, 128, 256, 512).
+    pub encoder_channels: Vec<i64>,
+    /// BasicBlocks per stage (paper: 2, 2, 2, 2).
+    pub encoder_blocks: Vec<usize>,
+    /// Decoder channels per scale 0..4 (paper: 16, 32, 64, 128, 256).
+    pub decoder_channels: Vec<i64>,
+    /// Also build the unused scale 1–3 heads (the authors' decoder has them; for the parameter count).
+    pub unused_heads: bool,
+    /// Maximum stereo disparity as a fraction of the width (paper: 0.3).
+    pub stereo_max_disp: f64,
+    /// Optional ImageNet ResNet18 weights (`.safetensors`, torchvision names); empty = none.
+    pub imagenet_weights: String,
+}
+
+/// Self-supervised loss weights.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    /// β_p, the L1 weight of the photometric term.
+    pub l1_weight: f64,
+    /// β_ss, the SSIM weight of the photometric term.
+    pub ssim_weight: f64,
+    /// β_s, the smoothness weight.
+    pub smooth_weight: f64,
+    /// Which image gives the stereo smoothness edge weights: `left` (METHOD.md) or `target`
+    /// (the reconstructed view, on whose grid the disparity lives).
+    pub stereo_smooth_edges: String,
+}
+
+/// Pre-training schedule.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PretrainConfig {
+    /// Epochs over the pre-training set.
+    pub epochs: usize,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam β1.
+    pub beta1: f64,
+    /// Adam β2.
+    pub beta2: f64,
+    /// Save a checkpoint every this many steps (0 = only per epoch).
+    pub checkpoint_every: usize,
+}
+
+/// Evaluation protocol (METHOD.md §5).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Minimum valid depth, metres.
+    pub min_depth: f64,
+    /// Maximum valid depth outdoors, metres.
+    pub max_depth_outdoor: f64,
+    /// Maximum valid depth indoors, metres.
+    pub max_depth_indoor: f64,
+    /// `garg` (Garg/Eigen crop for outdoor data) or `none`.
+    pub crop: String,
+    /// Clamp predictions to [min_depth, max_depth].
+    pub clamp: bool,
+    /// Evaluate stereo against the left camera's ground truth (the authors' convention).
+    pub stereo_left_gt: bool,
+}
+
+/// Where and how to run.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// `cpu` or `cuda:N`.
+    pub device: String,
+    /// CPU threads for libtorch (0 = all cores).
+    pub threads: usize,
+}
+
+impl Config {
+    /// The paper's setting: 256×320, ResNet18 + monodepth2 decoder.
+    pub fn paper() -> Config {
+        Config {
+            preset: "paper".into(),
+            seed: 0,
+            mode: Mode::Stereo,
+            data: DataConfig {
+                dataset: "synthetic".into(),
+                height: 256,
+                width: 320,
+                frames_per_sequence: 200,
+                pretrain_sequences: 10,
+                online_sequences: 5,
+                test_sequences: 4,
+                test_stride: 10,
+                online_group: "outdoor".into(),
+                other_group: "indoor".into(),
+            },
+            model: ModelConfig {
+                network: "resnet18".into(),
+                encoder_channels: vec![64, 64, 128, 256, 512],
+                encoder_blocks: vec![2, 2, 2, 2],
+                decoder_channels: vec![16, 32, 64, 128, 256],
+                unused_heads: false,
+                stereo_max_disp: 0.3,
+                imagenet_weights: String::new(),
+            },
+            loss: LossConfig { l1_weight: 0.15, ssim_weight: 0.85, smooth_weight: 0.1, stereo_smooth_edges: "left".into() },
+            pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
+            eval: EvalConfig {
+                min_depth: 1e-3,
+                max_depth_outdoor: 80.0,
+                max_depth_indoor: 10.0,
+                crop: "garg".into(),
+                clamp: true,
+                stereo_left_gt: false,
+            },
+            runtime: RuntimeConfig { device: "cpu".into(), threads: 0 },
+        }
+    }
+
+    /// A small setting for tests and the demo: 64×96 frames and a narrow network.
+    pub fn tiny() -> Config {
+        let mut c = Config::paper();
+        c.preset = "tiny".into();
+        c.data.height = 64;
+        c.data.width = 96;
+        c.data.frames_per_sequence = 40;
+        c.data.pretrain_sequences = 3;
+        c.data.online_sequences = 1;
+        c.data.test_sequences = 2;
+        c.data.test_stride = 8;
+        c.model.encoder_channels = vec![16, 16, 32, 64, 128];
+        c.model.encoder_blocks = vec![1, 1, 1, 1];
+        c.model.decoder_channels = vec![8, 16, 16, 32, 64];
+        c.pretrain.epochs = 4;
+        c.pretrain.batch_size = 4;
+        c.pretrain.lr = 5e-4;
+        c
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Config> {
+        match name {
+            "paper" => Ok(Config::paper()),
+            "tiny" => Ok(Config::tiny()),
+            _ => Err(Error::Unknown { what: "preset", name: name.into(), known: "paper, tiny".into() }),
+        }
+    }
+
+    /// Loads a TOML file; keys it omits keep the values of the preset it names (or `tiny`).
+    pub fn load(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let value: toml::Value = toml::from_str(&text).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
+        let preset = value.get("preset").and_then(|v| v.as_str()).unwrap_or("tiny");
+        let base = Config::preset(preset)?;
+        let mut tree = toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
+        merge(&mut tree, &value, "")?;
+        tree.try_into().map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
+    }
+
+    /// Applies a dotted override `a.b.c=value` (value parsed as TOML; bare words as strings).
+    pub fn set(&mut self, assignment: &str) -> Result<()> {
+        let (key, raw) =
+            assignment.split_once('=').ok_or_else(|| Error::config(assignment, "expected KEY=VALUE (e.g. pretrain.lr=1e-4)"))?;
+        let key = key.trim();
+        let raw = raw.trim();
+        let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+            Ok(t) => t.get("v").cloned().unwrap_or(toml::Value::String(raw.into())),
+            Err(_) => toml::Value::String(raw.into()),
+        };
+        let mut tree = toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
+        let parts: Vec<&str> = key.split('.').collect();
+        let mut node = &mut tree;
+        for (i, p) in parts.iter().enumerate() {
+            let table = node.as_table_mut().ok_or_else(|| Error::config(key, "is not a table"))?;
+            if !table.contains_key(*p) {
+                let known: Vec<String> = table.keys().cloned().collect();
+                return Err(Error::config(key, format!("unknown key '{p}' (known here: {})", known.join(", "))));
+            }
+            let Some(child) = table.get_mut(*p) else { break };
+            if i + 1 == parts.len() {
+                // Integers may be given where floats are expected.
+                let v = match (&*child, &value) {
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
+                    _ => value.clone(),
+                };
+                if std::mem::discriminant(&*child) != std::mem::discriminant(&v) {
+                    return Err(Error::config(key, format!("expected a {}, got '{raw}'", child.type_str())));
+                }
+                *child = v;
+                break;
+            }
+            node = child;
+        }
+        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
+        cfg.validate()?;
+        *self = cfg;
+        Ok(())
+    }
+
+    /// Checks values that serde cannot: resolution multiple of 32, positive sizes, known names.
+    pub fn validate(&self) -> Result<()> {
+        let d = &self.data;
+        if d.height == 0 || d.width == 0 || d.height % 32 != 0 || d.width % 32 != 0 {
+            return Err(Error::config("data.height/data.width", format!("{}x{} must be non-zero multiples of 32", d.height, d.width)));
+        }
+        if self.model.encoder_channels.len() != 5 || self.model.encoder_channels.iter().any(|&c| c <= 0) {
+            return Err(Error::config("model.encoder_channels", "needs 5 positive channel counts"));
+        }
+        if self.model.decoder_channels.len() != 5 || self.model.decoder_channels.iter().any(|&c| c <= 0) {
+            return Err(Error::config("model.decoder_channels", "needs 5 positive channel counts"));
+        }
+        if self.model.encoder_blocks.len() != 4 || self.model.encoder_blocks.contains(&0) {
+            return Err(Error::config("model.encoder_blocks", "needs 4 positive block counts"));
+        }
+        if self.pretrain.batch_size == 0 {
+            return Err(Error::config("pretrain.batch_size", "must be at least 1"));
+        }
+        if !(self.pretrain.lr > 0.0) {
+            return Err(Error::config("pretrain.lr", "must be positive"));
+        }
+        for (k, b) in [("pretrain.beta1", self.pretrain.beta1), ("pretrain.beta2", self.pretrain.beta2)] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(Error::config(k, "must be in [0, 1)"));
+            }
+        }
+        if !["garg", "none"].contains(&self.eval.crop.as_str()) {
+            return Err(Error::config("eval.crop", format!("'{}' is not one of garg, none", self.eval.crop)));
+        }
+        if !["left", "target"].contains(&self.loss.stereo_smooth_edges.as_str()) {
+            return Err(Error::config("loss.stereo_smooth_edges", "must be left or target"));
+        }
+        if self.data.test_stride == 0 || self.data.frames_per_sequence < 2 {
+            return Err(Error::config("data", "test_stride must be ≥ 1 and frames_per_sequence ≥ 2"));
+        }
+        for (k, g) in [("data.online_group", &self.data.online_group), ("data.other_group", &self.data.other_group)] {
+            crate::data::splits::Group::parse(g).map_err(|e| Error::config(k, e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// The resolved config as TOML text.
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| Error::config("config", e.to_string()))
+    }
+
+    /// Writes the resolved config to `path`.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        std::fs::write(path, self.to_toml()?).map_err(|e| Error::io(path, e))
+    }
+}
+
+fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str) -> Result<()> {
+    let (Some(b), Some(o)) = (base.as_table_mut(), over.as_table()) else {
+        *base = over.clone();
+        return Ok(());
+    };
+    for (k, v) in o {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match b.get_mut(k) {
+            None => {
+                let known: Vec<String> = b.keys().cloned().collect();
+                return Err(Error::config(&key, format!("unknown key (known here: {})", known.join(", "))));
+            }
+            Some(slot) if slot.is_table() => merge(slot, v, &key)?,
+            Some(slot) => {
+                *slot = match (&*slot, v) {
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
+                    _ => v.clone(),
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip() {
+        for c in [Config::paper(), Config::tiny()] {
+            c.validate().unwrap();
+            let dir = tempfile::tempdir().unwrap();
+            let p = dir.path().join("c.toml");
+            c.save(&p).unwrap();
+            assert_eq!(Config::load(&p).unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn overrides_and_their_errors_name_the_key() {
+        let mut c = Config::tiny();
+        c.set("pretrain.lr=1e-3").unwrap();
+        assert_eq!(c.pretrain.lr, 1e-3);
+        c.set("pretrain.lr=1").unwrap();
+        assert_eq!(c.pretrain.lr, 1.0);
+        c.set("eval.crop=none").unwrap();
+        assert_eq!(c.eval.crop, "none");
+        c.set("mode=sfm").unwrap();
+        assert_eq!(c.mode, Mode::Sfm);
+        let e = c.set("pretrain.lrr=1").unwrap_err().to_string();
+        assert!(e.contains("pretrain.lrr") && e.contains("unknown"), "{e}");
+        let e = c.set("data.height=50").unwrap_err().to_string();
+        assert!(e.contains("data.height"), "{e}");
+        let e = c.set("pretrain.epochs=many").unwrap_err().to_string();
+        assert!(e.contains("pretrain.epochs"), "{e}");
+        let e = c.set("mode=mono").unwrap_err().to_string();
+        assert!(e.contains("mode"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_in_files_are_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "preset = \"tiny\"\n[pretrain]\nepochz = 3\n").unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("pretrain.epochz"), "{e}");
+        std::fs::write(&p, "preset = \"tiny\"\n[pretrain]\nepochs = 3\n").unwrap();
+        assert_eq!(Config::load(&p).unwrap().pretrain.epochs, 3);
+    }
+}

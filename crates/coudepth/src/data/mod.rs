@@ -1,0 +1,10 @@
+//! Data: samples, the synthetic world, image/depth I/O, on-disk layouts, streams and splits.
+
+pub mod folder;
+pub mod io;
+pub mod sample;
+pub mod splits;
+pub mod tensor;
+pub mod synthetic;
+
+pub use sample::{DepthMap, Frame, StereoSample, VideoSample};

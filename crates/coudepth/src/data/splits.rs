@@ -1,0 +1,208 @@
+//! The paper's protocol on the synthetic world: dataset groups, their pre-training / online /
+//! test domains, and the ordered lists of frames each split holds.
+//!
+//! | group | plays the role of | pre-training | online (in order) |
+//! |---|---|---|---|
+//! | `outdoor` | KITTI | highway, residential | residential → city → campus |
+//! | `indoor` | NYU v2 | rooms, corridor | office → kitchen |
+//! | `weather` | virtual KITTI 2 | residential & city in clear, fog, dusk | the same in overcast, rain, night |
+//!
+//! Pre-training, online and test frames come from disjoint scene seeds, so test scenes are never
+//! trained on (as the paper's test splits).
+
+use super::synthetic::{Domain, Look, SceneKind, Sequence};
+use crate::config::DataConfig;
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+
+/// A dataset group of the synthetic world.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Group {
+    /// Outdoor driving (KITTI-like).
+    Outdoor,
+    /// Indoor hand-held (NYU-like).
+    Indoor,
+    /// Outdoor with appearance variations (virtual-KITTI-like).
+    Weather,
+}
+
+/// Which split of a group.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Split {
+    /// Pre-training scenes.
+    Pretrain,
+    /// Online scenes (ordered stream).
+    Online,
+    /// Held-out test scenes.
+    Test,
+}
+
+impl Group {
+    /// Parses `outdoor`, `indoor` or `weather`.
+    pub fn parse(s: &str) -> Result<Group> {
+        match s {
+            "outdoor" => Ok(Group::Outdoor),
+            "indoor" => Ok(Group::Indoor),
+            "weather" => Ok(Group::Weather),
+            _ => Err(Error::Unknown { what: "group", name: s.into(), known: "outdoor, indoor, weather".into() }),
+        }
+    }
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Group::Outdoor => "outdoor",
+            Group::Indoor => "indoor",
+            Group::Weather => "weather",
+        }
+    }
+    /// Whether depths are capped at the indoor maximum.
+    pub fn indoor(self) -> bool {
+        self == Group::Indoor
+    }
+
+    /// The pre-training domains.
+    pub fn pretrain_domains(self) -> Vec<Domain> {
+        let d = |k, l| Domain { kind: k, look: l };
+        match self {
+            Group::Outdoor => vec![d(SceneKind::Highway, Look::Clear), d(SceneKind::Residential, Look::Clear)],
+            Group::Indoor => vec![d(SceneKind::Rooms, Look::Clear), d(SceneKind::Corridor, Look::Clear)],
+            Group::Weather => {
+                let mut v = Vec::new();
+                for l in [Look::Clear, Look::Fog, Look::Dusk] {
+                    v.push(d(SceneKind::Residential, l));
+                    v.push(d(SceneKind::City, l));
+                }
+                v
+            }
+        }
+    }
+
+    /// The online domains, in stream order.
+    pub fn online_domains(self) -> Vec<Domain> {
+        let d = |k, l| Domain { kind: k, look: l };
+        match self {
+            Group::Outdoor => vec![d(SceneKind::Residential, Look::Clear), d(SceneKind::City, Look::Clear), d(SceneKind::Campus, Look::Clear)],
+            Group::Indoor => vec![d(SceneKind::Office, Look::Clear), d(SceneKind::Kitchen, Look::Clear)],
+            Group::Weather => {
+                let mut v = Vec::new();
+                for l in [Look::Overcast, Look::Rain, Look::Night] {
+                    v.push(d(SceneKind::Residential, l));
+                    v.push(d(SceneKind::City, l));
+                }
+                v
+            }
+        }
+    }
+
+    /// Test domains: every domain the group trains on (pre-training and online).
+    pub fn test_domains(self) -> Vec<Domain> {
+        let mut v = self.pretrain_domains();
+        for d in self.online_domains() {
+            if !v.contains(&d) {
+                v.push(d);
+            }
+        }
+        v
+    }
+
+    fn seed_base(self, split: Split) -> u64 {
+        let g = match self {
+            Group::Outdoor => 0,
+            Group::Indoor => 1,
+            Group::Weather => 2,
+        };
+        let s = match split {
+            Split::Pretrain => 0,
+            Split::Online => 1,
+            Split::Test => 2,
+        };
+        100_000 * (g * 3 + s + 1)
+    }
+}
+
+/// One frame of the synthetic world: a domain, a scene seed, and a frame index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct FrameRef {
+    /// Domain.
+    pub domain: Domain,
+    /// Scene seed.
+    pub seed: u64,
+    /// Frames in that scene's sequence.
+    pub frames: usize,
+    /// Frame index (the video pair is (frame, frame + 1)).
+    pub frame: usize,
+}
+
+/// The frames of `split` of `group`, in order (online: domain after domain, sequence after
+/// sequence, frame after frame). `master_seed` shifts every scene seed.
+pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) -> Vec<FrameRef> {
+    let (domains, n_seq) = match split {
+        Split::Pretrain => (group.pretrain_domains(), cfg.pretrain_sequences),
+        Split::Online => (group.online_domains(), cfg.online_sequences),
+        Split::Test => (group.test_domains(), cfg.test_sequences),
+    };
+    let n = cfg.frames_per_sequence;
+    let mut out = Vec::new();
+    for (di, domain) in domains.iter().enumerate() {
+        for s in 0..n_seq {
+            let seed = master_seed.wrapping_mul(1_000_003) + group.seed_base(split) + (di as u64) * 1000 + s as u64;
+            // The last frame has no successor; video pairs use (i, i+1).
+            let idx: Vec<usize> = match split {
+                Split::Test => (0..n - 1).step_by(cfg.test_stride).collect(),
+                _ => (0..n - 1).collect(),
+            };
+            for frame in idx {
+                out.push(FrameRef { domain: *domain, seed, frames: n, frame });
+            }
+        }
+    }
+    out
+}
+
+/// Builds sequences on demand and keeps them (scene layouts are cheap but not free).
+#[derive(Default)]
+pub struct World {
+    cache: HashMap<(Domain, u64, usize), Sequence>,
+}
+
+impl World {
+    /// An empty cache.
+    pub fn new() -> Self {
+        World::default()
+    }
+    /// The sequence a frame belongs to.
+    pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
+        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    #[test]
+    fn splits_use_disjoint_scenes() {
+        let c = Config::tiny();
+        for g in [Group::Outdoor, Group::Indoor, Group::Weather] {
+            let seeds = |s| frames(&c.data, 0, g, s).iter().map(|f| f.seed).collect::<std::collections::HashSet<_>>();
+            let (p, o, t) = (seeds(Split::Pretrain), seeds(Split::Online), seeds(Split::Test));
+            assert!(p.is_disjoint(&o) && p.is_disjoint(&t) && o.is_disjoint(&t));
+            assert!(!p.is_empty() && !o.is_empty() && !t.is_empty());
+        }
+    }
+
+    #[test]
+    fn online_stream_is_ordered_domain_after_domain() {
+        let c = Config::tiny();
+        let f = frames(&c.data, 0, Group::Outdoor, Split::Online);
+        let names: Vec<String> = f.iter().map(|x| x.domain.name()).collect();
+        let mut changes = vec![names[0].clone()];
+        for w in names.windows(2) {
+            if w[0] != w[1] {
+                changes.push(w[1].clone());
+            }
+        }
+        assert_eq!(changes, vec!["residential", "city", "campus"]);
+    }
+}

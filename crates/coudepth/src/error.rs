@@ -1,0 +1,91 @@
+//! The library's one error type. Every variant names the file, field or frame at fault.
+
+use std::path::PathBuf;
+
+/// Errors raised by the coudepth library.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file at fault.
+        path: PathBuf,
+        /// The underlying I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An image could not be decoded or encoded.
+    #[error("{path}: image error: {message}")]
+    Image {
+        /// The file at fault.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// A configuration key or value is wrong.
+    #[error("config: {key}: {message}")]
+    Config {
+        /// The dotted key at fault (e.g. `train.lr`), or the file.
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A data file has the wrong content or shape.
+    #[error("{path}: {message}")]
+    Data {
+        /// The file (or frame) at fault.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// An unknown name was given (domain, dataset, method...).
+    #[error("unknown {what} '{name}' (known: {known})")]
+    Unknown {
+        /// What kind of name it is.
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The names that would have been accepted.
+        known: String,
+    },
+    /// The requested device cannot be used.
+    #[error("device '{device}': {message}")]
+    Device {
+        /// The device string given.
+        device: String,
+        /// Why it cannot be used.
+        message: String,
+    },
+    /// Tensors of the wrong shape were passed to a function.
+    #[error("shape mismatch in {context}: {message}")]
+    Shape {
+        /// The function or step at fault.
+        context: &'static str,
+        /// Expected versus actual shapes.
+        message: String,
+    },
+    /// An error from libtorch.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// A training run diverged or produced a non-finite value.
+    #[error("training: {0}")]
+    Training(String),
+}
+
+/// Result alias for the library.
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io { path: path.into(), source }
+    }
+    /// A data error about `path`.
+    pub fn data(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Error::Data { path: path.into(), message: message.into() }
+    }
+    /// A config error about `key`.
+    pub fn config(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Error::Config { key: key.into(), message: message.into() }
+    }
+}

@@ -1,0 +1,81 @@
+//! The monodepth2-style disparity decoder: 3×3 reflection-padded convolutions with ELU, nearest
+//! 2× upsampling, skip connections, and a sigmoid disparity head at full resolution.
+
+use tch::{Tensor, nn};
+
+/// 3×3 convolution with reflection padding 1 and bias.
+#[derive(Debug)]
+pub struct Conv3x3 {
+    conv: nn::Conv2D,
+}
+
+impl Conv3x3 {
+    /// A `i` → `o` channel 3×3 convolution under `p` (parameters `p.conv.weight/bias`).
+    pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
+        Conv3x3 { conv: nn::conv2d(p / "conv", i, o, 3, Default::default()) }
+    }
+    /// N×i×H×W → N×o×H×W.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.reflection_pad2d([1, 1, 1, 1]).apply(&self.conv)
+    }
+}
+
+/// Conv3x3 followed by ELU.
+#[derive(Debug)]
+pub struct ConvBlock {
+    conv: Conv3x3,
+}
+
+impl ConvBlock {
+    /// A ConvBlock `i` → `o`.
+    pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
+        ConvBlock { conv: Conv3x3::new(p, i, o) }
+    }
+    /// N×i×H×W → N×o×H×W.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.conv.forward(x).elu()
+    }
+}
+
+/// The decoder. Input: the encoder's five taps; output: N×1×H×W sigmoid at input resolution.
+#[derive(Debug)]
+pub struct DispDecoder {
+    up0: Vec<ConvBlock>,
+    up1: Vec<ConvBlock>,
+    head: Conv3x3,
+    _unused_heads: Vec<Conv3x3>,
+}
+
+impl DispDecoder {
+    /// `enc` = encoder tap channels (5), `dec` = decoder channels per scale 0..4 (paper:
+    /// 16, 32, 64, 128, 256). `unused_heads` builds the scale 1–3 heads of the authors' decoder
+    /// (never used in the loss; only for parameter parity).
+    pub fn new(p: &nn::Path, enc: &[i64], dec: &[i64], unused_heads: bool) -> Self {
+        let mut up0 = Vec::new();
+        let mut up1 = Vec::new();
+        for i in (0..5).rev() {
+            let cin = if i == 4 { enc[4] } else { dec[i + 1] };
+            up0.push(ConvBlock::new(&(p / format!("upconv_{i}_0")), cin, dec[i]));
+            let skip = if i > 0 { enc[i - 1] } else { 0 };
+            up1.push(ConvBlock::new(&(p / format!("upconv_{i}_1")), dec[i] + skip, dec[i]));
+        }
+        let head = Conv3x3::new(&(p / "dispconv_0"), dec[0], 1);
+        let unused = if unused_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1)).collect() } else { Vec::new() };
+        DispDecoder { up0, up1, head, _unused_heads: unused }
+    }
+
+    /// Taps `[f0..f4]` → N×1×H×W sigmoid (H = 2 × f0's height).
+    pub fn forward(&self, f: &[Tensor]) -> Tensor {
+        let mut x = f[4].shallow_clone();
+        for (n, i) in (0..5).rev().enumerate() {
+            x = self.up0[n].forward(&x);
+            let (h, w) = (x.size()[2], x.size()[3]);
+            x = x.upsample_nearest2d([h * 2, w * 2], None, None);
+            if i > 0 {
+                x = Tensor::cat(&[&x, &f[i - 1]], 1);
+            }
+            x = self.up1[n].forward(&x);
+        }
+        self.head.forward(&x).sigmoid()
+    }
+}
