@@ -9,10 +9,13 @@ pub mod config;
 pub mod data;
 pub mod device;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod loss;
 pub mod model;
+pub mod report;
 pub mod rng;
+pub mod train;
 
 pub use config::{Config, Mode};
 pub use error::{Error, Result};

@@ -40,6 +40,49 @@ pub fn sample_at_pixels(image: &Tensor, pix: &Tensor) -> Tensor {
     image.grid_sampler(&Tensor::stack(&[gx, gy], 3), 0, 0, false)
 }
 
+/// Where every target pixel lands in a reference camera.
+///
+/// - `depth`: N×1×H×W z-depth of the target view (any unit; the pose's translation in the same).
+/// - `k`: intrinsics (pixels) of both views at this resolution, row-major 3×3.
+/// - `ref_from_target`: N×3×4 rigid transforms `[R | t]` taking target-camera points into the
+///   reference camera.
+///
+/// Returns `(pix, z)`: N×H×W×2 pixel coordinates (u, v) in the reference image and N×1×H×W the
+/// z of the transformed points ("projected depth"), clamped to ≥ 1e-3 before division.
+pub fn project_to_reference(depth: &Tensor, k: &Tensor, ref_from_target: &Tensor) -> (Tensor, Tensor) {
+    let s = depth.size();
+    let (n, h, w) = (s[0], s[2], s[3]);
+    let opts = (depth.kind(), depth.device());
+    let u = Tensor::arange(w, opts).view([1, 1, w]).expand([1, h, w], false);
+    let v = Tensor::arange(h, opts).view([1, h, 1]).expand([1, h, w], false);
+    let ones = Tensor::ones([1, h, w], opts);
+    let pix = Tensor::cat(&[u, v, ones], 0).view([1, 3, h * w]);
+    let k = k.to_kind(depth.kind());
+    let k_inv = k.inverse();
+    // Rays K⁻¹·[u, v, 1] scaled by depth → points in the target camera (N×3×HW).
+    let cam = k_inv.matmul(&pix) * depth.view([n, 1, h * w]);
+    let r = ref_from_target.narrow(2, 0, 3);
+    let t = ref_from_target.narrow(2, 3, 1);
+    let p = r.matmul(&cam) + t;
+    let z = p.narrow(1, 2, 1).clamp_min(1e-3);
+    let proj = k.matmul(&(&p / &z));
+    let uv = proj.narrow(1, 0, 2).view([n, 2, h, w]).permute([0, 2, 3, 1]);
+    (uv, z.view([n, 1, h, w]))
+}
+
+/// A pose as a 1×3×4 tensor `[R | t]` of `kind`.
+pub fn pose_tensor(p: &crate::geometry::Pose, kind: Kind) -> Tensor {
+    let m = p.to_3x4();
+    Tensor::from_slice(&m).view([1, 3, 4]).to_kind(kind)
+}
+
+/// Intrinsics as a 3×3 tensor of `kind`.
+pub fn k_tensor(k: &crate::geometry::Intrinsics, kind: Kind) -> Tensor {
+    let m = k.matrix();
+    let flat: Vec<f64> = m.iter().flatten().copied().collect();
+    Tensor::from_slice(&flat).view([3, 3]).to_kind(kind)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -102,6 +145,26 @@ mod tests {
             assert!((fd - an).abs() < 1e-5 * (1.0 + fd.abs()), "({v},{uu}): fd {fd} vs autograd {an}");
             let _ = (&mut dp, &mut dm);
         }
+    }
+
+    #[test]
+    fn identity_pose_projects_every_pixel_onto_itself() {
+        let k = crate::geometry::Intrinsics { fx: 50.0, fy: 40.0, cx: 7.5, cy: 4.5, width: 16, height: 10 };
+        let depth = Tensor::rand([1, 1, 10, 16], (Kind::Double, tch::Device::Cpu)) * 10.0 + 0.5;
+        let (uv, z) = project_to_reference(&depth, &k_tensor(&k, Kind::Double), &pose_tensor(&crate::geometry::Pose::identity(), Kind::Double));
+        assert!((z - &depth).abs().max().double_value(&[]) < 1e-9);
+        assert!((uv.double_value(&[0, 3, 5, 0]) - 5.0).abs() < 1e-9);
+        assert!((uv.double_value(&[0, 3, 5, 1]) - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_pure_translation_shifts_by_the_disparity() {
+        // Reference camera at +B along x: a point at depth z appears fx·B/z pixels to the left.
+        let k = crate::geometry::Intrinsics { fx: 100.0, fy: 100.0, cx: 10.0, cy: 5.0, width: 20, height: 10 };
+        let depth = Tensor::full([1, 1, 10, 20], 4.0, (Kind::Double, tch::Device::Cpu));
+        let ref_from_target = crate::geometry::Pose::translation([-0.2, 0.0, 0.0]);
+        let (uv, _) = project_to_reference(&depth, &k_tensor(&k, Kind::Double), &pose_tensor(&ref_from_target, Kind::Double));
+        assert!((uv.double_value(&[0, 2, 12, 0]) - (12.0 - 100.0 * 0.2 / 4.0)).abs() < 1e-9);
     }
 
     #[test]

@@ -251,3 +251,166 @@ impl Sequence {
         self.layout.objects.iter().filter(|o| o.is_moving()).count()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::scene::{Layout, Object, Shape};
+    use super::texture::{Material, Pattern};
+    use super::*;
+    use crate::data::tensor::frame_tensor;
+    use crate::geometry::warp::{k_tensor, pose_tensor, project_to_reference, sample_at_pixels};
+    use tch::{Device, Kind, Tensor};
+
+    fn grey() -> Material {
+        Material { pattern: Pattern::Checker(0.3), a: [0.2; 3], b: [0.8; 3], detail: 0.2, seed: 1 }
+    }
+
+    #[test]
+    fn same_seed_same_bytes_other_seed_other_scene() {
+        let d = Domain::parse("city-rain").unwrap();
+        let a = Sequence::new(d, 5, 10).stereo(3, 64, 48);
+        let b = Sequence::new(d, 5, 10).stereo(3, 64, 48);
+        assert_eq!(a.left.data, b.left.data);
+        assert_eq!(a.right.data, b.right.data);
+        assert_eq!(a.depth_left, b.depth_left);
+        let c = Sequence::new(d, 6, 10).stereo(3, 64, 48);
+        assert_ne!(a.left.data, c.left.data);
+    }
+
+    #[test]
+    fn a_plane_at_known_distance_renders_its_exact_depth() {
+        // A wall facing the camera at z = 5 m (camera at the origin looking along +z, y up world).
+        let wall = Object {
+            shape: Shape::Plane { p: [0.0, 0.0, 5.0], n: [0.0, 0.0, -1.0], u: [1.0, 0.0, 0.0], v: [0.0, 1.0, 0.0] },
+            material: grey(),
+            velocity: [0.0; 3],
+        };
+        let layout = Layout { objects: vec![], unbounded: vec![wall], sky: false, road_half: 0.0, room: None };
+        let k = Intrinsics::from_normalized(0.6, 0.8, 0.5, 0.5, 40, 30);
+        let pose = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
+        let v = render::render(&layout, Look::Clear, false, 0.0, &pose, &k, 0);
+        assert!(v.depth.data.iter().all(|&d| (d - 5.0).abs() < 1e-5), "{:?}", &v.depth.data[..4]);
+    }
+
+    #[test]
+    fn a_projected_point_lands_on_the_pixel_whose_depth_matches() {
+        // A sphere of radius 1 at (0.7, 0.3, 6) (y up world); its front-most point faces the
+        // camera. Project that point with K: the depth at that pixel must be its z.
+        let c = [0.7, 0.3, 6.0];
+        let sphere = Object { shape: Shape::Sphere { c, r: 1.0 }, material: grey(), velocity: [0.0; 3] };
+        let layout = Layout { objects: vec![sphere], unbounded: vec![], sky: true, road_half: 0.0, room: None };
+        let k = Intrinsics::from_normalized(0.8, 1.0, 0.5, 0.5, 96, 64);
+        let world_from_cam = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
+        let v = render::render(&layout, Look::Clear, false, 0.0, &world_from_cam, &k, 0);
+        let cam_from_world = world_from_cam.inverse();
+        // The sphere point along the ray to the centre (nearest to the camera).
+        let cn = crate::geometry::pose::normalize(c);
+        let p_world = crate::geometry::pose::sub(c, cn);
+        let p_cam = cam_from_world.apply(p_world);
+        let uv = k.project(p_cam).unwrap();
+        let (u, vv) = (uv[0].round() as u32, uv[1].round() as u32);
+        let d = v.depth.get(u, vv) as f64;
+        // Sub-pixel rounding moves along a sphere whose surface is locally flat: tolerance 1 cm.
+        assert!((d - p_cam[2]).abs() < 0.01, "depth {d} vs z {}", p_cam[2]);
+        // Every back-projected pixel lies on the sphere.
+        for vv in 0..64 {
+            for u in 0..96 {
+                let z = v.depth.get(u, vv) as f64;
+                if z > 0.0 {
+                    let q = world_from_cam.apply(k.backproject(u as f64, vv as f64, z));
+                    let r = crate::geometry::pose::sub(q, c);
+                    let dist = crate::geometry::pose::dot(r, r).sqrt();
+                    assert!((dist - 1.0).abs() < 1e-4, "pixel ({u},{vv}) at {dist}");
+                }
+            }
+        }
+    }
+
+    fn mean_abs_masked(a: &Tensor, b: &Tensor, mask: &Tensor) -> f64 {
+        let m = mask.to_kind(Kind::Float);
+        ((a - b).abs().mean_dim(1, true, Kind::Float) * &m).sum(Kind::Float).double_value(&[]) / m.sum(Kind::Float).double_value(&[]).max(1.0)
+    }
+
+    fn img(f: &crate::data::Frame) -> Tensor {
+        // Back to 0..255 units for readable errors.
+        (frame_tensor(f, Device::Cpu) * crate::data::tensor::STD + crate::data::tensor::MEAN).unsqueeze(0) * 255.0
+    }
+
+    #[test]
+    fn warping_the_right_image_by_gt_disparity_reconstructs_the_left() {
+        for name in ["residential", "office"] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 11, 10);
+            let s = seq.stereo(4, 128, 96);
+            let (w, h) = (128i64, 96i64);
+            let depth = s.depth_left.as_ref().unwrap();
+            let z = Tensor::from_slice(&depth.data).view([1, 1, h, w]);
+            let valid = z.gt(0.0);
+            let disp_px = (z.clamp_min(1e-3).reciprocal() * (s.k.fx * s.baseline)) * valid.to_kind(Kind::Float);
+            let u = Tensor::arange(w, (Kind::Float, Device::Cpu)).view([1, 1, w]).expand([1, h, w], false);
+            let v = Tensor::arange(h, (Kind::Float, Device::Cpu)).view([1, h, 1]).expand([1, h, w], false);
+            let ur = &u - disp_px.squeeze_dim(1);
+            let pix = Tensor::stack(&[ur.shallow_clone(), v.shallow_clone()], 3);
+            let (l, r) = (img(&s.left), img(&s.right));
+            let recon = sample_at_pixels(&r, &pix);
+            let inside = ur.ge(0.0).unsqueeze(1).logical_and(&valid);
+            let e_gt = mean_abs_masked(&recon, &l, &inside);
+            let e_zero = mean_abs_masked(&r, &l, &inside);
+            assert!(e_gt < 0.4 * e_zero, "{name}: GT-disparity error {e_gt:.2} vs zero-disparity {e_zero:.2}");
+            // The library's right-from-left warp with the right camera's GT agrees as well.
+            let zr = Tensor::from_slice(&s.depth_right.as_ref().unwrap().data).view([1, 1, h, w]);
+            let vr = zr.gt(0.0);
+            let dfrac = zr.clamp_min(1e-3).reciprocal() * (s.k.fx * s.baseline / w as f64) * vr.to_kind(Kind::Float);
+            let rec_r = crate::geometry::warp::reconstruct_right_from_left(&l, &dfrac);
+            let inside_r = (u.unsqueeze(1) + &dfrac * w as f64).lt((w - 1) as f64).logical_and(&vr);
+            let e_r = mean_abs_masked(&rec_r, &r, &inside_r);
+            let e_r0 = mean_abs_masked(&l, &r, &inside_r);
+            assert!(e_r < 0.4 * e_r0, "{name}: right-from-left {e_r:.2} vs {e_r0:.2}");
+        }
+    }
+
+    #[test]
+    fn warping_frame_t1_into_t_with_gt_depth_and_pose_reconstructs_t() {
+        // Highway and campus are left out: fast lane markings without anti-aliasing, many moving
+        // objects and smooth grass make their no-motion error small (ratio ~0.5–0.8 there).
+        for name in ["rooms", "office", "residential", "city"] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12);
+            let s = seq.video(5, 128, 96);
+            let (w, h) = (128i64, 96i64);
+            let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data).view([1, 1, h, w]).to_kind(Kind::Double);
+            let valid = z.gt(0.0);
+            let t1_from_t = s.t_from_t1.unwrap().inverse();
+            let (uv, _) = project_to_reference(&z.clamp_min(1e-3), &k_tensor(&s.k.unwrap(), Kind::Double), &pose_tensor(&t1_from_t, Kind::Double));
+            let (a, b) = (img(&s.t), img(&s.t1));
+            let recon = sample_at_pixels(&b.to_kind(Kind::Double), &uv).to_kind(Kind::Float);
+            let uu = uv.select(3, 0);
+            let vv = uv.select(3, 1);
+            let inside = uu.ge(0.0).logical_and(&uu.le((w - 1) as f64)).logical_and(&vv.ge(0.0)).logical_and(&vv.le((h - 1) as f64)).unsqueeze(1).logical_and(&valid);
+            // Where the image moves by at least 2 px (elsewhere both warps agree trivially).
+            let gu = Tensor::arange(w, (Kind::Double, Device::Cpu)).view([1, 1, w]);
+            let gv = Tensor::arange(h, (Kind::Double, Device::Cpu)).view([1, h, 1]);
+            let flow = ((&uu - gu).square() + (&vv - gv).square()).sqrt();
+            let inside = inside.logical_and(&flow.ge(2.0).unsqueeze(1));
+            let e_gt = mean_abs_masked(&recon, &a, &inside);
+            let e_static = mean_abs_masked(&b, &a, &inside);
+            assert!(e_gt < 0.5 * e_static, "{name}: GT warp {e_gt:.2} vs no motion {e_static:.2}");
+        }
+    }
+
+    #[test]
+    fn every_domain_renders_with_valid_depth_and_texture() {
+        for name in all_domain_names().iter().step_by(5) {
+            let d = Domain::parse(name).unwrap();
+            let v = Sequence::new(d, 1, 4).render(1, 0, 64, 32);
+            let valid = v.depth.data.iter().filter(|&&x| x > 0.0).count();
+            assert!(valid > 64 * 32 / 3, "{name}: only {valid} valid depth pixels");
+            let mean = v.rgb.data.iter().map(|&x| x as f64).sum::<f64>() / v.rgb.data.len() as f64;
+            let var = v.rgb.data.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / v.rgb.data.len() as f64;
+            assert!(var.sqrt() > 3.0, "{name}: image has no contrast");
+            if d.kind.indoor() {
+                assert!(v.depth.data.iter().all(|&x| x > 0.0), "{name}: indoor scenes have no sky");
+            }
+        }
+        assert!(Domain::parse("mars").is_err());
+        assert!(Sequence::new(Domain::parse("city").unwrap(), 0, 10).moving_objects() > 0);
+    }
+}

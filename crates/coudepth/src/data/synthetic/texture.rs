@@ -140,7 +140,7 @@ impl Material {
                 // u = lateral position (metres), v = along the road.
                 let lateral = u.abs();
                 if lateral < half {
-                    let asphalt = 0.35 + 0.3 * fbm(u, v, 0.4, fp, s, 6);
+                    let asphalt = 0.3 + 0.2 * fbm(u, v, 0.4, fp, s, 6) + 0.3 * fbm(u, v, 4.0, fp, s ^ 0x77, 3);
                     // Centre line dashes and edge lines.
                     let dash = square(v, 6.0, fp);
                     let centre = if lateral < 0.08_f64.max(fp * 0.5) { dash } else { 0.0 };
@@ -149,7 +149,7 @@ impl Material {
                     // Marked lanes are bright: encode as > 1 and let `b` be the lane colour.
                     return mix(mix(self.a, [0.05, 0.05, 0.05], 1.0 - asphalt), [0.9, 0.9, 0.85], line);
                 }
-                0.5 + 0.5 * fbm(u, v, 1.5, fp, s.wrapping_add(3), 6)
+                0.2 + 0.8 * fbm(u, v, 2.5, fp, s.wrapping_add(3), 7)
             }
             Pattern::Wood(p) => {
                 let r = ((u * u + 0.3 * v * v).sqrt() / p + 2.0 * fbm(u, v, p * 4.0, fp, s, 3)).rem_euclid(1.0);
@@ -158,7 +158,11 @@ impl Material {
         };
         let base = mix(self.a, self.b, t.clamp(0.0, 1.0));
         let d = 1.0 - self.detail + self.detail * 2.0 * fbm(u * 1.7, v * 1.7, 0.08, fp, s ^ 0xA5A5, 4);
-        [base[0] * d, base[1] * d, base[2] * d]
+        // Large-scale stains and weathering (wavelengths of metres), so that surfaces keep
+        // texture when seen from far away, as real ones do.
+        let stain = 0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4);
+        let k = d * stain;
+        [base[0] * k, base[1] * k, base[2] * k]
     }
 }
 

@@ -1,0 +1,72 @@
+//! Reports: markdown tables in the paper's shape, JSON, and qualitative image strips.
+
+use crate::data::io;
+use crate::data::sample::{DepthMap, Frame};
+use crate::eval::Metrics;
+
+/// A markdown table: one row per (name, metrics), the best value of each column in bold
+/// (lowest for errors, highest for δ accuracies).
+pub fn metrics_table(rows: &[(String, Metrics)]) -> String {
+    let cols = Metrics::default().columns();
+    let mut s = String::from("| method |");
+    for (n, _) in cols {
+        s.push_str(&format!(" {n} |"));
+    }
+    s.push_str("\n|---|");
+    for _ in cols {
+        s.push_str("---:|");
+    }
+    s.push('\n');
+    let best: Vec<f64> = (0..7)
+        .map(|c| {
+            let it = rows.iter().map(|r| r.1.columns()[c].1);
+            if c >= 4 { it.fold(f64::NEG_INFINITY, f64::max) } else { it.fold(f64::INFINITY, f64::min) }
+        })
+        .collect();
+    for (name, m) in rows {
+        s.push_str(&format!("| {name} |"));
+        for (c, (_, v)) in m.columns().iter().enumerate() {
+            if rows.len() > 1 && *v == best[c] {
+                s.push_str(&format!(" **{v:.4}** |"));
+            } else {
+                s.push_str(&format!(" {v:.4} |"));
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// A qualitative strip: for each frame, its image, the colour-mapped ground truth and the
+/// colour-mapped predictions (same colour range as the ground truth), side by side, one row per
+/// frame.
+pub fn qualitative(rows: &[(Frame, DepthMap, Vec<DepthMap>)]) -> Frame {
+    let mut tiles = Vec::new();
+    let mut cols = 2;
+    for (img, gt, preds) in rows {
+        let mut v: Vec<f32> = gt.data.iter().copied().filter(|&d| DepthMap::valid(d)).collect();
+        v.sort_by(|a, b| a.total_cmp(b));
+        let (lo, hi) = if v.is_empty() { (0.5, 80.0) } else { (v[v.len() * 2 / 100].max(1e-3), v[(v.len() * 98 / 100).min(v.len() - 1)]) };
+        tiles.push(img.clone());
+        tiles.push(io::colorize_depth(gt, lo, hi.max(lo * 1.01)));
+        for p in preds {
+            tiles.push(io::colorize_depth(p, lo, hi.max(lo * 1.01)));
+        }
+        cols = 2 + preds.len();
+    }
+    io::contact_sheet(&tiles, cols)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn best_values_are_bold() {
+        let a = Metrics { abs_rel: 0.1, a1: 0.9, ..Default::default() };
+        let b = Metrics { abs_rel: 0.2, a1: 0.95, ..Default::default() };
+        let t = metrics_table(&[("a".into(), a), ("b".into(), b)]);
+        assert!(t.contains("| a | **0.1000** |"), "{t}");
+        assert!(t.contains("**0.9500**"), "{t}");
+    }
+}

@@ -1,0 +1,146 @@
+//! Adam written over the VarStore's trainable variables, so that its moments can be saved and
+//! restored exactly (PyTorch's update rule: `θ ← θ − lr/(1−β1ᵗ) · m / (√v/√(1−β2ᵗ) + ε)`).
+
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+use tch::{Tensor, nn};
+
+/// Adam over named trainable variables.
+pub struct Adam {
+    /// Learning rate.
+    pub lr: f64,
+    /// β1.
+    pub beta1: f64,
+    /// β2.
+    pub beta2: f64,
+    /// ε.
+    pub eps: f64,
+    /// Steps taken.
+    pub step: i64,
+    names: Vec<String>,
+    params: Vec<Tensor>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+}
+
+/// The trainable variables of `vs`, sorted by name (BN running statistics excluded).
+pub fn trainable(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+impl Adam {
+    /// Fresh state (zero moments) for every trainable variable of `vs`.
+    pub fn new(vs: &nn::VarStore, lr: f64, beta1: f64, beta2: f64) -> Self {
+        let vars = trainable(vs);
+        let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
+        let v = vars.iter().map(|(_, t)| t.zeros_like()).collect();
+        let (names, params) = vars.into_iter().unzip();
+        Adam { lr, beta1, beta2, eps: 1e-8, step: 0, names, params, m, v }
+    }
+
+    /// Clears the gradients of every parameter.
+    pub fn zero_grad(&mut self) {
+        for p in &self.params {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.detach_().zero_();
+            }
+        }
+    }
+
+    /// One update from the current gradients (parameters without a gradient are skipped).
+    pub fn step(&mut self) {
+        self.step += 1;
+        let bc1 = 1.0 - self.beta1.powi(self.step as i32);
+        let bc2 = 1.0 - self.beta2.powi(self.step as i32);
+        let step_size = self.lr / bc1;
+        tch::no_grad(|| {
+            for i in 0..self.params.len() {
+                let g = self.params[i].grad();
+                if !g.defined() {
+                    continue;
+                }
+                let _ = self.m[i].g_mul_scalar_(self.beta1);
+                let _ = self.m[i].g_add_(&(&g * (1.0 - self.beta1)));
+                let _ = self.v[i].g_mul_scalar_(self.beta2);
+                let _ = self.v[i].g_add_(&(&g * &g * (1.0 - self.beta2)));
+                let denom = self.v[i].sqrt() / bc2.sqrt() + self.eps;
+                let upd = &self.m[i] / denom * step_size;
+                let _ = self.params[i].g_sub_(&upd);
+            }
+        });
+    }
+
+    /// The moments as named tensors (`m.<var>`, `v.<var>`).
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (i, n) in self.names.iter().enumerate() {
+            out.push((format!("m.{n}"), self.m[i].shallow_clone()));
+            out.push((format!("v.{n}"), self.v[i].shallow_clone()));
+        }
+        out
+    }
+
+    /// Restores the moments from named tensors; every variable must be present.
+    pub fn load_state(&mut self, tensors: Vec<(String, Tensor)>, step: i64) -> Result<()> {
+        let map: HashMap<String, Tensor> = tensors.into_iter().collect();
+        for (i, n) in self.names.iter().enumerate() {
+            for (slot, key) in [(&mut self.m[i], format!("m.{n}")), (&mut self.v[i], format!("v.{n}"))] {
+                let t = map.get(&key).ok_or_else(|| Error::Training(format!("optimiser state lacks '{key}'")))?;
+                if t.size() != slot.size() {
+                    return Err(Error::Training(format!("optimiser state '{key}' has shape {:?}, expected {:?}", t.size(), slot.size())));
+                }
+                tch::no_grad(|| slot.copy_(t));
+            }
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn first_adam_steps_match_the_closed_form() {
+        // With constant gradient g, m̂ = g and v̂ = g² at every step, so each step moves θ by
+        // lr·g/(|g| + ε') ≈ lr·sign(g).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root().var("w", &[2], nn::Init::Const(1.0));
+        let mut opt = Adam::new(&vs, 0.1, 0.9, 0.999);
+        for k in 1..=3 {
+            opt.zero_grad();
+            let loss = (&p * Tensor::from_slice(&[2.0f32, -3.0])).sum(Kind::Float);
+            loss.backward();
+            opt.step();
+            let want0 = 1.0 - 0.1 * k as f64;
+            let want1 = 1.0 + 0.1 * k as f64;
+            assert!((p.double_value(&[0]) - want0).abs() < 1e-5, "{}", p.double_value(&[0]));
+            assert!((p.double_value(&[1]) - want1).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn second_step_with_changing_gradient_matches_hand_computation() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root().var("w", &[1], nn::Init::Const(0.0));
+        let mut opt = Adam::new(&vs, 0.01, 0.9, 0.99);
+        let grads = [1.0, -2.0];
+        for g in grads {
+            opt.zero_grad();
+            (&p * g).sum(Kind::Float).backward();
+            opt.step();
+        }
+        // Hand: m1 = 0.1, v1 = 0.01; θ1 = -0.01·(0.1/0.1)/(sqrt(0.01/0.01)) = -0.01.
+        // m2 = 0.09 - 0.2 = -0.11; v2 = 0.0099 + 0.04 = 0.0499;
+        // m̂ = -0.11/0.19, v̂ = 0.0499/0.0199; θ2 = θ1 - 0.01·m̂/(sqrt(v̂) + 1e-8).
+        let mh = -0.11 / (1.0 - 0.81);
+        let vh: f64 = 0.0499 / (1.0 - 0.9801);
+        let want = -0.01 - 0.01 * mh / (vh.sqrt() + 1e-8);
+        assert!((p.double_value(&[0]) - want).abs() < 1e-6, "{} vs {want}", p.double_value(&[0]));
+    }
+}

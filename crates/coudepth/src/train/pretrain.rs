@@ -1,0 +1,212 @@
+//! Self-supervised pre-training: shuffled epochs over the pre-training split of two dataset
+//! groups interleaved 50/50, Adam, a per-step CSV, checkpoints, exact resume.
+
+use super::adam::Adam;
+use super::checkpoint::{self, State};
+use super::learner::StereoLearner;
+use crate::config::{Config, Mode};
+use crate::data::sample::StereoSample;
+use crate::data::splits::{self, Group, Split, World};
+use crate::data::tensor;
+use crate::error::{Error, Result};
+use crate::rng::SeededRng;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+/// Progress of one step, for progress bars.
+#[derive(Clone, Debug)]
+pub struct Progress {
+    /// Steps done.
+    pub step: usize,
+    /// Steps in the whole run.
+    pub total: usize,
+    /// Epoch (0-based).
+    pub epoch: usize,
+    /// Loss of the step.
+    pub loss: f64,
+}
+
+/// Renders the stereo frames of `split` of `group` at the config's resolution.
+pub fn render_stereo(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<StereoSample> {
+    let refs = splits::frames(&cfg.data, cfg.seed, group, split);
+    let mut world = World::new();
+    refs.iter()
+        .map(|f| {
+            let s = world.sequence(f).stereo(f.frame, cfg.data.width, cfg.data.height);
+            on_frame();
+            s
+        })
+        .collect()
+}
+
+/// The 50/50 interleaving of two shuffled index lists: a0 b0 a1 b1 …; the shorter list is
+/// reshuffled and cycled so that both groups contribute equally. Elements are (group, index).
+pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize)> {
+    let n = n_a.max(n_b);
+    let draw = |len: usize, rng: &mut SeededRng| {
+        let mut out = Vec::new();
+        while out.len() < n && len > 0 {
+            let mut v: Vec<usize> = (0..len).collect();
+            rng.shuffle(&mut v);
+            out.extend(v);
+        }
+        out.truncate(n);
+        out
+    };
+    let a = draw(n_a, rng);
+    let b = draw(n_b, rng);
+    let mut out = Vec::with_capacity(2 * n);
+    for i in 0..n {
+        if i < a.len() {
+            out.push((0, a[i]));
+        }
+        if i < b.len() {
+            out.push((1, b[i]));
+        }
+    }
+    out
+}
+
+/// Pre-trains the stereo network on the pre-training splits of `data.online_group` and
+/// `data.other_group`, writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
+/// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
+pub fn pretrain_stereo(
+    cfg: &Config,
+    run_dir: &Path,
+    data: Option<(Vec<StereoSample>, Vec<StereoSample>)>,
+    on_step: &mut dyn FnMut(&Progress),
+) -> Result<(StereoLearner, State)> {
+    if cfg.mode != Mode::Stereo {
+        return Err(Error::config("mode", "pretrain_stereo needs mode = stereo"));
+    }
+    let device = crate::device::parse_device(&cfg.runtime.device)?;
+    std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+    cfg.save(&run_dir.join("config.toml"))?;
+    crate::rng::seed_torch(cfg.seed);
+    let mut learner = StereoLearner::new(cfg, device)?;
+    let mut opt = Adam::new(&learner.vs, cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
+    let ck = run_dir.join("checkpoint");
+    let mut state = if ck.join("state.json").exists() {
+        let s = checkpoint::load(&ck, &mut learner.vs, &mut opt)?;
+        if s.finished {
+            return Ok((learner, s));
+        }
+        tracing::info!("resuming pre-training at epoch {} batch {}", s.epoch, s.batch_in_epoch);
+        s
+    } else {
+        State {
+            mode: Mode::Stereo,
+            step: 0,
+            epoch: 0,
+            batch_in_epoch: 0,
+            finished: false,
+            rng_epoch_start: SeededRng::derive(cfg.seed, 0x9E7),
+            loss_mean: 0.7,
+            loss_var: 0.7,
+        }
+    };
+    let (a, b) = match data {
+        Some(d) => d,
+        None => {
+            let ga = Group::parse(&cfg.data.online_group)?;
+            let gb = Group::parse(&cfg.data.other_group)?;
+            (render_stereo(cfg, ga, Split::Pretrain, &mut || {}), render_stereo(cfg, gb, Split::Pretrain, &mut || {}))
+        }
+    };
+    if a.is_empty() || b.is_empty() {
+        return Err(Error::config("data", "a pre-training split is empty"));
+    }
+    let bs = cfg.pretrain.batch_size;
+    let per_epoch = (2 * a.len().max(b.len())).div_ceil(bs);
+    let total = per_epoch * cfg.pretrain.epochs;
+    let csv_path = run_dir.join("pretrain.csv");
+    let fresh = !csv_path.exists() || state.step == 0;
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(!fresh)
+        .write(true)
+        .truncate(fresh)
+        .open(&csv_path)
+        .map_err(|e| Error::io(&csv_path, e))?;
+    if fresh {
+        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms").map_err(|e| Error::io(&csv_path, e))?;
+    }
+    let mut first_running = state.step == 0;
+    while state.epoch < cfg.pretrain.epochs {
+        let mut rng = state.rng_epoch_start.clone();
+        let order = interleave(a.len(), b.len(), &mut rng);
+        let batches: Vec<&[(u8, usize)]> = order.chunks(bs).collect();
+        for (bi, chunk) in batches.iter().enumerate().skip(state.batch_in_epoch) {
+            let t0 = Instant::now();
+            let pick = |&(g, i): &(u8, usize)| if g == 0 { &a[i] } else { &b[i] };
+            let lefts: Vec<&crate::data::Frame> = chunk.iter().map(|x| &pick(x).left).collect();
+            let rights: Vec<&crate::data::Frame> = chunk.iter().map(|x| &pick(x).right).collect();
+            let l = tensor::batch(&lefts, device)?;
+            let r = tensor::batch(&rights, device)?;
+            opt.zero_grad();
+            let loss = learner.loss(&l, &r);
+            let lv = loss.total.double_value(&[]);
+            if !lv.is_finite() {
+                return Err(Error::Training(format!("non-finite loss at pre-training step {}", state.step)));
+            }
+            loss.total.backward();
+            opt.step();
+            state.step += 1;
+            state.batch_in_epoch = bi + 1;
+            // Running loss statistics (rate 0.1) as the online tracker's starting point.
+            if first_running {
+                state.loss_mean = lv;
+                state.loss_var = 0.0;
+                first_running = false;
+            } else {
+                let d = lv - state.loss_mean;
+                state.loss_mean += 0.1 * d;
+                state.loss_var += 0.1 * ((lv - state.loss_mean).powi(2) - state.loss_var);
+            }
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            writeln!(
+                csv,
+                "{},{},{:.6},{:.6},{:.6},{:.2}",
+                state.step,
+                state.epoch,
+                lv,
+                loss.photometric.double_value(&[]),
+                loss.smoothness.double_value(&[]),
+                ms
+            )
+            .map_err(|e| Error::io(&csv_path, e))?;
+            on_step(&Progress { step: state.step as usize, total, epoch: state.epoch, loss: lv });
+            if cfg.pretrain.checkpoint_every > 0 && state.step as usize % cfg.pretrain.checkpoint_every == 0 {
+                checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+            }
+        }
+        state.epoch += 1;
+        state.batch_in_epoch = 0;
+        state.rng_epoch_start = rng;
+        state.finished = state.epoch >= cfg.pretrain.epochs;
+        checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+    }
+    Ok((learner, state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interleaving_alternates_and_covers_both_groups() {
+        let mut rng = SeededRng::new(0);
+        let o = interleave(3, 5, &mut rng);
+        assert_eq!(o.len(), 10);
+        for (i, (g, _)) in o.iter().enumerate() {
+            assert_eq!(*g as usize, i % 2);
+        }
+        let mut b: Vec<usize> = o.iter().filter(|x| x.0 == 1).map(|x| x.1).collect();
+        b.sort();
+        assert_eq!(b, vec![0, 1, 2, 3, 4]);
+        // Group a (3 items) cycles: each index at least once.
+        let a: std::collections::HashSet<usize> = o.iter().filter(|x| x.0 == 0).map(|x| x.1).collect();
+        assert_eq!(a.len(), 3);
+    }
+}
