@@ -54,3 +54,48 @@ pub fn sfm_disparity(sigmoid: &Tensor) -> Tensor {
 pub fn parameter_count(vs: &nn::VarStore) -> i64 {
     vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn paper_preset_matches_the_published_parameter_counts() {
+        let cfg = Config::paper().model;
+        // ResNet18 without fc: 11,176,512 (3-channel) and 11,185,920 (6-channel input).
+        for (inc, want) in [(3, 11_176_512), (6, 11_185_920)] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks);
+            assert_eq!(parameter_count(&vs), want, "{inc}-channel encoder");
+        }
+        // The monodepth2 decoder with all four heads: 3,152,724.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _dec = decoder::DispDecoder::new(&vs.root(), &cfg.encoder_channels, &cfg.decoder_channels, true);
+        assert_eq!(parameter_count(&vs), 3_152_724);
+    }
+
+    #[test]
+    fn feature_taps_and_output_have_the_documented_shapes() {
+        let cfg = Config::tiny().model;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = DispNet::new(&vs.root(), &cfg, 6).unwrap();
+        let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
+        let f = net.encoder().forward_t(&x, false);
+        let c = &cfg.encoder_channels;
+        let want = [(c[0], 32, 48), (c[1], 16, 24), (c[2], 8, 12), (c[3], 4, 6), (c[4], 2, 3)];
+        for (t, (ch, h, w)) in f.iter().zip(want) {
+            assert_eq!(t.size(), vec![2, ch, h, w]);
+        }
+        let y = net.forward_t(&x, true);
+        assert_eq!(y.size(), vec![2, 1, 64, 96]);
+        let (lo, hi) = (y.min().double_value(&[]), y.max().double_value(&[]));
+        assert!(lo > 0.0 && hi < 1.0);
+        let d = stereo_disparity(&y, 0.3);
+        assert!(d.max().double_value(&[]) <= 0.3);
+        let s = sfm_disparity(&y);
+        assert!(s.min().double_value(&[]) >= 0.01 && s.max().double_value(&[]) <= 10.01);
+        assert!(DispNet::new(&vs.root(), &ModelConfig { network: "vgg".into(), ..cfg }, 3).is_err());
+    }
+}

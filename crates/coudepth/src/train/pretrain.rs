@@ -88,10 +88,12 @@ pub fn pretrain_stereo(
     let mut opt = Adam::new(&learner.vs, cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
     let ck = run_dir.join("checkpoint");
     let mut state = if ck.join("state.json").exists() {
-        let s = checkpoint::load(&ck, &mut learner.vs, &mut opt)?;
-        if s.finished {
+        let mut s = checkpoint::load(&ck, &mut learner.vs, &mut opt)?;
+        if s.epoch >= cfg.pretrain.epochs {
             return Ok((learner, s));
         }
+        // A finished run asked for more epochs continues where it stopped.
+        s.finished = false;
         tracing::info!("resuming pre-training at epoch {} batch {}", s.epoch, s.batch_in_epoch);
         s
     } else {
@@ -185,6 +187,11 @@ pub fn pretrain_stereo(
         state.batch_in_epoch = 0;
         state.rng_epoch_start = rng;
         state.finished = state.epoch >= cfg.pretrain.epochs;
+        checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+    }
+    if !ck.join("state.json").exists() {
+        // Zero epochs: the initial network is the checkpoint.
+        state.finished = true;
         checkpoint::save(&ck, &learner.vs, &opt, &state)?;
     }
     Ok((learner, state))
