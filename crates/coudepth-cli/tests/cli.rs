@@ -6,12 +6,21 @@ use std::path::Path;
 use std::process::Command;
 
 fn coudepth(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coudepth")).args(args).env("RUST_LOG", "warn").output().expect("run coudepth")
+    Command::new(env!("CARGO_BIN_EXE_coudepth"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run coudepth")
 }
 
 fn ok(args: &[&str]) -> String {
     let o = coudepth(args);
-    assert!(o.status.success(), "coudepth {args:?} failed:\n{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "coudepth {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     String::from_utf8_lossy(&o.stdout).to_string()
 }
 
@@ -27,7 +36,18 @@ fn help_documents_every_command() {
 fn synth_lists_domains_one_per_line() {
     let out = ok(&["synth", "--list"]);
     let lines: Vec<&str> = out.lines().collect();
-    for d in ["city", "residential", "highway", "campus", "rooms", "corridor", "office", "kitchen", "city-fog", "rooms-night"] {
+    for d in [
+        "city",
+        "residential",
+        "highway",
+        "campus",
+        "rooms",
+        "corridor",
+        "office",
+        "kitchen",
+        "city-fog",
+        "rooms-night",
+    ] {
         assert!(lines.contains(&d), "{d} missing from --list");
     }
     for l in &lines {
@@ -40,7 +60,21 @@ fn synth_writes_a_layout_that_reads_back_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("seq");
     let o = out.to_str().unwrap();
-    ok(&["synth", "--domain", "office-dusk", "--frames", "5", "--out", o, "--width", "96", "--height", "64", "--seed", "3"]);
+    ok(&[
+        "synth",
+        "--domain",
+        "office-dusk",
+        "--frames",
+        "5",
+        "--out",
+        o,
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--seed",
+        "3",
+    ]);
     assert!(out.join("contact_sheet.png").exists());
     let fs = FolderSequence::open(&out).unwrap();
     assert_eq!(fs.len(), 5);
@@ -76,13 +110,25 @@ fn synth_writes_a_layout_that_reads_back_exactly() {
 
 #[test]
 fn bad_config_and_device_give_clear_errors() {
-    let o = coudepth(&["pretrain", "--out", "/nonexistent/x", "--set", "pretrain.lrr=1"]);
+    let o = coudepth(&[
+        "pretrain",
+        "--out",
+        "/nonexistent/x",
+        "--set",
+        "pretrain.lrr=1",
+    ]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("pretrain.lrr"), "{e}");
     if !tch::Cuda::is_available() {
         let dir = tempfile::tempdir().unwrap();
-        let o = coudepth(&["pretrain", "--out", dir.path().to_str().unwrap(), "--device", "cuda:0"]);
+        let o = coudepth(&[
+            "pretrain",
+            "--out",
+            dir.path().to_str().unwrap(),
+            "--device",
+            "cuda:0",
+        ]);
         assert!(!o.status.success());
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains("CUDA is not available"), "{e}");
@@ -100,16 +146,37 @@ fn stereo_pretraining_learns_depth() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let r = run.to_str().unwrap();
-    ok(&["pretrain", "--mode", "stereo", "--out", r, "--set", "pretrain.epochs=1", "--set", "data.other_group=weather", "--threads", "2"]);
+    ok(&[
+        "pretrain",
+        "--mode",
+        "stereo",
+        "--out",
+        r,
+        "--set",
+        "pretrain.epochs=1",
+        "--set",
+        "data.other_group=weather",
+        "--threads",
+        "2",
+    ]);
     assert!(run.join("checkpoint/model.safetensors").exists());
     assert!(run.join("config.toml").exists());
     let csv = std::fs::read_to_string(run.join("pretrain.csv")).unwrap();
     assert!(csv.lines().count() > 100);
     let md = ok(&["eval", "--run", r, "--baselines", "--groups", "outdoor"]);
     assert!(md.contains("AbsRel"));
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap()).unwrap();
-    let (p, u, c) = (abs_rel(&v, "pretrained", "outdoor"), abs_rel(&v, "untrained", "outdoor"), abs_rel(&v, "constant", "outdoor"));
-    assert!(p < 0.75 * c && p < 0.75 * u, "pretrained {p} vs constant {c} / untrained {u}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap())
+            .unwrap();
+    let (p, u, c) = (
+        abs_rel(&v, "pretrained", "outdoor"),
+        abs_rel(&v, "untrained", "outdoor"),
+        abs_rel(&v, "constant", "outdoor"),
+    );
+    assert!(
+        p < 0.75 * c && p < 0.75 * u,
+        "pretrained {p} vs constant {c} / untrained {u}"
+    );
     assert!(run.join("eval/qualitative.png").exists());
     let rep = ok(&["report", r]);
     assert!(rep.contains("pretrained"));
@@ -117,7 +184,8 @@ fn stereo_pretraining_learns_depth() {
 
 #[test]
 fn middlebury_adaptation_lowers_the_self_supervised_loss() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury2006_aloe");
+    let root =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury2006_aloe");
     if !root.join("aloeL.jpg").exists() {
         eprintln!("skipping: {} is absent", root.display());
         return;
@@ -127,10 +195,27 @@ fn middlebury_adaptation_lowers_the_self_supervised_loss() {
     let r = run.to_str().unwrap();
     ok(&["pretrain", "--out", r, "--set", "pretrain.epochs=0"]);
     let out = dir.path().join("mb");
-    let txt = ok(&["eval", "--run", r, "--dataset", "middlebury", "--root", root.to_str().unwrap(), "--adapt-steps", "16", "--out", out.to_str().unwrap()]);
+    let txt = ok(&[
+        "eval",
+        "--run",
+        r,
+        "--dataset",
+        "middlebury",
+        "--root",
+        root.to_str().unwrap(),
+        "--adapt-steps",
+        "16",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(txt.contains("EPE"));
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();
-    let (b, a) = (v["loss_before"].as_f64().unwrap(), v["loss_after"].as_f64().unwrap());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap())
+            .unwrap();
+    let (b, a) = (
+        v["loss_before"].as_f64().unwrap(),
+        v["loss_after"].as_f64().unwrap(),
+    );
     assert!(a < b, "loss {b} -> {a}");
     assert!(v["after"]["epe"].as_f64().unwrap().is_finite());
 }

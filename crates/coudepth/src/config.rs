@@ -174,8 +174,20 @@ impl Config {
                 stereo_max_disp: 0.3,
                 imagenet_weights: String::new(),
             },
-            loss: LossConfig { l1_weight: 0.15, ssim_weight: 0.85, smooth_weight: 0.1, stereo_smooth_edges: "left".into() },
-            pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
+            loss: LossConfig {
+                l1_weight: 0.15,
+                ssim_weight: 0.85,
+                smooth_weight: 0.1,
+                stereo_smooth_edges: "left".into(),
+            },
+            pretrain: PretrainConfig {
+                epochs: 20,
+                batch_size: 4,
+                lr: 1e-4,
+                beta1: 0.9,
+                beta2: 0.999,
+                checkpoint_every: 0,
+            },
             eval: EvalConfig {
                 min_depth: 1e-3,
                 max_depth_outdoor: 80.0,
@@ -184,7 +196,10 @@ impl Config {
                 clamp: true,
                 stereo_left_gt: false,
             },
-            runtime: RuntimeConfig { device: "cpu".into(), threads: 0 },
+            runtime: RuntimeConfig {
+                device: "cpu".into(),
+                threads: 0,
+            },
         }
     }
 
@@ -202,7 +217,7 @@ impl Config {
         c.model.encoder_channels = vec![16, 16, 32, 64, 128];
         c.model.encoder_blocks = vec![1, 1, 1, 1];
         c.model.decoder_channels = vec![8, 16, 16, 32, 64];
-        c.pretrain.epochs = 4;
+        c.pretrain.epochs = 6;
         c.pretrain.batch_size = 4;
         c.pretrain.lr = 5e-4;
         c
@@ -213,56 +228,85 @@ impl Config {
         match name {
             "paper" => Ok(Config::paper()),
             "tiny" => Ok(Config::tiny()),
-            _ => Err(Error::Unknown { what: "preset", name: name.into(), known: "paper, tiny".into() }),
+            _ => Err(Error::Unknown {
+                what: "preset",
+                name: name.into(),
+                known: "paper, tiny".into(),
+            }),
         }
     }
 
     /// Loads a TOML file; keys it omits keep the values of the preset it names (or `tiny`).
     pub fn load(path: &Path) -> Result<Config> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let value: toml::Value = toml::from_str(&text).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
-        let preset = value.get("preset").and_then(|v| v.as_str()).unwrap_or("tiny");
+        let value: toml::Value = toml::from_str(&text)
+            .map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
+        let preset = value
+            .get("preset")
+            .and_then(|v| v.as_str())
+            .unwrap_or("tiny");
         let base = Config::preset(preset)?;
-        let mut tree = toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
+        let mut tree =
+            toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
         merge(&mut tree, &value, "")?;
-        tree.try_into().map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
+        tree.try_into()
+            .map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
     }
 
     /// Applies a dotted override `a.b.c=value` (value parsed as TOML; bare words as strings).
     pub fn set(&mut self, assignment: &str) -> Result<()> {
-        let (key, raw) =
-            assignment.split_once('=').ok_or_else(|| Error::config(assignment, "expected KEY=VALUE (e.g. pretrain.lr=1e-4)"))?;
+        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
+            Error::config(assignment, "expected KEY=VALUE (e.g. pretrain.lr=1e-4)")
+        })?;
         let key = key.trim();
         let raw = raw.trim();
         let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-            Ok(t) => t.get("v").cloned().unwrap_or(toml::Value::String(raw.into())),
+            Ok(t) => t
+                .get("v")
+                .cloned()
+                .unwrap_or(toml::Value::String(raw.into())),
             Err(_) => toml::Value::String(raw.into()),
         };
-        let mut tree = toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
+        let mut tree =
+            toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
         let parts: Vec<&str> = key.split('.').collect();
         let mut node = &mut tree;
         for (i, p) in parts.iter().enumerate() {
-            let table = node.as_table_mut().ok_or_else(|| Error::config(key, "is not a table"))?;
+            let table = node
+                .as_table_mut()
+                .ok_or_else(|| Error::config(key, "is not a table"))?;
             if !table.contains_key(*p) {
                 let known: Vec<String> = table.keys().cloned().collect();
-                return Err(Error::config(key, format!("unknown key '{p}' (known here: {})", known.join(", "))));
+                return Err(Error::config(
+                    key,
+                    format!("unknown key '{p}' (known here: {})", known.join(", ")),
+                ));
             }
-            let Some(child) = table.get_mut(*p) else { break };
+            let Some(child) = table.get_mut(*p) else {
+                break;
+            };
             if i + 1 == parts.len() {
                 // Integers may be given where floats are expected.
                 let v = match (&*child, &value) {
-                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => {
+                        toml::Value::Float(*n as f64)
+                    }
                     _ => value.clone(),
                 };
                 if std::mem::discriminant(&*child) != std::mem::discriminant(&v) {
-                    return Err(Error::config(key, format!("expected a {}, got '{raw}'", child.type_str())));
+                    return Err(Error::config(
+                        key,
+                        format!("expected a {}, got '{raw}'", child.type_str()),
+                    ));
                 }
                 *child = v;
                 break;
             }
             node = child;
         }
-        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
+        let cfg: Config = tree
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
         cfg.validate()?;
         *self = cfg;
         Ok(())
@@ -272,16 +316,32 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
         if d.height == 0 || d.width == 0 || d.height % 32 != 0 || d.width % 32 != 0 {
-            return Err(Error::config("data.height/data.width", format!("{}x{} must be non-zero multiples of 32", d.height, d.width)));
+            return Err(Error::config(
+                "data.height/data.width",
+                format!("{}x{} must be non-zero multiples of 32", d.height, d.width),
+            ));
         }
-        if self.model.encoder_channels.len() != 5 || self.model.encoder_channels.iter().any(|&c| c <= 0) {
-            return Err(Error::config("model.encoder_channels", "needs 5 positive channel counts"));
+        if self.model.encoder_channels.len() != 5
+            || self.model.encoder_channels.iter().any(|&c| c <= 0)
+        {
+            return Err(Error::config(
+                "model.encoder_channels",
+                "needs 5 positive channel counts",
+            ));
         }
-        if self.model.decoder_channels.len() != 5 || self.model.decoder_channels.iter().any(|&c| c <= 0) {
-            return Err(Error::config("model.decoder_channels", "needs 5 positive channel counts"));
+        if self.model.decoder_channels.len() != 5
+            || self.model.decoder_channels.iter().any(|&c| c <= 0)
+        {
+            return Err(Error::config(
+                "model.decoder_channels",
+                "needs 5 positive channel counts",
+            ));
         }
         if self.model.encoder_blocks.len() != 4 || self.model.encoder_blocks.contains(&0) {
-            return Err(Error::config("model.encoder_blocks", "needs 4 positive block counts"));
+            return Err(Error::config(
+                "model.encoder_blocks",
+                "needs 4 positive block counts",
+            ));
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
@@ -289,21 +349,36 @@ impl Config {
         if !(self.pretrain.lr > 0.0) {
             return Err(Error::config("pretrain.lr", "must be positive"));
         }
-        for (k, b) in [("pretrain.beta1", self.pretrain.beta1), ("pretrain.beta2", self.pretrain.beta2)] {
+        for (k, b) in [
+            ("pretrain.beta1", self.pretrain.beta1),
+            ("pretrain.beta2", self.pretrain.beta2),
+        ] {
             if !(0.0..1.0).contains(&b) {
                 return Err(Error::config(k, "must be in [0, 1)"));
             }
         }
         if !["garg", "none"].contains(&self.eval.crop.as_str()) {
-            return Err(Error::config("eval.crop", format!("'{}' is not one of garg, none", self.eval.crop)));
+            return Err(Error::config(
+                "eval.crop",
+                format!("'{}' is not one of garg, none", self.eval.crop),
+            ));
         }
         if !["left", "target"].contains(&self.loss.stereo_smooth_edges.as_str()) {
-            return Err(Error::config("loss.stereo_smooth_edges", "must be left or target"));
+            return Err(Error::config(
+                "loss.stereo_smooth_edges",
+                "must be left or target",
+            ));
         }
         if self.data.test_stride == 0 || self.data.frames_per_sequence < 2 {
-            return Err(Error::config("data", "test_stride must be ≥ 1 and frames_per_sequence ≥ 2"));
+            return Err(Error::config(
+                "data",
+                "test_stride must be ≥ 1 and frames_per_sequence ≥ 2",
+            ));
         }
-        for (k, g) in [("data.online_group", &self.data.online_group), ("data.other_group", &self.data.other_group)] {
+        for (k, g) in [
+            ("data.online_group", &self.data.online_group),
+            ("data.other_group", &self.data.other_group),
+        ] {
             crate::data::splits::Group::parse(g).map_err(|e| Error::config(k, e.to_string()))?;
         }
         Ok(())
@@ -326,16 +401,25 @@ fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str) -> Result<()>
         return Ok(());
     };
     for (k, v) in o {
-        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
         match b.get_mut(k) {
             None => {
                 let known: Vec<String> = b.keys().cloned().collect();
-                return Err(Error::config(&key, format!("unknown key (known here: {})", known.join(", "))));
+                return Err(Error::config(
+                    &key,
+                    format!("unknown key (known here: {})", known.join(", ")),
+                ));
             }
             Some(slot) if slot.is_table() => merge(slot, v, &key)?,
             Some(slot) => {
                 *slot = match (&*slot, v) {
-                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => {
+                        toml::Value::Float(*n as f64)
+                    }
                     _ => v.clone(),
                 }
             }

@@ -27,7 +27,14 @@ pub fn run(a: Args) -> Result<()> {
     // 1. The world: one frame and its depth per scene family, and the looks on one scene.
     let mut tiles = Vec::new();
     for k in SceneKind::ALL {
-        let s = Sequence::new(Domain { kind: k, look: Look::Clear }, 7, 20);
+        let s = Sequence::new(
+            Domain {
+                kind: k,
+                look: Look::Clear,
+            },
+            7,
+            20,
+        );
         let v = s.render(10, 0, 256, 160);
         tiles.push(v.rgb);
         tiles.push(io::colorize_depth_auto(&v.depth));
@@ -36,14 +43,33 @@ pub fn run(a: Args) -> Result<()> {
     io::save_rgb(&io::contact_sheet(&tiles, 4), &world)?;
     let mut looks = Vec::new();
     for l in Look::ALL {
-        looks.push(Sequence::new(Domain { kind: SceneKind::City, look: l }, 7, 20).render(10, 0, 256, 160).rgb);
+        looks.push(
+            Sequence::new(
+                Domain {
+                    kind: SceneKind::City,
+                    look: l,
+                },
+                7,
+                20,
+            )
+            .render(10, 0, 256, 160)
+            .rgb,
+        );
     }
     io::save_rgb(&io::contact_sheet(&looks, 3), &a.out.join("looks.png"))?;
-    println!("synthetic world: {} (scene families), {} (looks)", world.display(), a.out.join("looks.png").display());
+    println!(
+        "synthetic world: {} (scene families), {} (looks)",
+        world.display(),
+        a.out.join("looks.png").display()
+    );
 
     // 2. Stereo: pre-train on outdoor + weather groups, evaluate on both test sets.
     let mut cfg = a.cfg.resolve()?;
-    let user_set_group = a.cfg.overrides.iter().any(|s| s.starts_with("data.other_group"));
+    let user_set_group = a
+        .cfg
+        .overrides
+        .iter()
+        .any(|s| s.starts_with("data.other_group"));
     if !user_set_group {
         cfg.data.other_group = "weather".into();
     }
@@ -56,8 +82,15 @@ pub fn run(a: Args) -> Result<()> {
         pb.set_message(format!("e{} {:.3}", p.epoch, p.loss));
     })?;
     pb.finish_and_clear();
-    println!("stereo pre-training: {} steps (cached in {})", state.step, run.display());
-    let groups = [Group::parse(&cfg.data.online_group)?, Group::parse(&cfg.data.other_group)?];
+    println!(
+        "stereo pre-training: {} steps (cached in {})",
+        state.step,
+        run.display()
+    );
+    let groups = [
+        Group::parse(&cfg.data.online_group)?,
+        Group::parse(&cfg.data.other_group)?,
+    ];
     let md = super::eval::evaluate_into(&cfg, &learner, &groups, true, &run.join("eval"))?;
     println!("{md}");
     let report = format!(
@@ -65,6 +98,10 @@ pub fn run(a: Args) -> Result<()> {
         t0.elapsed().as_secs_f64()
     );
     std::fs::write(a.out.join("report.md"), report)?;
-    println!("report: {} (wall time {:.0} s)", a.out.join("report.md").display(), t0.elapsed().as_secs_f64());
+    println!(
+        "report: {} (wall time {:.0} s)",
+        a.out.join("report.md").display(),
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }

@@ -40,7 +40,8 @@ pub struct Args {
 
 /// Loads a run's config (with the command line's overrides on top) and its learner.
 pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, StereoLearner)> {
-    let mut cfg = Config::load(&run.join("config.toml")).with_context(|| format!("reading the config of run {}", run.display()))?;
+    let mut cfg = Config::load(&run.join("config.toml"))
+        .with_context(|| format!("reading the config of run {}", run.display()))?;
     for s in &args.overrides {
         cfg.set(s)?;
     }
@@ -55,40 +56,75 @@ pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, StereoLearner)
 }
 
 /// Evaluates and writes `out/{metrics.json, metrics.md, qualitative.png}`; returns the markdown.
-pub fn evaluate_into(cfg: &Config, learner: &StereoLearner, groups: &[Group], baselines: bool, out: &Path) -> Result<String> {
+pub fn evaluate_into(
+    cfg: &Config,
+    learner: &StereoLearner,
+    groups: &[Group],
+    baselines: bool,
+    out: &Path,
+) -> Result<String> {
     mkdir(out)?;
     let sets: Vec<TestSet> = groups.iter().map(|g| TestSet::render(cfg, *g)).collect();
     let suite = stereo_suite(cfg, learner, "pretrained", &sets, baselines)?;
-    let md = suite_markdown(&suite, "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)");
+    let md = suite_markdown(
+        &suite,
+        "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)",
+    );
     std::fs::write(out.join("metrics.md"), &md)?;
-    std::fs::write(out.join("metrics.json"), serde_json::to_string_pretty(&suite)?)?;
+    std::fs::write(
+        out.join("metrics.json"),
+        serde_json::to_string_pretty(&suite)?,
+    )?;
     // Qualitative: a few frames per set — image, GT, prediction.
     let mut rows = Vec::new();
     for s in &sets {
         let n = s.samples.len();
         for i in [0, n / 3, 2 * n / 3] {
             if let Some(x) = s.samples.get(i) {
-                let gt = if cfg.eval.stereo_left_gt { x.depth_left.clone() } else { x.depth_right.clone() };
-                let img = if cfg.eval.stereo_left_gt { x.left.clone() } else { x.right.clone() };
+                let gt = if cfg.eval.stereo_left_gt {
+                    x.depth_left.clone()
+                } else {
+                    x.depth_right.clone()
+                };
+                let img = if cfg.eval.stereo_left_gt {
+                    x.left.clone()
+                } else {
+                    x.right.clone()
+                };
                 if let Some(gt) = gt {
-                    rows.push((img, gt, vec![learner.predict_depth(x, cfg.eval.stereo_left_gt)?]));
+                    rows.push((
+                        img,
+                        gt,
+                        vec![learner.predict_depth(x, cfg.eval.stereo_left_gt)?],
+                    ));
                 }
             }
         }
     }
-    io::save_rgb(&coudepth::report::qualitative(&rows), &out.join("qualitative.png"))?;
+    io::save_rgb(
+        &coudepth::report::qualitative(&rows),
+        &out.join("qualitative.png"),
+    )?;
     Ok(md)
 }
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
+    let Some(run) = &a.run else {
+        bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)")
+    };
     let (cfg, learner) = load_run(run, &a.cfg)?;
     match a.dataset.as_str() {
         "synthetic" => {
             let groups: Vec<Group> = match &a.groups {
-                Some(g) => g.split(',').map(|s| Group::parse(s.trim())).collect::<Result<_, _>>()?,
-                None => vec![Group::parse(&cfg.data.online_group)?, Group::parse(&cfg.data.other_group)?],
+                Some(g) => g
+                    .split(',')
+                    .map(|s| Group::parse(s.trim()))
+                    .collect::<Result<_, _>>()?,
+                None => vec![
+                    Group::parse(&cfg.data.online_group)?,
+                    Group::parse(&cfg.data.other_group)?,
+                ],
             };
             let out = a.out.clone().unwrap_or_else(|| run.join("eval"));
             let md = evaluate_into(&cfg, &learner, &groups, a.baselines, &out)?;
@@ -96,17 +132,32 @@ pub fn run(a: Args) -> Result<()> {
             println!("wrote {}", out.display());
         }
         "middlebury" => {
-            let root = a.root.clone().unwrap_or_else(|| PathBuf::from("../shared/data/middlebury2006_aloe"));
+            let root = a
+                .root
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("../shared/data/middlebury2006_aloe"));
             let aloe = Aloe::load(&root)?;
             let r = adapt_and_measure(&learner, &aloe, 288, 320, a.adapt_steps, cfg.pretrain.lr)?;
-            println!("Middlebury 2006 Aloe, left disparity at 1282x1110 (network input {}x{}):", r.resolution.0, r.resolution.1);
+            println!(
+                "Middlebury 2006 Aloe, left disparity at 1282x1110 (network input {}x{}):",
+                r.resolution.0, r.resolution.1
+            );
             println!("| | EPE px | bad-1 | bad-2 | bad-3 | stereo loss |");
             println!("|---|---:|---:|---:|---:|---:|");
-            println!("| no adaptation | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |", r.before.epe, r.before.bad1, r.before.bad2, r.before.bad3, r.loss_before);
-            println!("| after {} steps | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |", r.steps, r.after.epe, r.after.bad1, r.after.bad2, r.after.bad3, r.loss_after);
+            println!(
+                "| no adaptation | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |",
+                r.before.epe, r.before.bad1, r.before.bad2, r.before.bad3, r.loss_before
+            );
+            println!(
+                "| after {} steps | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |",
+                r.steps, r.after.epe, r.after.bad1, r.after.bad2, r.after.bad3, r.loss_after
+            );
             if let Some(out) = &a.out {
                 mkdir(out)?;
-                std::fs::write(out.join("middlebury.json"), serde_json::to_string_pretty(&r)?)?;
+                std::fs::write(
+                    out.join("middlebury.json"),
+                    serde_json::to_string_pretty(&r)?,
+                )?;
             }
         }
         d => bail!("unknown --dataset '{d}' (known: synthetic, middlebury)"),

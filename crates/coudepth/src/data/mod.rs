@@ -4,7 +4,7 @@ pub mod folder;
 pub mod io;
 pub mod sample;
 pub mod splits;
-pub mod tensor;
 pub mod synthetic;
+pub mod tensor;
 
 pub use sample::{DepthMap, Frame, StereoSample, VideoSample};

@@ -16,7 +16,11 @@ pub struct Frame {
 impl Frame {
     /// A black frame.
     pub fn new(width: u32, height: u32) -> Self {
-        Frame { width, height, data: vec![0; width as usize * height as usize * 3] }
+        Frame {
+            width,
+            height,
+            data: vec![0; width as usize * height as usize * 3],
+        }
     }
     /// The RGB value at pixel (u, v).
     pub fn get(&self, u: u32, v: u32) -> [u8; 3] {
@@ -32,8 +36,17 @@ impl Frame {
         let img = image::RgbImage::from_raw(self.width, self.height, self.data.clone());
         match img {
             Some(img) => {
-                let out = image::imageops::resize(&img, width, height, image::imageops::FilterType::Triangle);
-                Frame { width, height, data: out.into_raw() }
+                let out = image::imageops::resize(
+                    &img,
+                    width,
+                    height,
+                    image::imageops::FilterType::Triangle,
+                );
+                Frame {
+                    width,
+                    height,
+                    data: out.into_raw(),
+                }
             }
             None => Frame::new(width, height),
         }
@@ -54,7 +67,11 @@ pub struct DepthMap {
 impl DepthMap {
     /// An all-invalid map.
     pub fn new(width: u32, height: u32) -> Self {
-        DepthMap { width, height, data: vec![0.0; width as usize * height as usize] }
+        DepthMap {
+            width,
+            height,
+            data: vec![0.0; width as usize * height as usize],
+        }
     }
     /// Depth at pixel (u, v), metres.
     pub fn get(&self, u: u32, v: u32) -> f32 {

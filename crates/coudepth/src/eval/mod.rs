@@ -28,7 +28,11 @@ pub struct EvalResult {
 pub fn protocol_for(cfg: &Config, indoor: bool, median_scaling: bool) -> Protocol {
     Protocol {
         min_depth: cfg.eval.min_depth,
-        max_depth: if indoor { cfg.eval.max_depth_indoor } else { cfg.eval.max_depth_outdoor },
+        max_depth: if indoor {
+            cfg.eval.max_depth_indoor
+        } else {
+            cfg.eval.max_depth_outdoor
+        },
         garg_crop: !indoor && cfg.eval.crop == "garg",
         median_scaling,
         clamp: cfg.eval.clamp,
@@ -45,7 +49,11 @@ pub fn evaluate_stereo(
     let mut all = Vec::new();
     let mut by_domain: BTreeMap<String, Vec<Metrics>> = BTreeMap::new();
     for s in samples {
-        let gt = if left_gt { &s.depth_left } else { &s.depth_right };
+        let gt = if left_gt {
+            &s.depth_left
+        } else {
+            &s.depth_right
+        };
         let Some(gt) = gt else { continue };
         let pred = predict(s)?;
         if let Some((m, _)) = metrics::frame_metrics(&pred, gt, protocol) {
@@ -55,7 +63,10 @@ pub fn evaluate_stereo(
     }
     Ok(EvalResult {
         mean: Metrics::mean(&all).unwrap_or_default(),
-        per_domain: by_domain.into_iter().filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m))).collect(),
+        per_domain: by_domain
+            .into_iter()
+            .filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m)))
+            .collect(),
         frames: all.len(),
     })
 }
@@ -65,10 +76,24 @@ pub fn evaluate_stereo(
 pub fn median_gt_depth(samples: &[StereoSample], left_gt: bool, max_depth: f64) -> f64 {
     let mut v: Vec<f64> = Vec::new();
     for s in samples {
-        let gt = if left_gt { &s.depth_left } else { &s.depth_right };
+        let gt = if left_gt {
+            &s.depth_left
+        } else {
+            &s.depth_right
+        };
         if let Some(g) = gt {
-            v.extend(g.data.iter().map(|&d| d as f64).filter(|d| d.is_finite() && *d > 0.0 && *d < max_depth).step_by(7));
+            v.extend(
+                g.data
+                    .iter()
+                    .map(|&d| d as f64)
+                    .filter(|d| d.is_finite() && *d > 0.0 && *d < max_depth)
+                    .step_by(7),
+            );
         }
     }
-    if v.is_empty() { 10.0 } else { metrics::median(&mut v) }
+    if v.is_empty() {
+        10.0
+    } else {
+        metrics::median(&mut v)
+    }
 }

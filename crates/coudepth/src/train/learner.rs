@@ -30,7 +30,13 @@ impl StereoLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let net = DispNet::new(&vs.root(), &cfg.model, 6)?;
-        let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
+        let mut l = StereoLearner {
+            vs,
+            net,
+            max_disp: cfg.model.stereo_max_disp,
+            loss_cfg: cfg.loss.clone(),
+            device,
+        };
         if !cfg.model.imagenet_weights.is_empty() {
             load_imagenet(&mut l.vs, Path::new(&cfg.model.imagenet_weights))?;
         }
@@ -47,7 +53,8 @@ impl StereoLearner {
     /// Disparity on the **left** view's grid: mirror both images and swap them (the mirrored
     /// right image acts as a left view), predict, mirror back. N×1×H×W, width fraction.
     pub fn disparity_left(&self, left: &Tensor, right: &Tensor, train: bool) -> Tensor {
-        self.disparity(&right.flip([3]), &left.flip([3]), train).flip([3])
+        self.disparity(&right.flip([3]), &left.flip([3]), train)
+            .flip([3])
     }
 
     /// The stereo loss on a batch (training mode).
@@ -61,17 +68,32 @@ impl StereoLearner {
     pub fn predict_depth(&self, s: &StereoSample, left_grid: bool) -> Result<DepthMap> {
         let l = tensor::batch(&[&s.left], self.device)?;
         let r = tensor::batch(&[&s.right], self.device)?;
-        let disp = tch::no_grad(|| if left_grid { self.disparity_left(&l, &r, false) } else { self.disparity(&l, &r, false) });
+        let disp = tch::no_grad(|| {
+            if left_grid {
+                self.disparity_left(&l, &r, false)
+            } else {
+                self.disparity(&l, &r, false)
+            }
+        });
         disparity_to_depth(&disp, s.k.fx, s.baseline, s.left.width, s.left.height)
     }
 }
 
 /// Converts a 1×1×h×w width-fraction disparity to metric depth at `width` × `height`:
 /// disparity resized bilinearly, then `depth = fx·B / (disp·W)` (fx in pixels at `width`).
-pub fn disparity_to_depth(disp: &Tensor, fx: f64, baseline: f64, width: u32, height: u32) -> Result<DepthMap> {
+pub fn disparity_to_depth(
+    disp: &Tensor,
+    fx: f64,
+    baseline: f64,
+    width: u32,
+    height: u32,
+) -> Result<DepthMap> {
     let s = disp.size();
     if s.len() != 4 || s[0] != 1 || s[1] != 1 {
-        return Err(Error::Shape { context: "disparity_to_depth", message: format!("expected 1×1×H×W, got {s:?}") });
+        return Err(Error::Shape {
+            context: "disparity_to_depth",
+            message: format!("expected 1×1×H×W, got {s:?}"),
+        });
     }
     let d = if s[2] != height as i64 || s[3] != width as i64 {
         disp.upsample_bilinear2d([height as i64, width as i64], false, None, None)
@@ -79,15 +101,27 @@ pub fn disparity_to_depth(disp: &Tensor, fx: f64, baseline: f64, width: u32, hei
         disp.shallow_clone()
     };
     let depth = (d * width as f64).clamp_min(1e-6).reciprocal() * (fx * baseline);
-    let data = Vec::<f32>::try_from(depth.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?;
-    Ok(DepthMap { width, height, data })
+    let data = Vec::<f32>::try_from(
+        depth
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .flatten(0, -1),
+    )?;
+    Ok(DepthMap {
+        width,
+        height,
+        data,
+    })
 }
 
 /// Copies ImageNet ResNet18 weights (torchvision names: `conv1.weight`, `bn1.*`, `layerN.B.*`)
 /// from a `.safetensors` file into the encoder. A 6-channel first convolution gets the RGB kernel
 /// repeated twice along the input channels and halved.
 pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
-    let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Data { path: path.to_path_buf(), message: e.to_string() })?;
+    let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Data {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
     let vars = vs.variables();
     let mut copied = 0;
     for (name, t) in tensors {
@@ -98,14 +132,24 @@ pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
             src = Tensor::cat(&[&src, &src], 1) / 2.0;
         }
         if src.size() != dst.size() {
-            return Err(Error::data(path, format!("'{name}' has shape {:?}, the encoder expects {:?}", src.size(), dst.size())));
+            return Err(Error::data(
+                path,
+                format!(
+                    "'{name}' has shape {:?}, the encoder expects {:?}",
+                    src.size(),
+                    dst.size()
+                ),
+            ));
         }
         let mut d = dst.shallow_clone();
         tch::no_grad(|| d.copy_(&src));
         copied += 1;
     }
     if copied == 0 {
-        return Err(Error::data(path, "no torchvision ResNet tensor names matched the encoder"));
+        return Err(Error::data(
+            path,
+            "no torchvision ResNet tensor names matched the encoder",
+        ));
     }
     tracing::info!("loaded {copied} ImageNet tensors from {}", path.display());
     Ok(())

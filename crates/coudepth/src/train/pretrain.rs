@@ -28,12 +28,19 @@ pub struct Progress {
 }
 
 /// Renders the stereo frames of `split` of `group` at the config's resolution.
-pub fn render_stereo(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<StereoSample> {
+pub fn render_stereo(
+    cfg: &Config,
+    group: Group,
+    split: Split,
+    on_frame: &mut dyn FnMut(),
+) -> Vec<StereoSample> {
     let refs = splits::frames(&cfg.data, cfg.seed, group, split);
     let mut world = World::new();
     refs.iter()
         .map(|f| {
-            let s = world.sequence(f).stereo(f.frame, cfg.data.width, cfg.data.height);
+            let s = world
+                .sequence(f)
+                .stereo(f.frame, cfg.data.width, cfg.data.height);
             on_frame();
             s
         })
@@ -85,7 +92,12 @@ pub fn pretrain_stereo(
     cfg.save(&run_dir.join("config.toml"))?;
     crate::rng::seed_torch(cfg.seed);
     let mut learner = StereoLearner::new(cfg, device)?;
-    let mut opt = Adam::new(&learner.vs, cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
+    let mut opt = Adam::new(
+        &learner.vs,
+        cfg.pretrain.lr,
+        cfg.pretrain.beta1,
+        cfg.pretrain.beta2,
+    );
     let ck = run_dir.join("checkpoint");
     let mut state = if ck.join("state.json").exists() {
         let mut s = checkpoint::load(&ck, &mut learner.vs, &mut opt)?;
@@ -94,7 +106,11 @@ pub fn pretrain_stereo(
         }
         // A finished run asked for more epochs continues where it stopped.
         s.finished = false;
-        tracing::info!("resuming pre-training at epoch {} batch {}", s.epoch, s.batch_in_epoch);
+        tracing::info!(
+            "resuming pre-training at epoch {} batch {}",
+            s.epoch,
+            s.batch_in_epoch
+        );
         s
     } else {
         State {
@@ -113,7 +129,10 @@ pub fn pretrain_stereo(
         None => {
             let ga = Group::parse(&cfg.data.online_group)?;
             let gb = Group::parse(&cfg.data.other_group)?;
-            (render_stereo(cfg, ga, Split::Pretrain, &mut || {}), render_stereo(cfg, gb, Split::Pretrain, &mut || {}))
+            (
+                render_stereo(cfg, ga, Split::Pretrain, &mut || {}),
+                render_stereo(cfg, gb, Split::Pretrain, &mut || {}),
+            )
         }
     };
     if a.is_empty() || b.is_empty() {
@@ -132,7 +151,8 @@ pub fn pretrain_stereo(
         .open(&csv_path)
         .map_err(|e| Error::io(&csv_path, e))?;
     if fresh {
-        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms").map_err(|e| Error::io(&csv_path, e))?;
+        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms")
+            .map_err(|e| Error::io(&csv_path, e))?;
     }
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
@@ -150,7 +170,10 @@ pub fn pretrain_stereo(
             let loss = learner.loss(&l, &r);
             let lv = loss.total.double_value(&[]);
             if !lv.is_finite() {
-                return Err(Error::Training(format!("non-finite loss at pre-training step {}", state.step)));
+                return Err(Error::Training(format!(
+                    "non-finite loss at pre-training step {}",
+                    state.step
+                )));
             }
             loss.total.backward();
             opt.step();
@@ -178,8 +201,15 @@ pub fn pretrain_stereo(
                 ms
             )
             .map_err(|e| Error::io(&csv_path, e))?;
-            on_step(&Progress { step: state.step as usize, total, epoch: state.epoch, loss: lv });
-            if cfg.pretrain.checkpoint_every > 0 && state.step as usize % cfg.pretrain.checkpoint_every == 0 {
+            on_step(&Progress {
+                step: state.step as usize,
+                total,
+                epoch: state.epoch,
+                loss: lv,
+            });
+            if cfg.pretrain.checkpoint_every > 0
+                && state.step as usize % cfg.pretrain.checkpoint_every == 0
+            {
                 checkpoint::save(&ck, &learner.vs, &opt, &state)?;
             }
         }
@@ -213,7 +243,8 @@ mod tests {
         b.sort();
         assert_eq!(b, vec![0, 1, 2, 3, 4]);
         // Group a (3 items) cycles: each index at least once.
-        let a: std::collections::HashSet<usize> = o.iter().filter(|x| x.0 == 0).map(|x| x.1).collect();
+        let a: std::collections::HashSet<usize> =
+            o.iter().filter(|x| x.0 == 0).map(|x| x.1).collect();
         assert_eq!(a.len(), 3);
     }
 }
