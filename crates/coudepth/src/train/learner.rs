@@ -154,3 +154,58 @@ pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
     tracing::info!("loaded {copied} ImageNet tensors from {}", path.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn imagenet_weights_load_with_the_6_channel_rule() {
+        let cfg = Config::tiny();
+        let l = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+        let c0 = cfg.model.encoder_channels[0];
+        let rgb = Tensor::randn([c0, 3, 7, 7], (Kind::Float, Device::Cpu));
+        let gamma = Tensor::rand([c0], (Kind::Float, Device::Cpu));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r18.safetensors");
+        Tensor::write_safetensors(
+            &[
+                ("conv1.weight", &rgb),
+                ("bn1.weight", &gamma),
+                ("fc.weight", &gamma),
+            ],
+            &p,
+        )
+        .unwrap();
+        let mut vs = l.vs;
+        load_imagenet(&mut vs, &p).unwrap();
+        let v = vs.variables();
+        let w = &v["encoder.conv1.weight"];
+        assert_eq!(w.size(), vec![c0, 6, 7, 7]);
+        // Both halves are the RGB kernel divided by two.
+        assert!(
+            (w.narrow(1, 0, 3) - &rgb / 2.0)
+                .abs()
+                .max()
+                .double_value(&[])
+                < 1e-7
+        );
+        assert!(
+            (w.narrow(1, 3, 3) - &rgb / 2.0)
+                .abs()
+                .max()
+                .double_value(&[])
+                < 1e-7
+        );
+        assert!(v["encoder.bn1.weight"].equal(&gamma));
+        // A file with no matching names is an error naming it.
+        let q = dir.path().join("other.safetensors");
+        Tensor::write_safetensors(&[("head.weight", &gamma)], &q).unwrap();
+        assert!(
+            load_imagenet(&mut vs, &q)
+                .unwrap_err()
+                .to_string()
+                .contains("other.safetensors")
+        );
+    }
+}
