@@ -26,8 +26,12 @@ enum Command {
     Synth(commands::synth::Args),
     /// Self-supervised pre-training on the pre-training split.
     Pretrain(commands::pretrain::Args),
+    /// Continual online learning over the ordered stream (FT, COMODA, Reg., Rep., Prop.).
+    Online(commands::online::Args),
     /// Evaluate a checkpoint on the test split (AbsRel, SqRel, RMSE, RMSE-log, δ thresholds).
     Eval(commands::eval::Args),
+    /// Run an experiment file end to end (pre-train, online per method and seed, TDP/NDP, report).
+    Run(commands::run::Args),
     /// Print a run directory's metrics as tables.
     Report(commands::report::Args),
     /// Benchmarks: renderer, training step, inference.
@@ -36,18 +40,16 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.log.clone()));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(false)
-        .with_writer(std::io::stderr)
-        .init();
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.log.clone()));
+    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),
         Command::Synth(a) => commands::synth::run(a),
         Command::Pretrain(a) => commands::pretrain::run(a),
+        Command::Online(a) => commands::online::run(a),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Run(a) => commands::run::run(a),
         Command::Report(a) => commands::report::run(a),
         Command::Bench(a) => commands::bench::run(a),
     };

@@ -6,11 +6,7 @@ use std::path::Path;
 use std::process::Command;
 
 fn coudepth(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coudepth"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run coudepth")
+    Command::new(env!("CARGO_BIN_EXE_coudepth")).args(args).env("RUST_LOG", "warn").output().expect("run coudepth")
 }
 
 fn ok(args: &[&str]) -> String {
@@ -36,18 +32,7 @@ fn help_documents_every_command() {
 fn synth_lists_domains_one_per_line() {
     let out = ok(&["synth", "--list"]);
     let lines: Vec<&str> = out.lines().collect();
-    for d in [
-        "city",
-        "residential",
-        "highway",
-        "campus",
-        "rooms",
-        "corridor",
-        "office",
-        "kitchen",
-        "city-fog",
-        "rooms-night",
-    ] {
+    for d in ["city", "residential", "highway", "campus", "rooms", "corridor", "office", "kitchen", "city-fog", "rooms-night"] {
         assert!(lines.contains(&d), "{d} missing from --list");
     }
     for l in &lines {
@@ -60,21 +45,7 @@ fn synth_writes_a_layout_that_reads_back_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("seq");
     let o = out.to_str().unwrap();
-    ok(&[
-        "synth",
-        "--domain",
-        "office-dusk",
-        "--frames",
-        "5",
-        "--out",
-        o,
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--seed",
-        "3",
-    ]);
+    ok(&["synth", "--domain", "office-dusk", "--frames", "5", "--out", o, "--width", "96", "--height", "64", "--seed", "3"]);
     assert!(out.join("contact_sheet.png").exists());
     let fs = FolderSequence::open(&out).unwrap();
     assert_eq!(fs.len(), 5);
@@ -110,25 +81,13 @@ fn synth_writes_a_layout_that_reads_back_exactly() {
 
 #[test]
 fn bad_config_and_device_give_clear_errors() {
-    let o = coudepth(&[
-        "pretrain",
-        "--out",
-        "/nonexistent/x",
-        "--set",
-        "pretrain.lrr=1",
-    ]);
+    let o = coudepth(&["pretrain", "--out", "/nonexistent/x", "--set", "pretrain.lrr=1"]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("pretrain.lrr"), "{e}");
     if !tch::Cuda::is_available() {
         let dir = tempfile::tempdir().unwrap();
-        let o = coudepth(&[
-            "pretrain",
-            "--out",
-            dir.path().to_str().unwrap(),
-            "--device",
-            "cuda:0",
-        ]);
+        let o = coudepth(&["pretrain", "--out", dir.path().to_str().unwrap(), "--device", "cuda:0"]);
         assert!(!o.status.success());
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains("CUDA is not available"), "{e}");
@@ -146,37 +105,16 @@ fn stereo_pretraining_learns_depth() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let r = run.to_str().unwrap();
-    ok(&[
-        "pretrain",
-        "--mode",
-        "stereo",
-        "--out",
-        r,
-        "--set",
-        "pretrain.epochs=1",
-        "--set",
-        "data.other_group=weather",
-        "--threads",
-        "2",
-    ]);
+    ok(&["pretrain", "--mode", "stereo", "--out", r, "--set", "pretrain.epochs=1", "--set", "data.other_group=weather", "--threads", "2"]);
     assert!(run.join("checkpoint/model.safetensors").exists());
     assert!(run.join("config.toml").exists());
     let csv = std::fs::read_to_string(run.join("pretrain.csv")).unwrap();
     assert!(csv.lines().count() > 100);
     let md = ok(&["eval", "--run", r, "--baselines", "--groups", "outdoor"]);
     assert!(md.contains("AbsRel"));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap())
-            .unwrap();
-    let (p, u, c) = (
-        abs_rel(&v, "pretrained", "outdoor"),
-        abs_rel(&v, "untrained", "outdoor"),
-        abs_rel(&v, "constant", "outdoor"),
-    );
-    assert!(
-        p < 0.75 * c && p < 0.75 * u,
-        "pretrained {p} vs constant {c} / untrained {u}"
-    );
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap()).unwrap();
+    let (p, u, c) = (abs_rel(&v, "pretrained", "outdoor"), abs_rel(&v, "untrained", "outdoor"), abs_rel(&v, "constant", "outdoor"));
+    assert!(p < 0.75 * c && p < 0.75 * u, "pretrained {p} vs constant {c} / untrained {u}");
     assert!(run.join("eval/qualitative.png").exists());
     let rep = ok(&["report", r]);
     assert!(rep.contains("pretrained"));
@@ -184,8 +122,7 @@ fn stereo_pretraining_learns_depth() {
 
 #[test]
 fn middlebury_adaptation_lowers_the_self_supervised_loss() {
-    let root =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury2006_aloe");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury2006_aloe");
     if !root.join("aloeL.jpg").exists() {
         eprintln!("skipping: {} is absent", root.display());
         return;
@@ -209,13 +146,86 @@ fn middlebury_adaptation_lowers_the_self_supervised_loss() {
         out.to_str().unwrap(),
     ]);
     assert!(txt.contains("EPE"));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap())
-            .unwrap();
-    let (b, a) = (
-        v["loss_before"].as_f64().unwrap(),
-        v["loss_after"].as_f64().unwrap(),
-    );
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();
+    let (b, a) = (v["loss_before"].as_f64().unwrap(), v["loss_after"].as_f64().unwrap());
     assert!(a < b, "loss {b} -> {a}");
     assert!(v["after"]["epe"].as_f64().unwrap().is_finite());
+}
+
+const SMALL: [&str; 6] = [
+    "data.frames_per_sequence=6",
+    "data.pretrain_sequences=1",
+    "data.online_sequences=1",
+    "data.test_sequences=1",
+    "data.test_stride=2",
+    "pretrain.epochs=1",
+];
+
+#[test]
+fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("x.toml");
+    let sets: Vec<String> = SMALL.iter().map(|s| format!("\"{s}\"")).collect();
+    std::fs::write(
+        &spec,
+        format!(
+            "name = \"x\"\nmode = \"stereo\"\npreset = \"tiny\"\nonline_group = \"outdoor\"\nother_group = \"indoor\"\nmethods = [\"ft\", \"prop\"]\nseeds = [0, 1]\nset = [{}]\n",
+            sets.join(", ")
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("run");
+    let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2"]);
+    for s in ["## TDP", "## NDP", "| none |", "| FT |", "| Prop. |", "After each domain"] {
+        assert!(md.contains(s), "report lacks {s}:\n{md}");
+    }
+    for f in [
+        "report.md",
+        "results.json",
+        "results.csv",
+        "per_domain_tdp.png",
+        "per_domain_ndp.png",
+        "forgetting.png",
+        "stream_prop.png",
+        "memory.png",
+        "qualitative.png",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    // FT once, Prop. with both seeds.
+    assert_eq!(v["cells"].as_array().unwrap().len(), 3);
+    let csv = std::fs::read_to_string(out.join("online/prop-s1/online.csv")).unwrap();
+    assert!(csv.starts_with("step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms"));
+    // A second run finds every cell cached and reports the same numbers.
+    let md2 = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let table = |m: &str| m.split("## AbsRel per domain").next().unwrap_or("").to_string();
+    assert_eq!(table(&md), table(&md2));
+}
+
+#[test]
+fn online_command_streams_the_online_split_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = dir.path().join("pre");
+    let mut args = vec!["pretrain", "--out", pre.to_str().unwrap()];
+    for s in SMALL {
+        args.push("--set");
+        args.push(s);
+    }
+    ok(&args);
+    let out = dir.path().join("on");
+    let txt = ok(&["online", "--from", pre.to_str().unwrap(), "--method", "ft", "--out", out.to_str().unwrap()]);
+    assert!(txt.contains("true boundary"), "{txt}");
+    let csv = std::fs::read_to_string(out.join("online.csv")).unwrap();
+    let domains: Vec<String> = csv.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().to_string()).collect();
+    assert_eq!(domains.len(), 3 * 5);
+    assert_eq!(domains[0], "residential");
+    assert_eq!(domains[14], "campus");
+    // FT never replays nor stores.
+    assert!(csv.lines().skip(1).all(|l| {
+        let f: Vec<&str> = l.split(',').collect();
+        f[6] == "0" && f[7] == "0"
+    }));
+    let e = coudepth(&["online", "--from", pre.to_str().unwrap(), "--method", "ewc", "--out", out.to_str().unwrap()]);
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("ewc"));
 }

@@ -33,6 +33,8 @@ pub struct Config {
     pub loss: LossConfig,
     /// Pre-training.
     pub pretrain: PretrainConfig,
+    /// Online continual learning.
+    pub online: OnlineConfig,
     /// Evaluation protocol.
     pub eval: EvalConfig,
     /// Device and threads.
@@ -83,6 +85,10 @@ pub struct ModelConfig {
     pub stereo_max_disp: f64,
     /// Optional ImageNet ResNet18 weights (`.safetensors`, torchvision names); empty = none.
     pub imagenet_weights: String,
+    /// Width of the pose network's head (paper: 256).
+    pub pose_head_channels: i64,
+    /// SfM: learn the intrinsics (Gordon et al.); false = use the dataset's.
+    pub learn_intrinsics: bool,
 }
 
 /// Self-supervised loss weights.
@@ -98,6 +104,12 @@ pub struct LossConfig {
     /// Which image gives the stereo smoothness edge weights: `left` (METHOD.md) or `target`
     /// (the reconstructed view, on whose grid the disparity lives).
     pub stereo_smooth_edges: String,
+    /// SfM smoothness weight β_s in pre-training (paper: 0.001).
+    pub sfm_smooth_pretrain: f64,
+    /// SfM smoothness weight β_s online (paper: 0.1).
+    pub sfm_smooth_online: f64,
+    /// SfM: the authors' smoothness on depth with depth-derived weights (a bug kept as option).
+    pub sfm_smooth_on_depth: bool,
 }
 
 /// Pre-training schedule.
@@ -115,6 +127,48 @@ pub struct PretrainConfig {
     /// Adam β2.
     pub beta2: f64,
     /// Save a checkpoint every this many steps (0 = only per epoch).
+    pub checkpoint_every: usize,
+}
+
+/// Online continual learning (METHOD.md §3–4).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineConfig {
+    /// `ft`, `comoda`, `reg`, `rep` or `prop`.
+    pub method: String,
+    /// Seed of the online run's generator (replay draws, coin flips, evictions); the scenes
+    /// depend on the top-level `seed` only, so runs with different online seeds see the same data.
+    pub seed: u64,
+    /// `coin` (a coin flip picks the online or a replay sample; authors' code) or `batch`
+    /// (the online sample plus `replay_k` replay samples in one batch).
+    pub mixing: String,
+    /// Probability of a replay step under coin-flip mixing (0.5).
+    pub replay_probability: f64,
+    /// Replay samples per step under batch mixing.
+    pub replay_k: usize,
+    /// Adam learning rate (1e-4).
+    pub lr: f64,
+    /// Adam β1.
+    pub beta1: f64,
+    /// Adam β2 (paper 0.99, authors' code 0.999).
+    pub beta2: f64,
+    /// γ of the regulariser (1e-2).
+    pub gamma: f64,
+    /// α_L of the loss tracker (0.1).
+    pub tracker_alpha: f64,
+    /// Tracker variance update with the old mean (authors' code) instead of the new one.
+    pub tracker_old_mean: bool,
+    /// Update the tracker on replay steps too (the authors' code); false = online steps only.
+    pub tracker_on_replay: bool,
+    /// Replay memory budget in bytes (paper 1.5 GB).
+    pub memory_bytes: u64,
+    /// Replay memory budget in frames (0 = bytes only).
+    pub memory_frames: usize,
+    /// Stored frame codec: `png` or `jpeg`.
+    pub codec: String,
+    /// JPEG quality when `codec = "jpeg"`.
+    pub jpeg_quality: u8,
+    /// Also checkpoint every this many steps (0 = at domain changes and the end only).
     pub checkpoint_every: usize,
 }
 
@@ -173,19 +227,36 @@ impl Config {
                 unused_heads: false,
                 stereo_max_disp: 0.3,
                 imagenet_weights: String::new(),
+                pose_head_channels: 256,
+                learn_intrinsics: true,
             },
             loss: LossConfig {
                 l1_weight: 0.15,
                 ssim_weight: 0.85,
                 smooth_weight: 0.1,
                 stereo_smooth_edges: "left".into(),
+                sfm_smooth_pretrain: 0.001,
+                sfm_smooth_online: 0.1,
+                sfm_smooth_on_depth: false,
             },
-            pretrain: PretrainConfig {
-                epochs: 20,
-                batch_size: 4,
+            pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
+            online: OnlineConfig {
+                method: "prop".into(),
+                seed: 0,
+                mixing: "coin".into(),
+                replay_probability: 0.5,
+                replay_k: 1,
                 lr: 1e-4,
                 beta1: 0.9,
-                beta2: 0.999,
+                beta2: 0.99,
+                gamma: 1e-2,
+                tracker_alpha: 0.1,
+                tracker_old_mean: false,
+                tracker_on_replay: true,
+                memory_bytes: 1_500_000_000,
+                memory_frames: 0,
+                codec: "png".into(),
+                jpeg_quality: 90,
                 checkpoint_every: 0,
             },
             eval: EvalConfig {
@@ -196,10 +267,7 @@ impl Config {
                 clamp: true,
                 stereo_left_gt: false,
             },
-            runtime: RuntimeConfig {
-                device: "cpu".into(),
-                threads: 0,
-            },
+            runtime: RuntimeConfig { device: "cpu".into(), threads: 0 },
         }
     }
 
@@ -217,6 +285,7 @@ impl Config {
         c.model.encoder_channels = vec![16, 16, 32, 64, 128];
         c.model.encoder_blocks = vec![1, 1, 1, 1];
         c.model.decoder_channels = vec![8, 16, 16, 32, 64];
+        c.model.pose_head_channels = 64;
         c.pretrain.epochs = 6;
         c.pretrain.batch_size = 4;
         c.pretrain.lr = 5e-4;
@@ -228,59 +297,39 @@ impl Config {
         match name {
             "paper" => Ok(Config::paper()),
             "tiny" => Ok(Config::tiny()),
-            _ => Err(Error::Unknown {
-                what: "preset",
-                name: name.into(),
-                known: "paper, tiny".into(),
-            }),
+            _ => Err(Error::Unknown { what: "preset", name: name.into(), known: "paper, tiny".into() }),
         }
     }
 
     /// Loads a TOML file; keys it omits keep the values of the preset it names (or `tiny`).
     pub fn load(path: &Path) -> Result<Config> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let value: toml::Value = toml::from_str(&text)
-            .map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
-        let preset = value
-            .get("preset")
-            .and_then(|v| v.as_str())
-            .unwrap_or("tiny");
+        let value: toml::Value = toml::from_str(&text).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
+        let preset = value.get("preset").and_then(|v| v.as_str()).unwrap_or("tiny");
         let base = Config::preset(preset)?;
-        let mut tree =
-            toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
+        let mut tree = toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
         merge(&mut tree, &value, "")?;
-        tree.try_into()
-            .map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
+        tree.try_into().map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
     }
 
     /// Applies a dotted override `a.b.c=value` (value parsed as TOML; bare words as strings).
     pub fn set(&mut self, assignment: &str) -> Result<()> {
-        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
-            Error::config(assignment, "expected KEY=VALUE (e.g. pretrain.lr=1e-4)")
-        })?;
+        let (key, raw) =
+            assignment.split_once('=').ok_or_else(|| Error::config(assignment, "expected KEY=VALUE (e.g. pretrain.lr=1e-4)"))?;
         let key = key.trim();
         let raw = raw.trim();
         let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-            Ok(t) => t
-                .get("v")
-                .cloned()
-                .unwrap_or(toml::Value::String(raw.into())),
+            Ok(t) => t.get("v").cloned().unwrap_or(toml::Value::String(raw.into())),
             Err(_) => toml::Value::String(raw.into()),
         };
-        let mut tree =
-            toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
+        let mut tree = toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
         let parts: Vec<&str> = key.split('.').collect();
         let mut node = &mut tree;
         for (i, p) in parts.iter().enumerate() {
-            let table = node
-                .as_table_mut()
-                .ok_or_else(|| Error::config(key, "is not a table"))?;
+            let table = node.as_table_mut().ok_or_else(|| Error::config(key, "is not a table"))?;
             if !table.contains_key(*p) {
                 let known: Vec<String> = table.keys().cloned().collect();
-                return Err(Error::config(
-                    key,
-                    format!("unknown key '{p}' (known here: {})", known.join(", ")),
-                ));
+                return Err(Error::config(key, format!("unknown key '{p}' (known here: {})", known.join(", "))));
             }
             let Some(child) = table.get_mut(*p) else {
                 break;
@@ -288,25 +337,18 @@ impl Config {
             if i + 1 == parts.len() {
                 // Integers may be given where floats are expected.
                 let v = match (&*child, &value) {
-                    (toml::Value::Float(_), toml::Value::Integer(n)) => {
-                        toml::Value::Float(*n as f64)
-                    }
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
                     _ => value.clone(),
                 };
                 if std::mem::discriminant(&*child) != std::mem::discriminant(&v) {
-                    return Err(Error::config(
-                        key,
-                        format!("expected a {}, got '{raw}'", child.type_str()),
-                    ));
+                    return Err(Error::config(key, format!("expected a {}, got '{raw}'", child.type_str())));
                 }
                 *child = v;
                 break;
             }
             node = child;
         }
-        let cfg: Config = tree
-            .try_into()
-            .map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
+        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
         cfg.validate()?;
         *self = cfg;
         Ok(())
@@ -316,32 +358,16 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
         if d.height == 0 || d.width == 0 || d.height % 32 != 0 || d.width % 32 != 0 {
-            return Err(Error::config(
-                "data.height/data.width",
-                format!("{}x{} must be non-zero multiples of 32", d.height, d.width),
-            ));
+            return Err(Error::config("data.height/data.width", format!("{}x{} must be non-zero multiples of 32", d.height, d.width)));
         }
-        if self.model.encoder_channels.len() != 5
-            || self.model.encoder_channels.iter().any(|&c| c <= 0)
-        {
-            return Err(Error::config(
-                "model.encoder_channels",
-                "needs 5 positive channel counts",
-            ));
+        if self.model.encoder_channels.len() != 5 || self.model.encoder_channels.iter().any(|&c| c <= 0) {
+            return Err(Error::config("model.encoder_channels", "needs 5 positive channel counts"));
         }
-        if self.model.decoder_channels.len() != 5
-            || self.model.decoder_channels.iter().any(|&c| c <= 0)
-        {
-            return Err(Error::config(
-                "model.decoder_channels",
-                "needs 5 positive channel counts",
-            ));
+        if self.model.decoder_channels.len() != 5 || self.model.decoder_channels.iter().any(|&c| c <= 0) {
+            return Err(Error::config("model.decoder_channels", "needs 5 positive channel counts"));
         }
         if self.model.encoder_blocks.len() != 4 || self.model.encoder_blocks.contains(&0) {
-            return Err(Error::config(
-                "model.encoder_blocks",
-                "needs 4 positive block counts",
-            ));
+            return Err(Error::config("model.encoder_blocks", "needs 4 positive block counts"));
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
@@ -349,36 +375,31 @@ impl Config {
         if !(self.pretrain.lr > 0.0) {
             return Err(Error::config("pretrain.lr", "must be positive"));
         }
-        for (k, b) in [
-            ("pretrain.beta1", self.pretrain.beta1),
-            ("pretrain.beta2", self.pretrain.beta2),
-        ] {
+        for (k, b) in [("pretrain.beta1", self.pretrain.beta1), ("pretrain.beta2", self.pretrain.beta2)] {
             if !(0.0..1.0).contains(&b) {
                 return Err(Error::config(k, "must be in [0, 1)"));
             }
         }
         if !["garg", "none"].contains(&self.eval.crop.as_str()) {
-            return Err(Error::config(
-                "eval.crop",
-                format!("'{}' is not one of garg, none", self.eval.crop),
-            ));
+            return Err(Error::config("eval.crop", format!("'{}' is not one of garg, none", self.eval.crop)));
         }
         if !["left", "target"].contains(&self.loss.stereo_smooth_edges.as_str()) {
-            return Err(Error::config(
-                "loss.stereo_smooth_edges",
-                "must be left or target",
-            ));
+            return Err(Error::config("loss.stereo_smooth_edges", "must be left or target"));
+        }
+        crate::continual::Method::parse(&self.online.method).map_err(|e| Error::config("online.method", e.to_string()))?;
+        if !["coin", "batch"].contains(&self.online.mixing.as_str()) {
+            return Err(Error::config("online.mixing", "must be coin or batch"));
+        }
+        if !["png", "jpeg"].contains(&self.online.codec.as_str()) {
+            return Err(Error::config("online.codec", "must be png or jpeg"));
+        }
+        if !(0.0..=1.0).contains(&self.online.replay_probability) {
+            return Err(Error::config("online.replay_probability", "must be in [0, 1]"));
         }
         if self.data.test_stride == 0 || self.data.frames_per_sequence < 2 {
-            return Err(Error::config(
-                "data",
-                "test_stride must be ≥ 1 and frames_per_sequence ≥ 2",
-            ));
+            return Err(Error::config("data", "test_stride must be ≥ 1 and frames_per_sequence ≥ 2"));
         }
-        for (k, g) in [
-            ("data.online_group", &self.data.online_group),
-            ("data.other_group", &self.data.other_group),
-        ] {
+        for (k, g) in [("data.online_group", &self.data.online_group), ("data.other_group", &self.data.other_group)] {
             crate::data::splits::Group::parse(g).map_err(|e| Error::config(k, e.to_string()))?;
         }
         Ok(())
@@ -401,25 +422,16 @@ fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str) -> Result<()>
         return Ok(());
     };
     for (k, v) in o {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
         match b.get_mut(k) {
             None => {
                 let known: Vec<String> = b.keys().cloned().collect();
-                return Err(Error::config(
-                    &key,
-                    format!("unknown key (known here: {})", known.join(", ")),
-                ));
+                return Err(Error::config(&key, format!("unknown key (known here: {})", known.join(", "))));
             }
             Some(slot) if slot.is_table() => merge(slot, v, &key)?,
             Some(slot) => {
                 *slot = match (&*slot, v) {
-                    (toml::Value::Float(_), toml::Value::Integer(n)) => {
-                        toml::Value::Float(*n as f64)
-                    }
+                    (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
                     _ => v.clone(),
                 }
             }

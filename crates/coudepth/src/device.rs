@@ -9,17 +9,9 @@ pub fn parse_device(s: &str) -> Result<Device> {
     if s == "cpu" {
         return Ok(Device::Cpu);
     }
-    let idx = if s == "cuda" {
-        Some(0)
-    } else {
-        s.strip_prefix("cuda:")
-            .and_then(|n| n.parse::<usize>().ok())
-    };
+    let idx = if s == "cuda" { Some(0) } else { s.strip_prefix("cuda:").and_then(|n| n.parse::<usize>().ok()) };
     let Some(idx) = idx else {
-        return Err(Error::Device {
-            device: s.into(),
-            message: "expected cpu, cuda or cuda:N".into(),
-        });
+        return Err(Error::Device { device: s.into(), message: "expected cpu, cuda or cuda:N".into() });
     };
     if !tch::Cuda::is_available() {
         return Err(Error::Device {
@@ -29,23 +21,14 @@ pub fn parse_device(s: &str) -> Result<Device> {
     }
     let n = tch::Cuda::device_count() as usize;
     if idx >= n {
-        return Err(Error::Device {
-            device: s.into(),
-            message: format!("only {n} CUDA device(s) present"),
-        });
+        return Err(Error::Device { device: s.into(), message: format!("only {n} CUDA device(s) present") });
     }
     Ok(Device::Cuda(idx))
 }
 
 /// Sets libtorch's intra-op threads (0 = all cores).
 pub fn set_threads(threads: usize) {
-    let n = if threads == 0 {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    } else {
-        threads
-    };
+    let n = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
     tch::set_num_threads(n as i32);
 }
 
@@ -56,12 +39,7 @@ mod tests {
     #[test]
     fn parses_cpu_and_rejects_nonsense() {
         assert_eq!(parse_device("cpu").unwrap(), Device::Cpu);
-        assert!(
-            parse_device("gpu0")
-                .unwrap_err()
-                .to_string()
-                .contains("gpu0")
-        );
+        assert!(parse_device("gpu0").unwrap_err().to_string().contains("gpu0"));
         if !tch::Cuda::is_available() {
             let e = parse_device("cuda:0").unwrap_err().to_string();
             assert!(e.contains("CUDA is not available"), "{e}");

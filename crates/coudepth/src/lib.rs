@@ -6,10 +6,12 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod continual;
 pub mod data;
 pub mod device;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod geometry;
 pub mod loss;
 pub mod model;

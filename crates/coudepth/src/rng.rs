@@ -12,9 +12,7 @@ pub struct SeededRng {
 impl SeededRng {
     /// A generator seeded from a 64-bit seed.
     pub fn new(seed: u64) -> Self {
-        SeededRng {
-            inner: ChaCha8Rng::seed_from_u64(seed),
-        }
+        SeededRng { inner: ChaCha8Rng::seed_from_u64(seed) }
     }
     /// An independent generator for a named sub-stream (e.g. a scene or a frame), derived
     /// deterministically from `seed` and `stream`, without consuming draws of any other generator.
@@ -33,11 +31,7 @@ impl SeededRng {
     }
     /// Uniform integer in [0, n); 0 when n = 0.
     pub fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            self.inner.random_range(0..n)
-        }
+        if n == 0 { 0 } else { self.inner.random_range(0..n) }
     }
     /// A fair coin with probability `p` of true.
     pub fn chance(&mut self, p: f64) -> bool {

@@ -1,7 +1,7 @@
 //! Pre-training resumed from a checkpoint gives bit-identical parameters to an uninterrupted run.
 
 use coudepth::Config;
-use coudepth::train::pretrain::pretrain_stereo;
+use coudepth::train::pretrain::pretrain;
 
 fn small() -> Config {
     let mut c = Config::tiny();
@@ -19,21 +19,21 @@ fn resumed_pretraining_is_bit_identical() {
     let dir = tempfile::tempdir().unwrap();
     let mut c = small();
     c.pretrain.epochs = 2;
-    let (straight, s1) = pretrain_stereo(&c, &dir.path().join("a"), None, &mut |_| {}).unwrap();
+    let (straight, s1) = pretrain(&c, &dir.path().join("a"), None, &mut |_| {}).unwrap();
 
     let mut c1 = small();
     c1.pretrain.epochs = 1;
     let run_b = dir.path().join("b");
-    let (_, half) = pretrain_stereo(&c1, &run_b, None, &mut |_| {}).unwrap();
+    let (_, half) = pretrain(&c1, &run_b, None, &mut |_| {}).unwrap();
     assert_eq!(half.epoch, 1);
     // A finished run returns at once without training.
-    let (_, again) = pretrain_stereo(&c1, &run_b, None, &mut |_| {}).unwrap();
+    let (_, again) = pretrain(&c1, &run_b, None, &mut |_| {}).unwrap();
     assert_eq!(again.step, half.step);
-    let (resumed, s2) = pretrain_stereo(&c, &run_b, None, &mut |_| {}).unwrap();
+    let (resumed, s2) = pretrain(&c, &run_b, None, &mut |_| {}).unwrap();
     assert_eq!(s1.step, s2.step);
     assert_eq!(s1.loss_mean, s2.loss_mean);
-    let va = straight.vs.variables();
-    let vb = resumed.vs.variables();
+    let va = straight.vs().variables();
+    let vb = resumed.vs().variables();
     assert_eq!(va.len(), vb.len());
     for (name, ta) in va {
         let tb = &vb[&name];

@@ -49,11 +49,7 @@ fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
         .map(|kb| kb / 1024.0)
         .unwrap_or(f64::NAN)
 }
@@ -65,42 +61,19 @@ pub fn run(a: Args) -> Result<()> {
     let mut results: Vec<serde_json::Value> = Vec::new();
     println!("| what | preset | median ms | min ms | max ms | per second |");
     println!("|---|---|---:|---:|---:|---:|");
-    let report = |results: &mut Vec<serde_json::Value>,
-                  what: &str,
-                  preset: &str,
-                  (med, lo, hi): (f64, f64, f64)| {
-        println!(
-            "| {what} | {preset} | {med:.2} | {lo:.2} | {hi:.2} | {:.1} |",
-            1e3 / med
-        );
+    let report = |results: &mut Vec<serde_json::Value>, what: &str, preset: &str, (med, lo, hi): (f64, f64, f64)| {
+        println!("| {what} | {preset} | {med:.2} | {lo:.2} | {hi:.2} | {:.1} |", 1e3 / med);
         results.push(json!({"what": what, "preset": preset, "median_ms": med, "min_ms": lo, "max_ms": hi, "per_s": 1e3 / med}));
     };
     // Renderer: one 320×256 view with depth, single thread, per scene family.
-    for k in [
-        SceneKind::City,
-        SceneKind::Highway,
-        SceneKind::Rooms,
-        SceneKind::Office,
-    ] {
-        let seq = Sequence::new(
-            Domain {
-                kind: k,
-                look: coudepth::data::synthetic::Look::Clear,
-            },
-            1,
-            50,
-        );
+    for k in [SceneKind::City, SceneKind::Highway, SceneKind::Rooms, SceneKind::Office] {
+        let seq = Sequence::new(Domain { kind: k, look: coudepth::data::synthetic::Look::Clear }, 1, 50);
         let mut i = 0;
         let t = time(a.reps, || {
             let _ = seq.render(i % 49, 0, 320, 256);
             i += 1;
         });
-        report(
-            &mut results,
-            &format!("render 320x256 view+depth ({})", k.name()),
-            "-",
-            t,
-        );
+        report(&mut results, &format!("render 320x256 view+depth ({})", k.name()), "-", t);
     }
     for p in a.presets.split(',') {
         let mut cfg = Config::preset(p.trim())?;
@@ -121,12 +94,51 @@ pub fn run(a: Args) -> Result<()> {
                 tch::Cuda::synchronize(0);
             }
         });
-        report(
-            &mut results,
-            &format!("stereo train step {h}x{w} batch 1 (fwd+bwd+Adam)"),
-            p,
-            step,
-        );
+        report(&mut results, &format!("stereo train step {h}x{w} batch 1 (fwd+bwd+Adam)"), p, step);
+        // The continual step's overhead: FT = loss + backward + Adam; Prop. adds the tracker,
+        // the penalty γ·D_t·Σ|θ|·|θ − anchor| in the same backward, and the in-place anchor copy.
+        let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
+        let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
+        let (ft, prop) = {
+            let mut ft_v = Vec::new();
+            let mut prop_v = Vec::new();
+            for i in 0..(a.reps.max(1) * 2 + 4) {
+                // Alternate so that both see the same machine state.
+                for use_reg in [false, true] {
+                    let t = Instant::now();
+                    opt.zero_grad();
+                    let loss = learner.loss(&l, &r).total;
+                    let lv = loss.double_value(&[]);
+                    let total = if use_reg {
+                        let d = tracker.distance(lv);
+                        loss + reg.penalty() * (reg.gamma * d)
+                    } else {
+                        loss
+                    };
+                    total.backward();
+                    if use_reg {
+                        reg.update_anchor();
+                        tracker.update(lv);
+                    }
+                    opt.step();
+                    if device != tch::Device::Cpu {
+                        tch::Cuda::synchronize(0);
+                    }
+                    if i >= 4 {
+                        if use_reg { prop_v.push(t.elapsed().as_secs_f64() * 1e3) } else { ft_v.push(t.elapsed().as_secs_f64() * 1e3) }
+                    }
+                }
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(|a, b| a.total_cmp(b));
+                (v[v.len() / 2], v[0], v[v.len() - 1])
+            };
+            (med(&mut ft_v), med(&mut prop_v))
+        };
+        report(&mut results, &format!("online step FT {h}x{w}"), p, ft);
+        report(&mut results, &format!("online step Prop. {h}x{w}"), p, prop);
+        println!("| Prop./FT step-time ratio | {p} | {:.3} | | | |", prop.0 / ft.0);
+        results.push(json!({"what": "prop_over_ft", "preset": p, "ratio": prop.0 / ft.0}));
         let inf = time(a.reps, || {
             let d = tch::no_grad(|| learner.disparity(&l, &r, false));
             let _ = d.double_value(&[0, 0, 0, 0]);
@@ -136,11 +148,7 @@ pub fn run(a: Args) -> Result<()> {
         results.push(json!({"what": "parameters", "preset": p, "count": params}));
     }
     let rss = peak_rss_mb();
-    println!(
-        "\npeak RSS {rss:.0} MiB; threads {}; device {}",
-        tch::get_num_threads(),
-        a.device
-    );
+    println!("\npeak RSS {rss:.0} MiB; threads {}; device {}", tch::get_num_threads(), a.device);
     results.push(json!({"what": "peak_rss_mib", "value": rss, "threads": tch::get_num_threads()}));
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&results)?)?;

@@ -2,12 +2,12 @@
 
 use crate::common::{ConfigArgs, mkdir};
 use anyhow::{Context, Result, bail};
-use coudepth::Config;
 use coudepth::data::io;
 use coudepth::data::splits::Group;
 use coudepth::eval::middlebury::{Aloe, adapt_and_measure};
-use coudepth::eval::suite::{TestSet, stereo_suite, suite_markdown};
-use coudepth::train::{StereoLearner, checkpoint};
+use coudepth::eval::suite::{TestSet, suite, suite_markdown};
+use coudepth::train::{Learner, checkpoint};
+use coudepth::{Config, Mode};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `coudepth eval`.
@@ -39,9 +39,8 @@ pub struct Args {
 }
 
 /// Loads a run's config (with the command line's overrides on top) and its learner.
-pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, StereoLearner)> {
-    let mut cfg = Config::load(&run.join("config.toml"))
-        .with_context(|| format!("reading the config of run {}", run.display()))?;
+pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, Learner)> {
+    let mut cfg = Config::load(&run.join("config.toml")).with_context(|| format!("reading the config of run {}", run.display()))?;
     for s in &args.overrides {
         cfg.set(s)?;
     }
@@ -50,98 +49,80 @@ pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, StereoLearner)
     }
     coudepth::device::set_threads(args.threads.unwrap_or(cfg.runtime.threads));
     let device = coudepth::device::parse_device(&cfg.runtime.device)?;
-    let mut learner = StereoLearner::new(&cfg, device)?;
-    checkpoint::load_model(&run.join("checkpoint"), &mut learner.vs)?;
+    let mut learner = Learner::new(&cfg, device)?;
+    checkpoint::load_model(&run.join("checkpoint"), learner.vs_mut())?;
     Ok((cfg, learner))
 }
 
-/// Evaluates and writes `out/{metrics.json, metrics.md, qualitative.png}`; returns the markdown.
-pub fn evaluate_into(
-    cfg: &Config,
-    learner: &StereoLearner,
-    groups: &[Group],
-    baselines: bool,
-    out: &Path,
-) -> Result<String> {
+/// Evaluates `learners` (with baselines if asked) and writes `out/{metrics.json, metrics.md,
+/// qualitative.png}`; returns the markdown.
+pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Group], baselines: bool, out: &Path) -> Result<String> {
     mkdir(out)?;
     let sets: Vec<TestSet> = groups.iter().map(|g| TestSet::render(cfg, *g)).collect();
-    let suite = stereo_suite(cfg, learner, "pretrained", &sets, baselines)?;
-    let md = suite_markdown(
-        &suite,
-        "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)",
-    );
+    let result = suite(cfg, learners, &sets, baselines)?;
+    let title = match cfg.mode {
+        Mode::Stereo => "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)",
+        Mode::Sfm => "SfM depth on the synthetic test sets (per-frame median scaling)",
+    };
+    let mut md = suite_markdown(&result, title);
+    if cfg.mode == Mode::Sfm {
+        md.push_str("Intrinsics error (mean |predicted − true|, pixels):\n\n| network | test set | fx | fy | cx | cy |\n|---|---|---:|---:|---:|---:|\n");
+        coudepth::rng::seed_torch(cfg.seed.wrapping_add(12345));
+        let fresh = Learner::new(cfg, learners[0].1.device())?;
+        let mut all: Vec<(&str, &Learner)> = vec![("untrained", &fresh)];
+        all.extend_from_slice(learners);
+        for (name, l) in all {
+            for s in &sets {
+                if let Some(e) = coudepth::eval::intrinsics_error(l, &s.samples)? {
+                    md.push_str(&format!("| {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |\n", s.group.name(), e[0], e[1], e[2], e[3]));
+                }
+            }
+        }
+        md.push('\n');
+    }
     std::fs::write(out.join("metrics.md"), &md)?;
-    std::fs::write(
-        out.join("metrics.json"),
-        serde_json::to_string_pretty(&suite)?,
-    )?;
-    // Qualitative: a few frames per set — image, GT, prediction.
+    std::fs::write(out.join("metrics.json"), serde_json::to_string_pretty(&result)?)?;
+    // Qualitative: a few frames per set — image, GT, prediction of each learner.
+    let left = cfg.eval.stereo_left_gt;
     let mut rows = Vec::new();
     for s in &sets {
         let n = s.samples.len();
         for i in [0, n / 3, 2 * n / 3] {
-            if let Some(x) = s.samples.get(i) {
-                let gt = if cfg.eval.stereo_left_gt {
-                    x.depth_left.clone()
-                } else {
-                    x.depth_right.clone()
-                };
-                let img = if cfg.eval.stereo_left_gt {
-                    x.left.clone()
-                } else {
-                    x.right.clone()
-                };
-                if let Some(gt) = gt {
-                    rows.push((
-                        img,
-                        gt,
-                        vec![learner.predict_depth(x, cfg.eval.stereo_left_gt)?],
-                    ));
-                }
+            let Some(x) = s.samples.get(i) else { continue };
+            let Some(gt) = x.gt(left) else { continue };
+            let mut preds = Vec::new();
+            for (_, l) in learners {
+                let p = l.predict_depth(x, left)?;
+                preds.push(if cfg.mode == Mode::Sfm { coudepth::eval::median_scaled(&p, gt) } else { p });
             }
+            rows.push((x.image(left).clone(), gt.clone(), preds));
         }
     }
-    io::save_rgb(
-        &coudepth::report::qualitative(&rows),
-        &out.join("qualitative.png"),
-    )?;
+    io::save_rgb(&coudepth::report::qualitative(&rows), &out.join("qualitative.png"))?;
     Ok(md)
 }
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    let Some(run) = &a.run else {
-        bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)")
-    };
+    let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
     let (cfg, learner) = load_run(run, &a.cfg)?;
     match a.dataset.as_str() {
         "synthetic" => {
             let groups: Vec<Group> = match &a.groups {
-                Some(g) => g
-                    .split(',')
-                    .map(|s| Group::parse(s.trim()))
-                    .collect::<Result<_, _>>()?,
-                None => vec![
-                    Group::parse(&cfg.data.online_group)?,
-                    Group::parse(&cfg.data.other_group)?,
-                ],
+                Some(g) => g.split(',').map(|s| Group::parse(s.trim())).collect::<Result<_, _>>()?,
+                None => vec![Group::parse(&cfg.data.online_group)?, Group::parse(&cfg.data.other_group)?],
             };
             let out = a.out.clone().unwrap_or_else(|| run.join("eval"));
-            let md = evaluate_into(&cfg, &learner, &groups, a.baselines, &out)?;
+            let md = evaluate_into(&cfg, &[("pretrained", &learner)], &groups, a.baselines, &out)?;
             println!("{md}");
             println!("wrote {}", out.display());
         }
         "middlebury" => {
-            let root = a
-                .root
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("../shared/data/middlebury2006_aloe"));
+            let root = a.root.clone().unwrap_or_else(|| PathBuf::from("../shared/data/middlebury2006_aloe"));
             let aloe = Aloe::load(&root)?;
-            let r = adapt_and_measure(&learner, &aloe, 288, 320, a.adapt_steps, cfg.pretrain.lr)?;
-            println!(
-                "Middlebury 2006 Aloe, left disparity at 1282x1110 (network input {}x{}):",
-                r.resolution.0, r.resolution.1
-            );
+            let Learner::Stereo(learner) = &learner else { bail!("the Middlebury check needs a stereo run") };
+            let r = adapt_and_measure(learner, &aloe, 288, 320, a.adapt_steps, cfg.pretrain.lr)?;
+            println!("Middlebury 2006 Aloe, left disparity at 1282x1110 (network input {}x{}):", r.resolution.0, r.resolution.1);
             println!("| | EPE px | bad-1 | bad-2 | bad-3 | stereo loss |");
             println!("|---|---:|---:|---:|---:|---:|");
             println!(
@@ -154,10 +135,7 @@ pub fn run(a: Args) -> Result<()> {
             );
             if let Some(out) = &a.out {
                 mkdir(out)?;
-                std::fs::write(
-                    out.join("middlebury.json"),
-                    serde_json::to_string_pretty(&r)?,
-                )?;
+                std::fs::write(out.join("middlebury.json"), serde_json::to_string_pretty(&r)?)?;
             }
         }
         d => bail!("unknown --dataset '{d}' (known: synthetic, middlebury)"),

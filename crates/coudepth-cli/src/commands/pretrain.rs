@@ -1,9 +1,8 @@
 //! `coudepth pretrain`: self-supervised pre-training on the pre-training split.
 
 use crate::common::{ConfigArgs, bar};
-use anyhow::{Result, bail};
-use coudepth::Mode;
-use coudepth::train::pretrain::pretrain_stereo;
+use anyhow::Result;
+use coudepth::train::pretrain::pretrain;
 use std::path::PathBuf;
 
 /// Arguments of `coudepth pretrain`.
@@ -25,11 +24,8 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(m) = &a.mode {
         cfg.set(&format!("mode={m}"))?;
     }
-    if cfg.mode == Mode::Sfm {
-        bail!("SfM pre-training is not built yet (stereo is): use --mode stereo");
-    }
     let pb = bar(1, "pretrain");
-    let (_, state) = pretrain_stereo(&cfg, &a.out, None, &mut |p| {
+    let (_, state) = pretrain(&cfg, &a.out, None, &mut |p| {
         pb.set_length(p.total as u64);
         pb.set_position(p.step as u64);
         pb.set_message(format!("e{} {:.4}", p.epoch, p.loss));

@@ -12,20 +12,12 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    for p in [
-        a.run.join("report.md"),
-        a.run.join("eval").join("metrics.md"),
-    ] {
+    for p in [a.run.join("report.md"), a.run.join("eval").join("metrics.md")] {
         if p.exists() {
-            let t =
-                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            let t = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
             println!("{t}");
             return Ok(());
         }
     }
-    anyhow::bail!(
-        "{} has no report.md or eval/metrics.md: run coudepth eval --run {} first",
-        a.run.display(),
-        a.run.display()
-    )
+    anyhow::bail!("{} has no report.md or eval/metrics.md: run coudepth eval --run {} first", a.run.display(), a.run.display())
 }

@@ -83,12 +83,6 @@ pub fn run(a: Args) -> Result<()> {
     w.finish()?;
     let cs = out.join("contact_sheet.png");
     io::save_rgb(&io::contact_sheet(&sheet, 2), &cs)?;
-    println!(
-        "wrote {} frames of {} to {} (contact sheet: {})",
-        a.frames,
-        domain.name(),
-        out.display(),
-        cs.display()
-    );
+    println!("wrote {} frames of {} to {} (contact sheet: {})", a.frames, domain.name(), out.display(), cs.display());
     Ok(())
 }

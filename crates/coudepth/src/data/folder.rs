@@ -57,14 +57,7 @@ fn default_depth_scale() -> f32 {
 impl SequenceMeta {
     /// The intrinsics.
     pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics {
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-            width: self.width,
-            height: self.height,
-        }
+        Intrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width, height: self.height }
     }
 }
 
@@ -86,11 +79,7 @@ impl FolderWriter {
             let p = dir.join(sub);
             std::fs::create_dir_all(&p).map_err(|e| Error::io(&p, e))?;
         }
-        Ok(FolderWriter {
-            dir: dir.to_path_buf(),
-            meta,
-            poses: Vec::new(),
-        })
+        Ok(FolderWriter { dir: dir.to_path_buf(), meta, poses: Vec::new() })
     }
 
     /// Writes frame `i` (views and depths at the meta's resolution) with its pose.
@@ -102,11 +91,7 @@ impl FolderWriter {
             io::save_depth_png16(d, self.meta.depth_scale, &self.dir.join("depth").join(&n))?;
         }
         if let Some(d) = &s.depth_right {
-            io::save_depth_png16(
-                d,
-                self.meta.depth_scale,
-                &self.dir.join("depth_right").join(&n),
-            )?;
+            io::save_depth_png16(d, self.meta.depth_scale, &self.dir.join("depth_right").join(&n))?;
         }
         self.poses.push(world_from_left);
         Ok(())
@@ -137,20 +122,14 @@ pub fn parse_poses(text: &str, path: &Path) -> Result<Vec<Pose>> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let vals: std::result::Result<Vec<f64>, _> =
-            line.split_whitespace().map(str::parse::<f64>).collect();
+        let vals: std::result::Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
         let vals = vals.map_err(|e| Error::data(path, format!("line {}: {e}", ln + 1)))?;
-        let m: [f64; 12] = vals.as_slice().try_into().map_err(|_| {
-            Error::data(
-                path,
-                format!("line {}: expected 12 numbers, found {}", ln + 1, vals.len()),
-            )
-        })?;
+        let m: [f64; 12] = vals
+            .as_slice()
+            .try_into()
+            .map_err(|_| Error::data(path, format!("line {}: expected 12 numbers, found {}", ln + 1, vals.len())))?;
         if m.iter().any(|v| !v.is_finite()) {
-            return Err(Error::data(
-                path,
-                format!("line {}: non-finite value", ln + 1),
-            ));
+            return Err(Error::data(path, format!("line {}: non-finite value", ln + 1)));
         }
         out.push(Pose::from_3x4(&m));
     }
@@ -174,16 +153,9 @@ impl FolderSequence {
     pub fn open(dir: &Path) -> Result<Self> {
         let mp = dir.join("sequence.toml");
         let text = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
-        let meta: SequenceMeta =
-            toml::from_str(&text).map_err(|e| Error::data(&mp, e.to_string()))?;
-        if meta.width == 0
-            || meta.height == 0
-            || !(meta.fx.is_finite() && meta.fy.is_finite() && meta.fx != 0.0 && meta.fy != 0.0)
-        {
-            return Err(Error::data(
-                &mp,
-                "width, height, fx and fy must be non-zero",
-            ));
+        let meta: SequenceMeta = toml::from_str(&text).map_err(|e| Error::data(&mp, e.to_string()))?;
+        if meta.width == 0 || meta.height == 0 || !(meta.fx.is_finite() && meta.fy.is_finite() && meta.fx != 0.0 && meta.fy != 0.0) {
+            return Err(Error::data(&mp, "width, height, fx and fy must be non-zero"));
         }
         let ld = dir.join("left");
         let mut frames: Vec<String> = std::fs::read_dir(&ld)
@@ -201,26 +173,13 @@ impl FolderSequence {
             let t = std::fs::read_to_string(&pp).map_err(|e| Error::io(&pp, e))?;
             let p = parse_poses(&t, &pp)?;
             if p.len() != frames.len() {
-                return Err(Error::data(
-                    &pp,
-                    format!(
-                        "{} poses for {} frames in {}",
-                        p.len(),
-                        frames.len(),
-                        ld.display()
-                    ),
-                ));
+                return Err(Error::data(&pp, format!("{} poses for {} frames in {}", p.len(), frames.len(), ld.display())));
             }
             p
         } else {
             Vec::new()
         };
-        Ok(FolderSequence {
-            dir: dir.to_path_buf(),
-            meta,
-            poses,
-            frames,
-        })
+        Ok(FolderSequence { dir: dir.to_path_buf(), meta, poses, frames })
     }
 
     /// Number of frames.
@@ -239,10 +198,7 @@ impl FolderSequence {
         if f.width != self.meta.width || f.height != self.meta.height {
             return Err(Error::data(
                 &p,
-                format!(
-                    "{}x{} image, sequence.toml says {}x{}",
-                    f.width, f.height, self.meta.width, self.meta.height
-                ),
+                format!("{}x{} image, sequence.toml says {}x{}", f.width, f.height, self.meta.width, self.meta.height),
             ));
         }
         Ok(f)
@@ -255,23 +211,14 @@ impl FolderSequence {
         }
         let d = io::load_depth_png16(&p, self.meta.depth_scale)?;
         if d.width != self.meta.width || d.height != self.meta.height {
-            return Err(Error::data(
-                &p,
-                format!(
-                    "{}x{} depth for {}x{} images",
-                    d.width, d.height, self.meta.width, self.meta.height
-                ),
-            ));
+            return Err(Error::data(&p, format!("{}x{} depth for {}x{} images", d.width, d.height, self.meta.width, self.meta.height)));
         }
         Ok(Some(d))
     }
 
     fn check(&self, i: usize) -> Result<()> {
         if i >= self.frames.len() {
-            return Err(Error::data(
-                &self.dir,
-                format!("frame {i} out of range ({} frames)", self.frames.len()),
-            ));
+            return Err(Error::data(&self.dir, format!("frame {i} out of range ({} frames)", self.frames.len())));
         }
         Ok(())
     }
@@ -294,11 +241,7 @@ impl FolderSequence {
     /// The monocular pair (i, i+1).
     pub fn video(&self, i: usize) -> Result<VideoSample> {
         self.check(i + 1)?;
-        let t_from_t1 = if self.poses.is_empty() {
-            None
-        } else {
-            Some(self.poses[i].inverse().compose(&self.poses[i + 1]))
-        };
+        let t_from_t1 = if self.poses.is_empty() { None } else { Some(self.poses[i].inverse().compose(&self.poses[i + 1])) };
         Ok(VideoSample {
             t: self.load_checked("left", i)?,
             t1: self.load_checked("left", i + 1)?,

@@ -5,10 +5,7 @@ use crate::error::{Error, Result};
 use std::path::Path;
 
 fn img_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Image {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    }
+    Error::Image { path: path.to_path_buf(), message: e.to_string() }
 }
 
 /// Loads an image as RGB (grey images are replicated to three channels).
@@ -22,26 +19,17 @@ pub fn load_rgb(path: &Path) -> Result<Frame> {
 pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<Frame> {
     let img = image::load_from_memory(bytes).map_err(|e| img_err(path, e))?;
     let rgb = img.to_rgb8();
-    Ok(Frame {
-        width: rgb.width(),
-        height: rgb.height(),
-        data: rgb.into_raw(),
-    })
+    Ok(Frame { width: rgb.width(), height: rgb.height(), data: rgb.into_raw() })
 }
 
 /// Saves RGB as PNG or JPEG (by extension; JPEG at quality 95).
 pub fn save_rgb(frame: &Frame, path: &Path) -> Result<()> {
     let img = image::RgbImage::from_raw(frame.width, frame.height, frame.data.clone())
         .ok_or_else(|| Error::data(path, "frame buffer does not match its size"))?;
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("png")
-        .to_ascii_lowercase();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("png").to_ascii_lowercase();
     if ext == "jpg" || ext == "jpeg" {
         let f = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
-        let mut enc =
-            image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(f), 95);
+        let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(f), 95);
         enc.encode_image(&img).map_err(|e| img_err(path, e))
     } else {
         img.save(path).map_err(|e| img_err(path, e))
@@ -51,20 +39,10 @@ pub fn save_rgb(frame: &Frame, path: &Path) -> Result<()> {
 /// Saves depth as a 16-bit PNG with `value = round(depth_m · scale)` (0 = invalid; values above
 /// 65535 are saturated). KITTI uses scale 256, ICL-NUIM 5000, Kinect data 1000.
 pub fn save_depth_png16(depth: &DepthMap, scale: f32, path: &Path) -> Result<()> {
-    let data: Vec<u16> = depth
-        .data
-        .iter()
-        .map(|&d| {
-            if DepthMap::valid(d) {
-                (d * scale).round().clamp(1.0, 65535.0) as u16
-            } else {
-                0
-            }
-        })
-        .collect();
-    let img =
-        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(depth.width, depth.height, data)
-            .ok_or_else(|| Error::data(path, "depth buffer does not match its size"))?;
+    let data: Vec<u16> =
+        depth.data.iter().map(|&d| if DepthMap::valid(d) { (d * scale).round().clamp(1.0, 65535.0) as u16 } else { 0 }).collect();
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(depth.width, depth.height, data)
+        .ok_or_else(|| Error::data(path, "depth buffer does not match its size"))?;
     img.save(path).map_err(|e| img_err(path, e))
 }
 
@@ -74,34 +52,13 @@ pub fn load_depth_png16(path: &Path, scale: f32) -> Result<DepthMap> {
     let img = image::load_from_memory(&bytes).map_err(|e| img_err(path, e))?;
     let color = img.color();
     if color.channel_count() != 1 {
-        return Err(Error::data(
-            path,
-            format!("depth image must have one channel, found {:?}", color),
-        ));
+        return Err(Error::data(path, format!("depth image must have one channel, found {:?}", color)));
     }
     let g = img.to_luma16();
     // 8-bit images are widened by to_luma16 (×257); undo that so values are the stored ones.
-    let widen = if color.bytes_per_pixel() == 1 {
-        257.0
-    } else {
-        1.0
-    };
-    let data = g
-        .as_raw()
-        .iter()
-        .map(|&v| {
-            if v == 0 {
-                0.0
-            } else {
-                v as f32 / widen / scale
-            }
-        })
-        .collect();
-    Ok(DepthMap {
-        width: g.width(),
-        height: g.height(),
-        data,
-    })
+    let widen = if color.bytes_per_pixel() == 1 { 257.0 } else { 1.0 };
+    let data = g.as_raw().iter().map(|&v| if v == 0 { 0.0 } else { v as f32 / widen / scale }).collect();
+    Ok(DepthMap { width: g.width(), height: g.height(), data })
 }
 
 /// Saves float depth (metres) as a 2-D `.npy` array of shape (H, W), f32.
@@ -114,25 +71,20 @@ pub fn save_depth_npy(depth: &DepthMap, path: &Path) -> Result<()> {
         .writer(std::io::BufWriter::new(f))
         .begin_nd()
         .map_err(|e| Error::io(path, e))?;
-    w.extend(depth.data.iter().copied())
-        .map_err(|e| Error::io(path, e))?;
+    w.extend(depth.data.iter().copied()).map_err(|e| Error::io(path, e))?;
     w.finish().map_err(|e| Error::io(path, e))
 }
 
 /// Loads a 2-D float `.npy` depth map (f32 or f64, shape (H, W)), metres.
 pub fn load_depth_npy(path: &Path) -> Result<DepthMap> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let npy = npyz::NpyFile::new(&bytes[..])
-        .map_err(|e| Error::data(path, format!("not a .npy file: {e}")))?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| Error::data(path, format!("not a .npy file: {e}")))?;
     let shape = npy.shape().to_vec();
     let (h, w) = match shape.as_slice() {
         [h, w] => (*h, *w),
         [h, w, 1] => (*h, *w),
         _ => {
-            return Err(Error::data(
-                path,
-                format!("depth .npy must have shape (H, W), found {shape:?}"),
-            ));
+            return Err(Error::data(path, format!("depth .npy must have shape (H, W), found {shape:?}")));
         }
     };
     if h == 0 || w == 0 || h > 1 << 15 || w > 1 << 15 {
@@ -141,44 +93,24 @@ pub fn load_depth_npy(path: &Path) -> Result<DepthMap> {
     let dtype = npy.dtype();
     let descr = dtype.descr();
     let data: Vec<f32> = match descr.trim_matches('\'') {
-        "<f4" => npy
-            .into_vec::<f32>()
-            .map_err(|e| Error::data(path, e.to_string()))?,
-        "<f8" => npy
-            .into_vec::<f64>()
-            .map_err(|e| Error::data(path, e.to_string()))?
-            .into_iter()
-            .map(|v| v as f32)
-            .collect(),
+        "<f4" => npy.into_vec::<f32>().map_err(|e| Error::data(path, e.to_string()))?,
+        "<f8" => npy.into_vec::<f64>().map_err(|e| Error::data(path, e.to_string()))?.into_iter().map(|v| v as f32).collect(),
         d => {
-            return Err(Error::data(
-                path,
-                format!("depth .npy must be float32 or float64, found {d}"),
-            ));
+            return Err(Error::data(path, format!("depth .npy must be float32 or float64, found {d}")));
         }
     };
     if data.len() as u64 != h * w {
         return Err(Error::data(path, "npy data shorter than its shape"));
     }
-    Ok(DepthMap {
-        width: w as u32,
-        height: h as u32,
-        data,
-    })
+    Ok(DepthMap { width: w as u32, height: h as u32, data })
 }
 
 /// The turbo colour map (polynomial approximation), x in [0, 1] → RGB u8.
 pub fn turbo(x: f64) -> [u8; 3] {
     let x = x.clamp(0.0, 1.0);
-    let r = 0.13572138
-        + x * (4.61539260
-            + x * (-42.66032258 + x * (132.13108234 + x * (-152.94239396 + x * 59.28637943))));
-    let g = 0.09140261
-        + x * (2.19418839
-            + x * (4.84296658 + x * (-14.18503333 + x * (4.27729857 + x * 2.82956604))));
-    let b = 0.10667330
-        + x * (12.64194608
-            + x * (-60.58204836 + x * (110.36276771 + x * (-89.90310912 + x * 27.34824973))));
+    let r = 0.13572138 + x * (4.61539260 + x * (-42.66032258 + x * (132.13108234 + x * (-152.94239396 + x * 59.28637943))));
+    let g = 0.09140261 + x * (2.19418839 + x * (4.84296658 + x * (-14.18503333 + x * (4.27729857 + x * 2.82956604))));
+    let b = 0.10667330 + x * (12.64194608 + x * (-60.58204836 + x * (110.36276771 + x * (-89.90310912 + x * 27.34824973))));
     let q = |c: f64| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
     [q(r), q(g), q(b)]
 }
@@ -200,12 +132,7 @@ pub fn colorize_depth(depth: &DepthMap, min_m: f32, max_m: f32) -> Frame {
 
 /// Colour-maps depth with a robust range: the 2nd and 98th percentiles of the valid depths.
 pub fn colorize_depth_auto(depth: &DepthMap) -> Frame {
-    let mut v: Vec<f32> = depth
-        .data
-        .iter()
-        .copied()
-        .filter(|&d| DepthMap::valid(d))
-        .collect();
+    let mut v: Vec<f32> = depth.data.iter().copied().filter(|&d| DepthMap::valid(d)).collect();
     if v.is_empty() {
         return Frame::new(depth.width, depth.height);
     }
@@ -226,11 +153,7 @@ pub fn contact_sheet(frames: &[Frame], cols: usize) -> Frame {
     let mut out = Frame::new((w * cols) as u32, (h * rows) as u32);
     let ow = w * cols;
     for (n, f) in frames.iter().enumerate() {
-        let f = if f.width as usize != w || f.height as usize != h {
-            f.resized(w as u32, h as u32)
-        } else {
-            f.clone()
-        };
+        let f = if f.width as usize != w || f.height as usize != h { f.resized(w as u32, h as u32) } else { f.clone() };
         let (cx, cy) = ((n % cols) * w, (n / cols) * h);
         for y in 0..h {
             let src = &f.data[y * w * 3..(y + 1) * w * 3];
@@ -248,11 +171,7 @@ mod tests {
     #[test]
     fn png16_and_npy_round_trip() {
         let dir = tempfile::tempdir().unwrap();
-        let d = DepthMap {
-            width: 3,
-            height: 2,
-            data: vec![0.0, 1.0, 2.5, 80.0, f32::NAN, 0.004],
-        };
+        let d = DepthMap { width: 3, height: 2, data: vec![0.0, 1.0, 2.5, 80.0, f32::NAN, 0.004] };
         let p = dir.path().join("d.png");
         save_depth_png16(&d, 256.0, &p).unwrap();
         let back = load_depth_png16(&p, 256.0).unwrap();

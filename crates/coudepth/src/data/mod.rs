@@ -7,4 +7,4 @@ pub mod splits;
 pub mod synthetic;
 pub mod tensor;
 
-pub use sample::{DepthMap, Frame, StereoSample, VideoSample};
+pub use sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};

@@ -16,11 +16,7 @@ pub struct Frame {
 impl Frame {
     /// A black frame.
     pub fn new(width: u32, height: u32) -> Self {
-        Frame {
-            width,
-            height,
-            data: vec![0; width as usize * height as usize * 3],
-        }
+        Frame { width, height, data: vec![0; width as usize * height as usize * 3] }
     }
     /// The RGB value at pixel (u, v).
     pub fn get(&self, u: u32, v: u32) -> [u8; 3] {
@@ -36,17 +32,8 @@ impl Frame {
         let img = image::RgbImage::from_raw(self.width, self.height, self.data.clone());
         match img {
             Some(img) => {
-                let out = image::imageops::resize(
-                    &img,
-                    width,
-                    height,
-                    image::imageops::FilterType::Triangle,
-                );
-                Frame {
-                    width,
-                    height,
-                    data: out.into_raw(),
-                }
+                let out = image::imageops::resize(&img, width, height, image::imageops::FilterType::Triangle);
+                Frame { width, height, data: out.into_raw() }
             }
             None => Frame::new(width, height),
         }
@@ -67,11 +54,7 @@ pub struct DepthMap {
 impl DepthMap {
     /// An all-invalid map.
     pub fn new(width: u32, height: u32) -> Self {
-        DepthMap {
-            width,
-            height,
-            data: vec![0.0; width as usize * height as usize],
-        }
+        DepthMap { width, height, data: vec![0.0; width as usize * height as usize] }
     }
     /// Depth at pixel (u, v), metres.
     pub fn get(&self, u: u32, v: u32) -> f32 {
@@ -123,4 +106,57 @@ pub struct VideoSample {
     pub domain: String,
     /// Identifier of the frame (for error messages and reports).
     pub id: String,
+}
+
+/// A training or test sample of either mode.
+#[derive(Clone, Debug)]
+pub enum Sample {
+    /// A stereo pair.
+    Stereo(StereoSample),
+    /// A monocular pair (t, t+1).
+    Video(VideoSample),
+}
+
+impl Sample {
+    /// Domain / scene label.
+    pub fn domain(&self) -> &str {
+        match self {
+            Sample::Stereo(s) => &s.domain,
+            Sample::Video(v) => &v.domain,
+        }
+    }
+    /// Identifier for messages.
+    pub fn id(&self) -> &str {
+        match self {
+            Sample::Stereo(s) => &s.id,
+            Sample::Video(v) => &v.id,
+        }
+    }
+    /// The image a prediction is compared on (for reports): the right view (stereo) or frame t.
+    pub fn image(&self, stereo_left: bool) -> &Frame {
+        match self {
+            Sample::Stereo(s) => {
+                if stereo_left {
+                    &s.left
+                } else {
+                    &s.right
+                }
+            }
+            Sample::Video(v) => &v.t,
+        }
+    }
+    /// The ground truth a prediction is compared with: the right (or left) camera's depth for
+    /// stereo, frame t's for video.
+    pub fn gt(&self, stereo_left: bool) -> Option<&DepthMap> {
+        match self {
+            Sample::Stereo(s) => {
+                if stereo_left {
+                    s.depth_left.as_ref()
+                } else {
+                    s.depth_right.as_ref()
+                }
+            }
+            Sample::Video(v) => v.depth_t.as_ref(),
+        }
+    }
 }

@@ -44,11 +44,7 @@ impl Group {
             "outdoor" => Ok(Group::Outdoor),
             "indoor" => Ok(Group::Indoor),
             "weather" => Ok(Group::Weather),
-            _ => Err(Error::Unknown {
-                what: "group",
-                name: s.into(),
-                known: "outdoor, indoor, weather".into(),
-            }),
+            _ => Err(Error::Unknown { what: "group", name: s.into(), known: "outdoor, indoor, weather".into() }),
         }
     }
     /// Lower-case name.
@@ -68,14 +64,8 @@ impl Group {
     pub fn pretrain_domains(self) -> Vec<Domain> {
         let d = |k, l| Domain { kind: k, look: l };
         match self {
-            Group::Outdoor => vec![
-                d(SceneKind::Highway, Look::Clear),
-                d(SceneKind::Residential, Look::Clear),
-            ],
-            Group::Indoor => vec![
-                d(SceneKind::Rooms, Look::Clear),
-                d(SceneKind::Corridor, Look::Clear),
-            ],
+            Group::Outdoor => vec![d(SceneKind::Highway, Look::Clear), d(SceneKind::Residential, Look::Clear)],
+            Group::Indoor => vec![d(SceneKind::Rooms, Look::Clear), d(SceneKind::Corridor, Look::Clear)],
             Group::Weather => {
                 let mut v = Vec::new();
                 for l in [Look::Clear, Look::Fog, Look::Dusk] {
@@ -91,15 +81,10 @@ impl Group {
     pub fn online_domains(self) -> Vec<Domain> {
         let d = |k, l| Domain { kind: k, look: l };
         match self {
-            Group::Outdoor => vec![
-                d(SceneKind::Residential, Look::Clear),
-                d(SceneKind::City, Look::Clear),
-                d(SceneKind::Campus, Look::Clear),
-            ],
-            Group::Indoor => vec![
-                d(SceneKind::Office, Look::Clear),
-                d(SceneKind::Kitchen, Look::Clear),
-            ],
+            Group::Outdoor => {
+                vec![d(SceneKind::Residential, Look::Clear), d(SceneKind::City, Look::Clear), d(SceneKind::Campus, Look::Clear)]
+            }
+            Group::Indoor => vec![d(SceneKind::Office, Look::Clear), d(SceneKind::Kitchen, Look::Clear)],
             Group::Weather => {
                 let mut v = Vec::new();
                 for l in [Look::Overcast, Look::Rain, Look::Night] {
@@ -162,22 +147,14 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
     let mut out = Vec::new();
     for (di, domain) in domains.iter().enumerate() {
         for s in 0..n_seq {
-            let seed = master_seed.wrapping_mul(1_000_003)
-                + group.seed_base(split)
-                + (di as u64) * 1000
-                + s as u64;
+            let seed = master_seed.wrapping_mul(1_000_003) + group.seed_base(split) + (di as u64) * 1000 + s as u64;
             // The last frame has no successor; video pairs use (i, i+1).
             let idx: Vec<usize> = match split {
                 Split::Test => (0..n - 1).step_by(cfg.test_stride).collect(),
                 _ => (0..n - 1).collect(),
             };
             for frame in idx {
-                out.push(FrameRef {
-                    domain: *domain,
-                    seed,
-                    frames: n,
-                    frame,
-                });
+                out.push(FrameRef { domain: *domain, seed, frames: n, frame });
             }
         }
     }
@@ -197,9 +174,7 @@ impl World {
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
-        self.cache
-            .entry((f.domain, f.seed, f.frames))
-            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames))
+        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames))
     }
 }
 
@@ -212,17 +187,8 @@ mod tests {
     fn splits_use_disjoint_scenes() {
         let c = Config::tiny();
         for g in [Group::Outdoor, Group::Indoor, Group::Weather] {
-            let seeds = |s| {
-                frames(&c.data, 0, g, s)
-                    .iter()
-                    .map(|f| f.seed)
-                    .collect::<std::collections::HashSet<_>>()
-            };
-            let (p, o, t) = (
-                seeds(Split::Pretrain),
-                seeds(Split::Online),
-                seeds(Split::Test),
-            );
+            let seeds = |s| frames(&c.data, 0, g, s).iter().map(|f| f.seed).collect::<std::collections::HashSet<_>>();
+            let (p, o, t) = (seeds(Split::Pretrain), seeds(Split::Online), seeds(Split::Test));
             assert!(p.is_disjoint(&o) && p.is_disjoint(&t) && o.is_disjoint(&t));
             assert!(!p.is_empty() && !o.is_empty() && !t.is_empty());
         }

@@ -24,19 +24,13 @@ pub fn frame_tensor(f: &Frame, device: Device) -> Tensor {
 /// Frames of equal size → N×3×H×W normalised batch.
 pub fn batch(frames: &[&Frame], device: Device) -> Result<Tensor> {
     let Some(first) = frames.first() else {
-        return Err(Error::Shape {
-            context: "data::tensor::batch",
-            message: "empty batch".into(),
-        });
+        return Err(Error::Shape { context: "data::tensor::batch", message: "empty batch".into() });
     };
     for f in frames {
         if f.width != first.width || f.height != first.height {
             return Err(Error::Shape {
                 context: "data::tensor::batch",
-                message: format!(
-                    "frames of {}x{} and {}x{} in one batch",
-                    first.width, first.height, f.width, f.height
-                ),
+                message: format!("frames of {}x{} and {}x{} in one batch", first.width, first.height, f.width, f.height),
             });
         }
     }
@@ -48,23 +42,12 @@ pub fn batch(frames: &[&Frame], device: Device) -> Result<Tensor> {
 pub fn tensor_frame(t: &Tensor) -> Result<Frame> {
     let s = t.size();
     if s.len() != 3 || s[0] != 3 {
-        return Err(Error::Shape {
-            context: "data::tensor::tensor_frame",
-            message: format!("expected 3×H×W, got {s:?}"),
-        });
+        return Err(Error::Shape { context: "data::tensor::tensor_frame", message: format!("expected 3×H×W, got {s:?}") });
     }
-    let u = ((t.to_device(Device::Cpu) * STD + MEAN) * 255.0)
-        .round()
-        .clamp(0.0, 255.0)
-        .to_kind(Kind::Uint8)
-        .permute([1, 2, 0])
-        .contiguous();
+    let u =
+        ((t.to_device(Device::Cpu) * STD + MEAN) * 255.0).round().clamp(0.0, 255.0).to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
     let data = Vec::<u8>::try_from(u.flatten(0, -1))?;
-    Ok(Frame {
-        width: s[2] as u32,
-        height: s[1] as u32,
-        data,
-    })
+    Ok(Frame { width: s[2] as u32, height: s[1] as u32, data })
 }
 
 #[cfg(test)]

@@ -104,14 +104,8 @@ pub struct Protocol {
 /// Whether pixel (row `v`, column `u`) of an H×W image is inside the Garg/Eigen crop:
 /// rows [0.40810811·H, 0.99189189·H), columns [0.03594771·W, 0.96405229·W).
 pub fn in_garg_crop(v: u32, u: u32, h: u32, w: u32) -> bool {
-    let (r0, r1) = (
-        (0.40810811 * h as f64) as u32,
-        (0.99189189 * h as f64) as u32,
-    );
-    let (c0, c1) = (
-        (0.03594771 * w as f64) as u32,
-        (0.96405229 * w as f64) as u32,
-    );
+    let (r0, r1) = ((0.40810811 * h as f64) as u32, (0.99189189 * h as f64) as u32);
+    let (c0, c1) = ((0.03594771 * w as f64) as u32, (0.96405229 * w as f64) as u32);
     v >= r0 && v < r1 && u >= c0 && u < c1
 }
 
@@ -122,11 +116,7 @@ pub fn median(v: &mut [f64]) -> f64 {
     if n == 0 {
         return f64::NAN;
     }
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }
 
 /// Metrics of one frame: `pred` and `gt` in metres at the same resolution. Returns `None` when
@@ -157,11 +147,7 @@ pub fn frame_metrics(pred: &DepthMap, gt: &DepthMap, p: &Protocol) -> Option<(Me
     if d.is_empty() {
         return None;
     }
-    let ratio = if p.median_scaling {
-        median(&mut g.clone()) / median(&mut d.clone())
-    } else {
-        1.0
-    };
+    let ratio = if p.median_scaling { median(&mut g.clone()) / median(&mut d.clone()) } else { 1.0 };
     for x in d.iter_mut() {
         *x *= ratio;
         if p.clamp {
@@ -193,23 +179,9 @@ mod tests {
 
     #[test]
     fn median_scaling_removes_a_global_scale() {
-        let gt = DepthMap {
-            width: 3,
-            height: 1,
-            data: vec![1.0, 2.0, 4.0],
-        };
-        let pred = DepthMap {
-            width: 3,
-            height: 1,
-            data: vec![0.5, 1.0, 2.0],
-        };
-        let p = Protocol {
-            min_depth: 1e-3,
-            max_depth: 80.0,
-            garg_crop: false,
-            median_scaling: true,
-            clamp: true,
-        };
+        let gt = DepthMap { width: 3, height: 1, data: vec![1.0, 2.0, 4.0] };
+        let pred = DepthMap { width: 3, height: 1, data: vec![0.5, 1.0, 2.0] };
+        let p = Protocol { min_depth: 1e-3, max_depth: 80.0, garg_crop: false, median_scaling: true, clamp: true };
         let (m, ratio) = frame_metrics(&pred, &gt, &p).unwrap();
         assert!((ratio - 2.0).abs() < 1e-12);
         assert!(m.abs_rel.abs() < 1e-12 && m.a1 == 1.0);
@@ -219,23 +191,9 @@ mod tests {
 
     #[test]
     fn caps_and_clamping() {
-        let gt = DepthMap {
-            width: 4,
-            height: 1,
-            data: vec![0.0, 90.0, 10.0, f32::NAN],
-        };
-        let pred = DepthMap {
-            width: 4,
-            height: 1,
-            data: vec![5.0, 5.0, 200.0, 5.0],
-        };
-        let p = Protocol {
-            min_depth: 1e-3,
-            max_depth: 80.0,
-            garg_crop: false,
-            median_scaling: false,
-            clamp: true,
-        };
+        let gt = DepthMap { width: 4, height: 1, data: vec![0.0, 90.0, 10.0, f32::NAN] };
+        let pred = DepthMap { width: 4, height: 1, data: vec![5.0, 5.0, 200.0, 5.0] };
+        let p = Protocol { min_depth: 1e-3, max_depth: 80.0, garg_crop: false, median_scaling: false, clamp: true };
         // Only the 10 m pixel counts; its prediction 200 is clamped to 80: abs_rel = 7.
         let (m, _) = frame_metrics(&pred, &gt, &p).unwrap();
         assert!((m.abs_rel - 7.0).abs() < 1e-9, "{}", m.abs_rel);

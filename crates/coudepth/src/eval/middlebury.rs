@@ -41,16 +41,10 @@ impl Aloe {
         let right = io::load_rgb(&dir.join("aloeR.jpg"))?;
         let gp = dir.join("aloeGT.png");
         let g = io::load_depth_png16(&gp, 1.0)?;
-        if (g.width, g.height) != (left.width, left.height)
-            || (right.width, right.height) != (left.width, left.height)
-        {
+        if (g.width, g.height) != (left.width, left.height) || (right.width, right.height) != (left.width, left.height) {
             return Err(Error::data(&gp, "images and ground truth differ in size"));
         }
-        Ok(Aloe {
-            left,
-            right,
-            gt: g.data,
-        })
+        Ok(Aloe { left, right, gt: g.data })
     }
 
     /// Errors of a left-view disparity given as a fraction of the width at any resolution
@@ -75,12 +69,7 @@ impl Aloe {
         if n == 0.0 {
             return Err(Error::Training("no pixel with known disparity".into()));
         }
-        Ok(DispErrors {
-            epe: e.epe / n,
-            bad1: e.bad1 / n,
-            bad2: e.bad2 / n,
-            bad3: e.bad3 / n,
-        })
+        Ok(DispErrors { epe: e.epe / n, bad1: e.bad1 / n, bad2: e.bad2 / n, bad3: e.bad3 / n })
     }
 }
 
@@ -103,23 +92,14 @@ pub struct AdaptReport {
 
 /// Adapts `learner` on the pair for `steps` Adam steps (alternating the pair and its mirrored,
 /// swapped twin, so that both disparity grids are trained), at `height` × `width`.
-pub fn adapt_and_measure(
-    learner: &StereoLearner,
-    aloe: &Aloe,
-    height: u32,
-    width: u32,
-    steps: usize,
-    lr: f64,
-) -> Result<AdaptReport> {
+pub fn adapt_and_measure(learner: &StereoLearner, aloe: &Aloe, height: u32, width: u32, steps: usize, lr: f64) -> Result<AdaptReport> {
     let l = tensor::batch(&[&aloe.left.resized(width, height)], learner.device)?;
     let r = tensor::batch(&[&aloe.right.resized(width, height)], learner.device)?;
     let measure = |lr_: &StereoLearner| -> Result<(DispErrors, f64)> {
         let d = tch::no_grad(|| lr_.disparity_left(&l, &r, false));
         let loss = tch::no_grad(|| {
             let disp = lr_.disparity(&l, &r, false);
-            crate::loss::stereo::stereo_loss(&l, &r, &disp, &lr_.loss_cfg)
-                .total
-                .double_value(&[])
+            crate::loss::stereo::stereo_loss(&l, &r, &disp, &lr_.loss_cfg).total.double_value(&[])
         });
         Ok((aloe.errors(&d)?, loss))
     };
@@ -128,21 +108,10 @@ pub fn adapt_and_measure(
     let (lf, rf) = (r.flip([3]), l.flip([3]));
     for i in 0..steps {
         opt.zero_grad();
-        let loss = if i % 2 == 0 {
-            learner.loss(&l, &r)
-        } else {
-            learner.loss(&lf, &rf)
-        };
+        let loss = if i % 2 == 0 { learner.loss(&l, &r) } else { learner.loss(&lf, &rf) };
         loss.total.backward();
         opt.step();
     }
     let (after, loss_after) = measure(learner)?;
-    Ok(AdaptReport {
-        resolution: (height, width),
-        before,
-        after,
-        steps,
-        loss_before,
-        loss_after,
-    })
+    Ok(AdaptReport { resolution: (height, width), before, after, steps, loss_before, loss_after })
 }

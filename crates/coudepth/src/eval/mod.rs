@@ -7,7 +7,7 @@ pub mod suite;
 pub use metrics::{Metrics, Protocol};
 
 use crate::config::Config;
-use crate::data::sample::{DepthMap, StereoSample};
+use crate::data::sample::{DepthMap, Sample};
 use crate::error::Result;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -28,72 +28,78 @@ pub struct EvalResult {
 pub fn protocol_for(cfg: &Config, indoor: bool, median_scaling: bool) -> Protocol {
     Protocol {
         min_depth: cfg.eval.min_depth,
-        max_depth: if indoor {
-            cfg.eval.max_depth_indoor
-        } else {
-            cfg.eval.max_depth_outdoor
-        },
+        max_depth: if indoor { cfg.eval.max_depth_indoor } else { cfg.eval.max_depth_outdoor },
         garg_crop: !indoor && cfg.eval.crop == "garg",
         median_scaling,
         clamp: cfg.eval.clamp,
     }
 }
 
-/// Evaluates `predict` (sample → depth in metres of the camera chosen by `left_gt`) on `samples`.
-pub fn evaluate_stereo(
-    samples: &[StereoSample],
+/// Evaluates `predict` (sample → depth in metres at the GT's resolution) on `samples` against
+/// [`Sample::gt`] (`stereo_left` picks the stereo camera).
+pub fn evaluate(
+    samples: &[Sample],
     protocol: &Protocol,
-    left_gt: bool,
-    predict: &mut dyn FnMut(&StereoSample) -> Result<DepthMap>,
+    stereo_left: bool,
+    predict: &mut dyn FnMut(&Sample) -> Result<DepthMap>,
 ) -> Result<EvalResult> {
     let mut all = Vec::new();
     let mut by_domain: BTreeMap<String, Vec<Metrics>> = BTreeMap::new();
     for s in samples {
-        let gt = if left_gt {
-            &s.depth_left
-        } else {
-            &s.depth_right
-        };
-        let Some(gt) = gt else { continue };
+        let Some(gt) = s.gt(stereo_left) else { continue };
         let pred = predict(s)?;
         if let Some((m, _)) = metrics::frame_metrics(&pred, gt, protocol) {
             all.push(m);
-            by_domain.entry(s.domain.clone()).or_default().push(m);
+            by_domain.entry(s.domain().to_string()).or_default().push(m);
         }
     }
     Ok(EvalResult {
         mean: Metrics::mean(&all).unwrap_or_default(),
-        per_domain: by_domain
-            .into_iter()
-            .filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m)))
-            .collect(),
+        per_domain: by_domain.into_iter().filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m))).collect(),
         frames: all.len(),
     })
 }
 
-/// The median of the valid ground-truth depths of `samples` (right camera unless `left_gt`):
-/// the constant-depth baseline's prediction.
-pub fn median_gt_depth(samples: &[StereoSample], left_gt: bool, max_depth: f64) -> f64 {
+/// The median of the valid ground-truth depths of `samples` below `max_depth`: the
+/// constant-depth baseline's prediction.
+pub fn median_gt_depth(samples: &[Sample], stereo_left: bool, max_depth: f64) -> f64 {
     let mut v: Vec<f64> = Vec::new();
     for s in samples {
-        let gt = if left_gt {
-            &s.depth_left
-        } else {
-            &s.depth_right
-        };
-        if let Some(g) = gt {
-            v.extend(
-                g.data
-                    .iter()
-                    .map(|&d| d as f64)
-                    .filter(|d| d.is_finite() && *d > 0.0 && *d < max_depth)
-                    .step_by(7),
-            );
+        if let Some(g) = s.gt(stereo_left) {
+            v.extend(g.data.iter().map(|&d| d as f64).filter(|d| d.is_finite() && *d > 0.0 && *d < max_depth).step_by(7));
         }
     }
-    if v.is_empty() {
-        10.0
-    } else {
-        metrics::median(&mut v)
+    if v.is_empty() { 10.0 } else { metrics::median(&mut v) }
+}
+
+/// Mean absolute error (pixels) of the predicted intrinsics (fx, fy, cx, cy) against the
+/// samples' true ones, over the video samples that carry intrinsics; `None` for stereo learners.
+pub fn intrinsics_error(learner: &crate::train::Learner, samples: &[Sample]) -> Result<Option<[f64; 4]>> {
+    let crate::train::Learner::Sfm(l) = learner else { return Ok(None) };
+    let mut sum = [0.0; 4];
+    let mut n = 0.0;
+    for s in samples {
+        if let Sample::Video(v) = s
+            && let Some(k) = v.k
+        {
+            let p = l.predict_intrinsics(v)?;
+            let t = [k.fx, k.fy, k.cx, k.cy];
+            for i in 0..4 {
+                sum[i] += (p[i] - t[i]).abs();
+            }
+            n += 1.0;
+        }
     }
+    Ok(if n > 0.0 { Some(sum.map(|x| x / n)) } else { None })
+}
+
+/// `pred` scaled by median(gt)/median(pred) over valid pixels (to show SfM depth in metres).
+pub fn median_scaled(pred: &DepthMap, gt: &DepthMap) -> DepthMap {
+    let mut g: Vec<f64> = gt.data.iter().filter(|&&x| DepthMap::valid(x)).map(|&x| x as f64).collect();
+    let mut d: Vec<f64> = pred.data.iter().zip(&gt.data).filter(|(_, g)| DepthMap::valid(**g)).map(|(&x, _)| x as f64).collect();
+    if g.is_empty() || d.is_empty() {
+        return pred.clone();
+    }
+    let r = (metrics::median(&mut g) / metrics::median(&mut d)) as f32;
+    DepthMap { width: pred.width, height: pred.height, data: pred.data.iter().map(|x| x * r).collect() }
 }

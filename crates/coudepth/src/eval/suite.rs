@@ -1,13 +1,14 @@
-//! The stereo evaluation suite: a trained network next to an untrained one and a constant-depth
-//! baseline, on the test sets of several groups, with per-domain breakdowns.
+//! The evaluation suite: trained networks next to an untrained one and a constant-depth baseline,
+//! on the test sets of several groups, with per-domain breakdowns. Stereo depth is metric (from
+//! the calibration); SfM depth is median-scaled per frame.
 
-use super::{EvalResult, evaluate_stereo, median_gt_depth, protocol_for};
-use crate::config::Config;
-use crate::data::sample::{DepthMap, StereoSample};
+use super::{EvalResult, evaluate, median_gt_depth, protocol_for};
+use crate::config::{Config, Mode};
+use crate::data::sample::{DepthMap, Sample};
 use crate::data::splits::{Group, Split};
 use crate::error::Result;
-use crate::train::StereoLearner;
-use crate::train::pretrain::render_stereo;
+use crate::train::Learner;
+use crate::train::pretrain::render_split;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -15,17 +16,14 @@ use std::collections::BTreeMap;
 pub struct TestSet {
     /// Group.
     pub group: Group,
-    /// Frames (with ground truth for both cameras).
-    pub samples: Vec<StereoSample>,
+    /// Samples of the config's mode, with ground truth.
+    pub samples: Vec<Sample>,
 }
 
 impl TestSet {
     /// Renders the test split of `group`.
     pub fn render(cfg: &Config, group: Group) -> TestSet {
-        TestSet {
-            group,
-            samples: render_stereo(cfg, group, Split::Test, &mut || {}),
-        }
+        TestSet { group, samples: render_split(cfg, group, Split::Test, &mut || {}) }
     }
 }
 
@@ -39,64 +37,47 @@ pub struct Suite {
 impl Suite {
     /// The result of `row` on `set`.
     pub fn get(&self, row: &str, set: &str) -> Option<&EvalResult> {
-        self.rows
-            .iter()
-            .find(|r| r.0 == row)
-            .and_then(|r| r.1.get(set))
+        self.rows.iter().find(|r| r.0 == row).and_then(|r| r.1.get(set))
     }
 }
 
-/// Evaluates `learner` (named `name`) on every test set; with `baselines`, also a freshly
+/// Evaluates each `(name, learner)` on every test set; with `baselines`, first a freshly
 /// initialised network ("untrained") and the constant depth equal to the test set's median GT
 /// ("constant").
-pub fn stereo_suite(
-    cfg: &Config,
-    learner: &StereoLearner,
-    name: &str,
-    sets: &[TestSet],
-    baselines: bool,
-) -> Result<Suite> {
-    let left_gt = cfg.eval.stereo_left_gt;
+pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], baselines: bool) -> Result<Suite> {
+    let left = cfg.eval.stereo_left_gt;
+    let scaling = cfg.mode == Mode::Sfm;
     let mut suite = Suite::default();
     if baselines {
         let mut row = BTreeMap::new();
         for s in sets {
-            let p = protocol_for(cfg, s.group.indoor(), false);
-            let c = median_gt_depth(&s.samples, left_gt, p.max_depth) as f32;
-            let r = evaluate_stereo(&s.samples, &p, left_gt, &mut |x| {
-                Ok(DepthMap {
-                    width: x.left.width,
-                    height: x.left.height,
-                    data: vec![c; (x.left.width * x.left.height) as usize],
-                })
+            let p = protocol_for(cfg, s.group.indoor(), scaling);
+            let c = median_gt_depth(&s.samples, left, p.max_depth) as f32;
+            let r = evaluate(&s.samples, &p, left, &mut |x| {
+                let im = x.image(left);
+                Ok(DepthMap { width: im.width, height: im.height, data: vec![c; (im.width * im.height) as usize] })
             })?;
             row.insert(s.group.name().to_string(), r);
         }
         suite.rows.push(("constant".into(), row));
         crate::rng::seed_torch(cfg.seed.wrapping_add(12345));
-        let fresh = StereoLearner::new(cfg, learner.device)?;
-        suite
-            .rows
-            .push(("untrained".into(), eval_rows(cfg, &fresh, sets)?));
+        let device = learners.first().map(|l| l.1.device()).unwrap_or(tch::Device::Cpu);
+        let fresh = Learner::new(cfg, device)?;
+        suite.rows.push(("untrained".into(), eval_rows(cfg, &fresh, sets)?));
     }
-    suite
-        .rows
-        .push((name.to_string(), eval_rows(cfg, learner, sets)?));
+    for (name, l) in learners {
+        suite.rows.push((name.to_string(), eval_rows(cfg, l, sets)?));
+    }
     Ok(suite)
 }
 
-fn eval_rows(
-    cfg: &Config,
-    l: &StereoLearner,
-    sets: &[TestSet],
-) -> Result<BTreeMap<String, EvalResult>> {
-    let left_gt = cfg.eval.stereo_left_gt;
+/// Evaluates one learner on every test set (test set name → result).
+pub fn eval_rows(cfg: &Config, l: &Learner, sets: &[TestSet]) -> Result<BTreeMap<String, EvalResult>> {
+    let left = cfg.eval.stereo_left_gt;
     let mut row = BTreeMap::new();
     for s in sets {
-        let p = protocol_for(cfg, s.group.indoor(), false);
-        let r = evaluate_stereo(&s.samples, &p, left_gt, &mut |x| {
-            l.predict_depth(x, left_gt)
-        })?;
+        let p = protocol_for(cfg, s.group.indoor(), cfg.mode == Mode::Sfm);
+        let r = evaluate(&s.samples, &p, left, &mut |x| l.predict_depth(x, left))?;
         row.insert(s.group.name().to_string(), r);
     }
     Ok(row)
@@ -105,32 +86,16 @@ fn eval_rows(
 /// Markdown: one table per test set (rows × metrics) and one per-domain AbsRel table.
 pub fn suite_markdown(suite: &Suite, title: &str) -> String {
     let mut out = format!("## {title}\n\n");
-    let sets: Vec<String> = suite
-        .rows
-        .first()
-        .map(|r| r.1.keys().cloned().collect())
-        .unwrap_or_default();
+    let sets: Vec<String> = suite.rows.first().map(|r| r.1.keys().cloned().collect()).unwrap_or_default();
     for set in &sets {
-        let rows: Vec<(String, crate::eval::Metrics)> = suite
-            .rows
-            .iter()
-            .filter_map(|(n, m)| m.get(set).map(|r| (n.clone(), r.mean)))
-            .collect();
-        let frames = suite
-            .rows
-            .first()
-            .and_then(|r| r.1.get(set))
-            .map(|r| r.frames)
-            .unwrap_or(0);
+        let rows: Vec<(String, crate::eval::Metrics)> =
+            suite.rows.iter().filter_map(|(n, m)| m.get(set).map(|r| (n.clone(), r.mean))).collect();
+        let frames = suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.frames).unwrap_or(0);
         out.push_str(&format!("### test set `{set}` ({frames} frames)\n\n"));
         out.push_str(&crate::report::metrics_table(&rows));
         out.push('\n');
-        let domains: Vec<String> = suite
-            .rows
-            .first()
-            .and_then(|r| r.1.get(set))
-            .map(|r| r.per_domain.keys().cloned().collect())
-            .unwrap_or_default();
+        let domains: Vec<String> =
+            suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.per_domain.keys().cloned().collect()).unwrap_or_default();
         out.push_str("AbsRel per domain:\n\n| method |");
         for d in &domains {
             out.push_str(&format!(" {d} |"));
@@ -143,11 +108,7 @@ pub fn suite_markdown(suite: &Suite, title: &str) -> String {
         for (n, m) in &suite.rows {
             out.push_str(&format!("| {n} |"));
             for d in &domains {
-                let v = m
-                    .get(set)
-                    .and_then(|r| r.per_domain.get(d))
-                    .map(|x| x.abs_rel)
-                    .unwrap_or(f64::NAN);
+                let v = m.get(set).and_then(|r| r.per_domain.get(d)).map(|x| x.abs_rel).unwrap_or(f64::NAN);
                 out.push_str(&format!(" {v:.4} |"));
             }
             out.push('\n');

@@ -25,14 +25,7 @@ impl Intrinsics {
     /// Builds K from normalised intrinsics: `fx = fx_w·W`, `fy = fy_h·H`, and the principal point
     /// given as a fraction of the image extent in continuous coordinates (0.5 = centre), i.e.
     /// `cx = cx_w·W − 0.5` under the integer-pixel-centre convention.
-    pub fn from_normalized(
-        fx_w: f64,
-        fy_h: f64,
-        cx_w: f64,
-        cy_h: f64,
-        width: u32,
-        height: u32,
-    ) -> Self {
+    pub fn from_normalized(fx_w: f64, fy_h: f64, cx_w: f64, cy_h: f64, width: u32, height: u32) -> Self {
         Intrinsics {
             fx: fx_w * width as f64,
             fy: fy_h * height as f64,
@@ -49,14 +42,7 @@ impl Intrinsics {
     pub fn resized(&self, width: u32, height: u32) -> Self {
         let sx = width as f64 / self.width as f64;
         let sy = height as f64 / self.height as f64;
-        Intrinsics {
-            fx: self.fx * sx,
-            fy: self.fy * sy,
-            cx: (self.cx + 0.5) * sx - 0.5,
-            cy: (self.cy + 0.5) * sy - 0.5,
-            width,
-            height,
-        }
+        Intrinsics { fx: self.fx * sx, fy: self.fy * sy, cx: (self.cx + 0.5) * sx - 0.5, cy: (self.cy + 0.5) * sy - 0.5, width, height }
     }
 
     /// Projects a point in the camera frame (metres) to pixel coordinates; `None` if z ≤ 0.
@@ -64,10 +50,7 @@ impl Intrinsics {
         if p_cam[2] <= 0.0 {
             return None;
         }
-        Some([
-            self.fx * p_cam[0] / p_cam[2] + self.cx,
-            self.fy * p_cam[1] / p_cam[2] + self.cy,
-        ])
+        Some([self.fx * p_cam[0] / p_cam[2] + self.cx, self.fy * p_cam[1] / p_cam[2] + self.cy])
     }
 
     /// Back-projects pixel (u, v) at z-depth `z` (metres) into the camera frame.
@@ -77,11 +60,7 @@ impl Intrinsics {
 
     /// K as a row-major 3×3 matrix.
     pub fn matrix(&self) -> [[f64; 3]; 3] {
-        [
-            [self.fx, 0.0, self.cx],
-            [0.0, self.fy, self.cy],
-            [0.0, 0.0, 1.0],
-        ]
+        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
     }
 }
 
@@ -102,14 +81,7 @@ mod tests {
     fn resizing_keeps_image_edges_and_centre() {
         // Hand computation: a 640-wide camera with cx at the exact centre (319.5) halved to 320
         // wide must have cx = 159.5 and fx halved; the left edge (u = -0.5) stays the left edge.
-        let k = Intrinsics {
-            fx: 500.0,
-            fy: 400.0,
-            cx: 319.5,
-            cy: 239.5,
-            width: 640,
-            height: 480,
-        };
+        let k = Intrinsics { fx: 500.0, fy: 400.0, cx: 319.5, cy: 239.5, width: 640, height: 480 };
         let h = k.resized(320, 240);
         assert_eq!(h.fx, 250.0);
         assert_eq!(h.fy, 200.0);

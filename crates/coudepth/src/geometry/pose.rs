@@ -25,18 +25,12 @@ fn matmul3(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 impl Pose {
     /// The identity transform.
     pub fn identity() -> Self {
-        Pose {
-            r: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            t: [0.0; 3],
-        }
+        Pose { r: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], t: [0.0; 3] }
     }
 
     /// Pure translation.
     pub fn translation(t: [f64; 3]) -> Self {
-        Pose {
-            t,
-            ..Pose::identity()
-        }
+        Pose { t, ..Pose::identity() }
     }
 
     /// Rotation from Euler angles (radians) as `R = Rx(a0)·Ry(a1)·Rz(a2)`, plus translation.
@@ -47,10 +41,7 @@ impl Pose {
         let rx = [[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]];
         let ry = [[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]];
         let rz = [[cc, -sc, 0.0], [sc, cc, 0.0], [0.0, 0.0, 1.0]];
-        Pose {
-            r: matmul3(&matmul3(&rx, &ry), &rz),
-            t,
-        }
+        Pose { r: matmul3(&matmul3(&rx, &ry), &rz), t }
     }
 
     /// Euler angles (radians) with `R = Rx(a0)·Ry(a1)·Rz(a2)`; a1 in [-π/2, π/2].
@@ -72,10 +63,7 @@ impl Pose {
         let d = sub(down, scale(z, dot(down, z)));
         let y = normalize(d);
         let x = cross(y, z);
-        Pose {
-            r: [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]],
-            t: eye,
-        }
+        Pose { r: [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]], t: eye }
     }
 
     /// Applies the transform to a point: `r·p + t`.
@@ -114,10 +102,7 @@ impl Pose {
         ];
         let p = Pose { r: rt, t: [0.0; 3] };
         let t = p.rotate(self.t);
-        Pose {
-            r: rt,
-            t: [-t[0], -t[1], -t[2]],
-        }
+        Pose { r: rt, t: [-t[0], -t[1], -t[2]] }
     }
 
     /// Row-major 4×4 matrix.
@@ -133,44 +118,24 @@ impl Pose {
 
     /// From the top 3×4 rows of a row-major matrix (12 numbers, KITTI odometry order).
     pub fn from_3x4(m: &[f64; 12]) -> Self {
-        Pose {
-            r: [[m[0], m[1], m[2]], [m[4], m[5], m[6]], [m[8], m[9], m[10]]],
-            t: [m[3], m[7], m[11]],
-        }
+        Pose { r: [[m[0], m[1], m[2]], [m[4], m[5], m[6]], [m[8], m[9], m[10]]], t: [m[3], m[7], m[11]] }
     }
 
     /// The top 3×4 rows as 12 numbers, row-major.
     pub fn to_3x4(&self) -> [f64; 12] {
         let r = &self.r;
         let t = &self.t;
-        [
-            r[0][0], r[0][1], r[0][2], t[0], r[1][0], r[1][1], r[1][2], t[1], r[2][0], r[2][1],
-            r[2][2], t[2],
-        ]
+        [r[0][0], r[0][1], r[0][2], t[0], r[1][0], r[1][1], r[1][2], t[1], r[2][0], r[2][1], r[2][2], t[2]]
     }
 
     /// From a translation and a unit quaternion (qx, qy, qz, qw).
     pub fn from_quaternion(t: [f64; 3], q: [f64; 4]) -> Self {
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-            .sqrt()
-            .max(1e-12);
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
         let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
         let r = [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - z * w),
-                2.0 * (x * z + y * w),
-            ],
-            [
-                2.0 * (x * y + z * w),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - x * w),
-            ],
-            [
-                2.0 * (x * z - y * w),
-                2.0 * (y * z + x * w),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
         ];
         Pose { r, t }
     }
@@ -188,11 +153,7 @@ pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 /// Cross product.
 pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 /// a − b.
 pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -222,12 +183,7 @@ mod tests {
 
     #[test]
     fn euler_matrix_euler_round_trip() {
-        for angles in [
-            [0.1, -0.2, 0.3],
-            [-1.0, 0.5, 2.0],
-            [0.0, 0.0, 0.0],
-            [0.3, 1.2, -2.5],
-        ] {
+        for angles in [[0.1, -0.2, 0.3], [-1.0, 0.5, 2.0], [0.0, 0.0, 0.0], [0.3, 1.2, -2.5]] {
             let p = Pose::from_euler(angles, [0.0; 3]);
             let e = p.euler();
             for i in 0..3 {
@@ -240,19 +196,9 @@ mod tests {
     fn euler_order_is_rx_ry_rz() {
         // Rz(90°) alone maps x to y; Rx(90°) maps y to z. Rx·Rz applied to x: Rz first gives y,
         // then Rx gives z.
-        let p = Pose::from_euler(
-            [
-                std::f64::consts::FRAC_PI_2,
-                0.0,
-                std::f64::consts::FRAC_PI_2,
-            ],
-            [0.0; 3],
-        );
+        let p = Pose::from_euler([std::f64::consts::FRAC_PI_2, 0.0, std::f64::consts::FRAC_PI_2], [0.0; 3]);
         let v = p.rotate([1.0, 0.0, 0.0]);
-        assert!(
-            close(v[0], 0.0) && close(v[1], 0.0) && close(v[2], 1.0),
-            "{v:?}"
-        );
+        assert!(close(v[0], 0.0) && close(v[1], 0.0) && close(v[2], 1.0), "{v:?}");
     }
 
     #[test]

@@ -49,20 +49,12 @@ pub fn sample_at_pixels(image: &Tensor, pix: &Tensor) -> Tensor {
 ///
 /// Returns `(pix, z)`: N×H×W×2 pixel coordinates (u, v) in the reference image and N×1×H×W the
 /// z of the transformed points ("projected depth"), clamped to ≥ 1e-3 before division.
-pub fn project_to_reference(
-    depth: &Tensor,
-    k: &Tensor,
-    ref_from_target: &Tensor,
-) -> (Tensor, Tensor) {
+pub fn project_to_reference(depth: &Tensor, k: &Tensor, ref_from_target: &Tensor) -> (Tensor, Tensor) {
     let s = depth.size();
     let (n, h, w) = (s[0], s[2], s[3]);
     let opts = (depth.kind(), depth.device());
-    let u = Tensor::arange(w, opts)
-        .view([1, 1, w])
-        .expand([1, h, w], false);
-    let v = Tensor::arange(h, opts)
-        .view([1, h, 1])
-        .expand([1, h, w], false);
+    let u = Tensor::arange(w, opts).view([1, 1, w]).expand([1, h, w], false);
+    let v = Tensor::arange(h, opts).view([1, h, 1]).expand([1, h, w], false);
     let ones = Tensor::ones([1, h, w], opts);
     let pix = Tensor::cat(&[u, v, ones], 0).view([1, 3, h * w]);
     let k = k.to_kind(depth.kind());
@@ -74,10 +66,7 @@ pub fn project_to_reference(
     let p = r.matmul(&cam) + t;
     let z = p.narrow(1, 2, 1).clamp_min(1e-3);
     let proj = k.matmul(&(&p / &z));
-    let uv = proj
-        .narrow(1, 0, 2)
-        .view([n, 2, h, w])
-        .permute([0, 2, 3, 1]);
+    let uv = proj.narrow(1, 0, 2).view([n, 2, h, w]).permute([0, 2, 3, 1]);
     (uv, z.view([n, 1, h, w]))
 }
 
@@ -115,11 +104,7 @@ mod tests {
             for v in 0..h {
                 for c in 0..2 {
                     let got = r.double_value(&[0, c, v, u]);
-                    let want = if u + 3 < w {
-                        left.double_value(&[0, c, v, u + 3])
-                    } else {
-                        0.0
-                    };
+                    let want = if u + 3 < w { left.double_value(&[0, c, v, u + 3]) } else { 0.0 };
                     assert!((got - want).abs() < 1e-9, "u={u} v={v}: {got} vs {want}");
                 }
             }
@@ -157,30 +142,17 @@ mod tests {
             let _ = dm.get(0).get(0).get(v).get(uu).fill_(x - eps);
             let fd = (f(&dp).double_value(&[]) - f(&dm).double_value(&[])) / (2.0 * eps);
             let an = g.double_value(&[0, 0, v, uu]);
-            assert!(
-                (fd - an).abs() < 1e-5 * (1.0 + fd.abs()),
-                "({v},{uu}): fd {fd} vs autograd {an}"
-            );
+            assert!((fd - an).abs() < 1e-5 * (1.0 + fd.abs()), "({v},{uu}): fd {fd} vs autograd {an}");
             let _ = (&mut dp, &mut dm);
         }
     }
 
     #[test]
     fn identity_pose_projects_every_pixel_onto_itself() {
-        let k = crate::geometry::Intrinsics {
-            fx: 50.0,
-            fy: 40.0,
-            cx: 7.5,
-            cy: 4.5,
-            width: 16,
-            height: 10,
-        };
+        let k = crate::geometry::Intrinsics { fx: 50.0, fy: 40.0, cx: 7.5, cy: 4.5, width: 16, height: 10 };
         let depth = Tensor::rand([1, 1, 10, 16], (Kind::Double, tch::Device::Cpu)) * 10.0 + 0.5;
-        let (uv, z) = project_to_reference(
-            &depth,
-            &k_tensor(&k, Kind::Double),
-            &pose_tensor(&crate::geometry::Pose::identity(), Kind::Double),
-        );
+        let (uv, z) =
+            project_to_reference(&depth, &k_tensor(&k, Kind::Double), &pose_tensor(&crate::geometry::Pose::identity(), Kind::Double));
         assert!((z - &depth).abs().max().double_value(&[]) < 1e-9);
         assert!((uv.double_value(&[0, 3, 5, 0]) - 5.0).abs() < 1e-9);
         assert!((uv.double_value(&[0, 3, 5, 1]) - 3.0).abs() < 1e-9);
@@ -189,21 +161,10 @@ mod tests {
     #[test]
     fn a_pure_translation_shifts_by_the_disparity() {
         // Reference camera at +B along x: a point at depth z appears fx·B/z pixels to the left.
-        let k = crate::geometry::Intrinsics {
-            fx: 100.0,
-            fy: 100.0,
-            cx: 10.0,
-            cy: 5.0,
-            width: 20,
-            height: 10,
-        };
+        let k = crate::geometry::Intrinsics { fx: 100.0, fy: 100.0, cx: 10.0, cy: 5.0, width: 20, height: 10 };
         let depth = Tensor::full([1, 1, 10, 20], 4.0, (Kind::Double, tch::Device::Cpu));
         let ref_from_target = crate::geometry::Pose::translation([-0.2, 0.0, 0.0]);
-        let (uv, _) = project_to_reference(
-            &depth,
-            &k_tensor(&k, Kind::Double),
-            &pose_tensor(&ref_from_target, Kind::Double),
-        );
+        let (uv, _) = project_to_reference(&depth, &k_tensor(&k, Kind::Double), &pose_tensor(&ref_from_target, Kind::Double));
         assert!((uv.double_value(&[0, 2, 12, 0]) - (12.0 - 100.0 * 0.2 / 4.0)).abs() < 1e-9);
     }
 
@@ -212,12 +173,8 @@ mod tests {
         tch::manual_seed(3);
         let (h, w) = (3, 4);
         let im = img(1, 1, h, w);
-        let u = Tensor::arange(w, (Kind::Double, tch::Device::Cpu))
-            .view([1, 1, w])
-            .expand([1, h, w], false);
-        let v = Tensor::arange(h, (Kind::Double, tch::Device::Cpu))
-            .view([1, h, 1])
-            .expand([1, h, w], false);
+        let u = Tensor::arange(w, (Kind::Double, tch::Device::Cpu)).view([1, 1, w]).expand([1, h, w], false);
+        let v = Tensor::arange(h, (Kind::Double, tch::Device::Cpu)).view([1, h, 1]).expand([1, h, w], false);
         let out = sample_at_pixels(&im, &Tensor::stack(&[u, v], 3));
         assert!((out - &im).abs().max().double_value(&[]) < 1e-12);
     }

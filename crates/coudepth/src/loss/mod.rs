@@ -1,6 +1,7 @@
 //! Self-supervised losses: SSIM, the photometric term, edge-aware smoothness (METHOD.md §2.1),
 //! and the stereo objective (§2.2).
 
+pub mod sfm;
 pub mod stereo;
 
 use tch::{Kind, Tensor};
@@ -11,8 +12,7 @@ pub const C1: f64 = 0.01 * 0.01;
 pub const C2: f64 = 0.03 * 0.03;
 
 fn mean3(x: &Tensor) -> Tensor {
-    x.reflection_pad2d([1, 1, 1, 1])
-        .avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>)
+    x.reflection_pad2d([1, 1, 1, 1]).avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>)
 }
 
 /// The SSIM term `clamp((1 − SSIM)/2, 0, 1)` per pixel and channel: 3×3 mean filter after
@@ -45,12 +45,8 @@ pub fn edge_aware_smoothness(disp: &Tensor, image: &Tensor) -> Tensor {
     let (h, w) = (s[2], s[3]);
     let dx = (d.narrow(3, 0, w - 1) - d.narrow(3, 1, w - 1)).abs();
     let dy = (d.narrow(2, 0, h - 1) - d.narrow(2, 1, h - 1)).abs();
-    let ix = (image.narrow(3, 0, w - 1) - image.narrow(3, 1, w - 1))
-        .abs()
-        .mean_dim(1, true, Kind::Float);
-    let iy = (image.narrow(2, 0, h - 1) - image.narrow(2, 1, h - 1))
-        .abs()
-        .mean_dim(1, true, Kind::Float);
+    let ix = (image.narrow(3, 0, w - 1) - image.narrow(3, 1, w - 1)).abs().mean_dim(1, true, Kind::Float);
+    let iy = (image.narrow(2, 0, h - 1) - image.narrow(2, 1, h - 1)).abs().mean_dim(1, true, Kind::Float);
     (dx * (-ix).exp()).mean(Kind::Float) + (dy * (-iy).exp()).mean(Kind::Float)
 }
 
@@ -100,8 +96,7 @@ mod tests {
         let sx = wx.iter().map(|a| a * a).sum::<f64>() / 9.0 - mx * mx;
         let sy = wy.iter().map(|a| a * a).sum::<f64>() / 9.0 - my * my;
         let sxy = wx.iter().zip(&wy).map(|(a, b)| a * b).sum::<f64>() / 9.0 - mx * my;
-        let s =
-            (2.0 * mx * my + C1) * (2.0 * sxy + C2) / ((mx * mx + my * my + C1) * (sx + sy + C2));
+        let s = (2.0 * mx * my + C1) * (2.0 * sxy + C2) / ((mx * mx + my * my + C1) * (sx + sy + C2));
         let want = ((1.0 - s) / 2.0).clamp(0.0, 1.0);
         let got = ssim_term(&x, &y).double_value(&[0, 0, v0, u0]);
         assert!((got - want).abs() < 1e-12, "{got} vs {want}");
@@ -114,16 +109,11 @@ mod tests {
         assert!(edge_aware_smoothness(&c, &img).double_value(&[]).abs() < 1e-7);
         // d(u) = u + 1 on a flat image: d/mean(d) has |∂x| = 1/mean = 1/3.5 everywhere, ∂y = 0.
         let w = 6;
-        let ramp = (Tensor::arange(w, (Kind::Float, Device::Cpu)) + 1.0)
-            .view([1, 1, 1, w])
-            .expand([1, 1, 4, w], false);
+        let ramp = (Tensor::arange(w, (Kind::Float, Device::Cpu)) + 1.0).view([1, 1, 1, w]).expand([1, 1, 4, w], false);
         let got = edge_aware_smoothness(&ramp, &img).double_value(&[]);
         assert!((got - 1.0 / 3.5).abs() < 1e-6, "{got}");
         // A strong image edge at every column down-weights the x term by exp(-1).
-        let stripes = (Tensor::arange(w, (Kind::Float, Device::Cpu))
-            .view([1, 1, 1, w])
-            .expand([1, 3, 4, w], false))
-        .contiguous();
+        let stripes = (Tensor::arange(w, (Kind::Float, Device::Cpu)).view([1, 1, 1, w]).expand([1, 3, 4, w], false)).contiguous();
         let got = edge_aware_smoothness(&ramp, &stripes).double_value(&[]);
         assert!((got - (-1.0f64).exp() / 3.5).abs() < 1e-6, "{got}");
     }

@@ -12,9 +12,7 @@ pub struct Conv3x3 {
 impl Conv3x3 {
     /// A `i` → `o` channel 3×3 convolution under `p` (parameters `p.conv.weight/bias`).
     pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
-        Conv3x3 {
-            conv: nn::conv2d(p / "conv", i, o, 3, Default::default()),
-        }
+        Conv3x3 { conv: nn::conv2d(p / "conv", i, o, 3, Default::default()) }
     }
     /// N×i×H×W → N×o×H×W.
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -31,9 +29,7 @@ pub struct ConvBlock {
 impl ConvBlock {
     /// A ConvBlock `i` → `o`.
     pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
-        ConvBlock {
-            conv: Conv3x3::new(p, i, o),
-        }
+        ConvBlock { conv: Conv3x3::new(p, i, o) }
     }
     /// N×i×H×W → N×o×H×W.
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -61,26 +57,12 @@ impl DispDecoder {
             let cin = if i == 4 { enc[4] } else { dec[i + 1] };
             up0.push(ConvBlock::new(&(p / format!("upconv_{i}_0")), cin, dec[i]));
             let skip = if i > 0 { enc[i - 1] } else { 0 };
-            up1.push(ConvBlock::new(
-                &(p / format!("upconv_{i}_1")),
-                dec[i] + skip,
-                dec[i],
-            ));
+            up1.push(ConvBlock::new(&(p / format!("upconv_{i}_1")), dec[i] + skip, dec[i]));
         }
         let head = Conv3x3::new(&(p / "dispconv_0"), dec[0], 1);
-        let unused = if unused_heads {
-            (1..4)
-                .map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1))
-                .collect()
-        } else {
-            Vec::new()
-        };
-        DispDecoder {
-            up0,
-            up1,
-            head,
-            _unused_heads: unused,
-        }
+        let unused =
+            if unused_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1)).collect() } else { Vec::new() };
+        DispDecoder { up0, up1, head, _unused_heads: unused }
     }
 
     /// Taps `[f0..f4]` → N×1×H×W sigmoid (H = 2 × f0's height).

@@ -2,6 +2,7 @@
 //! generator that joins them (METHOD.md §1.1).
 
 pub mod decoder;
+pub mod pose;
 pub mod resnet;
 
 use crate::config::ModelConfig;
@@ -19,23 +20,10 @@ impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo).
     pub fn new(path: &nn::Path, cfg: &ModelConfig, in_channels: i64) -> Result<Self> {
         if cfg.network != "resnet18" {
-            return Err(Error::config(
-                "model.network",
-                format!("'{}' is not available (known: resnet18)", cfg.network),
-            ));
+            return Err(Error::config("model.network", format!("'{}' is not available (known: resnet18)", cfg.network)));
         }
-        let encoder = resnet::ResNetEncoder::new(
-            &(path / "encoder"),
-            in_channels,
-            &cfg.encoder_channels,
-            &cfg.encoder_blocks,
-        );
-        let decoder = decoder::DispDecoder::new(
-            &(path / "decoder"),
-            &cfg.encoder_channels,
-            &cfg.decoder_channels,
-            cfg.unused_heads,
-        );
+        let encoder = resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks);
+        let decoder = decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads);
         Ok(DispNet { encoder, decoder })
     }
 
@@ -65,10 +53,7 @@ pub fn sfm_disparity(sigmoid: &Tensor) -> Tensor {
 /// Number of scalar parameters in trainable variables of `vs` (BN γ/β included, running
 /// statistics excluded).
 pub fn parameter_count(vs: &nn::VarStore) -> i64 {
-    vs.trainable_variables()
-        .iter()
-        .map(|t| t.numel() as i64)
-        .sum()
+    vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
 }
 
 #[cfg(test)]
@@ -83,22 +68,12 @@ mod tests {
         // ResNet18 without fc: 11,176,512 (3-channel) and 11,185,920 (6-channel input).
         for (inc, want) in [(3, 11_176_512), (6, 11_185_920)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let _enc = resnet::ResNetEncoder::new(
-                &vs.root(),
-                inc,
-                &cfg.encoder_channels,
-                &cfg.encoder_blocks,
-            );
+            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks);
             assert_eq!(parameter_count(&vs), want, "{inc}-channel encoder");
         }
         // The monodepth2 decoder with all four heads: 3,152,724.
         let vs = nn::VarStore::new(Device::Cpu);
-        let _dec = decoder::DispDecoder::new(
-            &vs.root(),
-            &cfg.encoder_channels,
-            &cfg.decoder_channels,
-            true,
-        );
+        let _dec = decoder::DispDecoder::new(&vs.root(), &cfg.encoder_channels, &cfg.decoder_channels, true);
         assert_eq!(parameter_count(&vs), 3_152_724);
     }
 
@@ -110,13 +85,7 @@ mod tests {
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
         let f = net.encoder().forward_t(&x, false);
         let c = &cfg.encoder_channels;
-        let want = [
-            (c[0], 32, 48),
-            (c[1], 16, 24),
-            (c[2], 8, 12),
-            (c[3], 4, 6),
-            (c[4], 2, 3),
-        ];
+        let want = [(c[0], 32, 48), (c[1], 16, 24), (c[2], 8, 12), (c[3], 4, 6), (c[4], 2, 3)];
         for (t, (ch, h, w)) in f.iter().zip(want) {
             assert_eq!(t.size(), vec![2, ch, h, w]);
         }
@@ -128,16 +97,6 @@ mod tests {
         assert!(d.max().double_value(&[]) <= 0.3);
         let s = sfm_disparity(&y);
         assert!(s.min().double_value(&[]) >= 0.01 && s.max().double_value(&[]) <= 10.01);
-        assert!(
-            DispNet::new(
-                &vs.root(),
-                &ModelConfig {
-                    network: "vgg".into(),
-                    ..cfg
-                },
-                3
-            )
-            .is_err()
-        );
+        assert!(DispNet::new(&vs.root(), &ModelConfig { network: "vgg".into(), ..cfg }, 3).is_err());
     }
 }

@@ -4,18 +4,7 @@
 use tch::{Tensor, nn, nn::ModuleT};
 
 fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
-    nn::conv2d(
-        p,
-        i,
-        o,
-        k,
-        nn::ConvConfig {
-            stride,
-            padding,
-            bias: false,
-            ..Default::default()
-        },
-    )
+    nn::conv2d(p, i, o, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
 }
 
 #[derive(Debug)]
@@ -30,10 +19,7 @@ struct BasicBlock {
 impl BasicBlock {
     fn new(p: &nn::Path, i: i64, o: i64, stride: i64) -> Self {
         let down = if stride != 1 || i != o {
-            Some((
-                conv(&(p / "downsample" / "0"), i, o, 1, stride, 0),
-                nn::batch_norm2d(p / "downsample" / "1", o, Default::default()),
-            ))
+            Some((conv(&(p / "downsample" / "0"), i, o, 1, stride, 0), nn::batch_norm2d(p / "downsample" / "1", o, Default::default())))
         } else {
             None
         };
@@ -47,12 +33,7 @@ impl BasicBlock {
     }
 
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = x
-            .apply(&self.conv1)
-            .apply_t(&self.bn1, train)
-            .relu()
-            .apply(&self.conv2)
-            .apply_t(&self.bn2, train);
+        let y = x.apply(&self.conv1).apply_t(&self.bn1, train).relu().apply(&self.conv2).apply_t(&self.bn2, train);
         let s = match &self.down {
             Some((c, b)) => x.apply(c).apply_t(b, train),
             None => x.shallow_clone(),
@@ -81,12 +62,7 @@ impl ResNetEncoder {
             in_channels,
             channels[0],
             7,
-            nn::ConvConfig {
-                stride: 2,
-                padding: 3,
-                bias: false,
-                ..Default::default()
-            },
+            nn::ConvConfig { stride: 2, padding: 3, bias: false, ..Default::default() },
         );
         let bn1 = nn::batch_norm2d(p / "bn1", channels[0], Default::default());
         let mut layers = Vec::new();
@@ -97,22 +73,12 @@ impl ResNetEncoder {
             let lp = p / format!("layer{}", s + 1);
             let mut v = Vec::new();
             for b in 0..blocks[s] {
-                v.push(BasicBlock::new(
-                    &(&lp / b.to_string()),
-                    if b == 0 { c_in } else { c_out },
-                    c_out,
-                    if b == 0 { stride } else { 1 },
-                ));
+                v.push(BasicBlock::new(&(&lp / b.to_string()), if b == 0 { c_in } else { c_out }, c_out, if b == 0 { stride } else { 1 }));
             }
             c_in = c_out;
             layers.push(v);
         }
-        ResNetEncoder {
-            conv1,
-            bn1,
-            layers,
-            channels: channels.to_vec(),
-        }
+        ResNetEncoder { conv1, bn1, layers, channels: channels.to_vec() }
     }
 
     /// The five feature taps (see the type's docs).
@@ -132,8 +98,6 @@ impl ResNetEncoder {
 
 impl ModuleT for ResNetEncoder {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        ResNetEncoder::forward_t(self, xs, train)
-            .pop()
-            .unwrap_or_else(|| xs.shallow_clone())
+        ResNetEncoder::forward_t(self, xs, train).pop().unwrap_or_else(|| xs.shallow_clone())
     }
 }

@@ -1,5 +1,8 @@
 //! Reports: markdown tables in the paper's shape, JSON, and qualitative image strips.
 
+pub mod experiment;
+pub mod plots;
+
 use crate::data::io;
 use crate::data::sample::{DepthMap, Frame};
 use crate::eval::Metrics;
@@ -20,11 +23,7 @@ pub fn metrics_table(rows: &[(String, Metrics)]) -> String {
     let best: Vec<f64> = (0..7)
         .map(|c| {
             let it = rows.iter().map(|r| r.1.columns()[c].1);
-            if c >= 4 {
-                it.fold(f64::NEG_INFINITY, f64::max)
-            } else {
-                it.fold(f64::INFINITY, f64::min)
-            }
+            if c >= 4 { it.fold(f64::NEG_INFINITY, f64::max) } else { it.fold(f64::INFINITY, f64::min) }
         })
         .collect();
     for (name, m) in rows {
@@ -48,21 +47,9 @@ pub fn qualitative(rows: &[(Frame, DepthMap, Vec<DepthMap>)]) -> Frame {
     let mut tiles = Vec::new();
     let mut cols = 2;
     for (img, gt, preds) in rows {
-        let mut v: Vec<f32> = gt
-            .data
-            .iter()
-            .copied()
-            .filter(|&d| DepthMap::valid(d))
-            .collect();
+        let mut v: Vec<f32> = gt.data.iter().copied().filter(|&d| DepthMap::valid(d)).collect();
         v.sort_by(|a, b| a.total_cmp(b));
-        let (lo, hi) = if v.is_empty() {
-            (0.5, 80.0)
-        } else {
-            (
-                v[v.len() * 2 / 100].max(1e-3),
-                v[(v.len() * 98 / 100).min(v.len() - 1)],
-            )
-        };
+        let (lo, hi) = if v.is_empty() { (0.5, 80.0) } else { (v[v.len() * 2 / 100].max(1e-3), v[(v.len() * 98 / 100).min(v.len() - 1)]) };
         tiles.push(img.clone());
         tiles.push(io::colorize_depth(gt, lo, hi.max(lo * 1.01)));
         for p in preds {
@@ -79,16 +66,8 @@ mod tests {
 
     #[test]
     fn best_values_are_bold() {
-        let a = Metrics {
-            abs_rel: 0.1,
-            a1: 0.9,
-            ..Default::default()
-        };
-        let b = Metrics {
-            abs_rel: 0.2,
-            a1: 0.95,
-            ..Default::default()
-        };
+        let a = Metrics { abs_rel: 0.1, a1: 0.9, ..Default::default() };
+        let b = Metrics { abs_rel: 0.2, a1: 0.95, ..Default::default() };
         let t = metrics_table(&[("a".into(), a), ("b".into(), b)]);
         assert!(t.contains("| a | **0.1000** |"), "{t}");
         assert!(t.contains("**0.9500**"), "{t}");

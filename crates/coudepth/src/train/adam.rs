@@ -25,11 +25,7 @@ pub struct Adam {
 
 /// The trainable variables of `vs`, sorted by name (BN running statistics excluded).
 pub fn trainable(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> = vs
-        .variables()
-        .into_iter()
-        .filter(|(_, t)| t.requires_grad())
-        .collect();
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
 }
@@ -41,17 +37,7 @@ impl Adam {
         let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
         let v = vars.iter().map(|(_, t)| t.zeros_like()).collect();
         let (names, params) = vars.into_iter().unzip();
-        Adam {
-            lr,
-            beta1,
-            beta2,
-            eps: 1e-8,
-            step: 0,
-            names,
-            params,
-            m,
-            v,
-        }
+        Adam { lr, beta1, beta2, eps: 1e-8, step: 0, names, params, m, v }
     }
 
     /// Clears the gradients of every parameter.
@@ -101,19 +87,10 @@ impl Adam {
     pub fn load_state(&mut self, tensors: Vec<(String, Tensor)>, step: i64) -> Result<()> {
         let map: HashMap<String, Tensor> = tensors.into_iter().collect();
         for (i, n) in self.names.iter().enumerate() {
-            for (slot, key) in [
-                (&mut self.m[i], format!("m.{n}")),
-                (&mut self.v[i], format!("v.{n}")),
-            ] {
-                let t = map
-                    .get(&key)
-                    .ok_or_else(|| Error::Training(format!("optimiser state lacks '{key}'")))?;
+            for (slot, key) in [(&mut self.m[i], format!("m.{n}")), (&mut self.v[i], format!("v.{n}"))] {
+                let t = map.get(&key).ok_or_else(|| Error::Training(format!("optimiser state lacks '{key}'")))?;
                 if t.size() != slot.size() {
-                    return Err(Error::Training(format!(
-                        "optimiser state '{key}' has shape {:?}, expected {:?}",
-                        t.size(),
-                        slot.size()
-                    )));
+                    return Err(Error::Training(format!("optimiser state '{key}' has shape {:?}, expected {:?}", t.size(), slot.size())));
                 }
                 tch::no_grad(|| slot.copy_(t));
             }
@@ -142,11 +119,7 @@ mod tests {
             opt.step();
             let want0 = 1.0 - 0.1 * k as f64;
             let want1 = 1.0 + 0.1 * k as f64;
-            assert!(
-                (p.double_value(&[0]) - want0).abs() < 1e-5,
-                "{}",
-                p.double_value(&[0])
-            );
+            assert!((p.double_value(&[0]) - want0).abs() < 1e-5, "{}", p.double_value(&[0]));
             assert!((p.double_value(&[1]) - want1).abs() < 1e-5);
         }
     }
@@ -168,10 +141,6 @@ mod tests {
         let mh = -0.11 / (1.0 - 0.81);
         let vh: f64 = 0.0499 / (1.0 - 0.9801);
         let want = -0.01 - 0.01 * mh / (vh.sqrt() + 1e-8);
-        assert!(
-            (p.double_value(&[0]) - want).abs() < 1e-6,
-            "{} vs {want}",
-            p.double_value(&[0])
-        );
+        assert!((p.double_value(&[0]) - want).abs() < 1e-6, "{} vs {want}", p.double_value(&[0]));
     }
 }

@@ -33,14 +33,8 @@ pub struct State {
 
 /// `dir/name.ext` → `dir/name.tmp.ext` (the extension is kept: libtorch picks the format by it).
 fn tmp(p: &Path) -> std::path::PathBuf {
-    let stem = p
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_default();
-    let ext = p
-        .extension()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_default();
+    let stem = p.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    let ext = p.extension().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
     p.with_file_name(format!("{stem}.tmp.{ext}"))
 }
 
@@ -52,16 +46,10 @@ fn rename(from: &Path, to: &Path) -> Result<()> {
 pub fn save(dir: &Path, vs: &nn::VarStore, opt: &Adam, state: &State) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mp = dir.join("model.safetensors");
-    vs.save(tmp(&mp)).map_err(|e| Error::Data {
-        path: mp.clone(),
-        message: e.to_string(),
-    })?;
+    vs.save(tmp(&mp)).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })?;
     let op = dir.join("optim.safetensors");
     let st = opt.state_tensors();
-    Tensor::write_safetensors(&st, tmp(&op)).map_err(|e| Error::Data {
-        path: op.clone(),
-        message: e.to_string(),
-    })?;
+    Tensor::write_safetensors(&st, tmp(&op)).map_err(|e| Error::Data { path: op.clone(), message: e.to_string() })?;
     let sp = dir.join("state.json");
     let text = serde_json::to_string_pretty(state).map_err(|e| Error::data(&sp, e.to_string()))?;
     std::fs::write(tmp(&sp), text).map_err(|e| Error::io(&sp, e))?;
@@ -83,10 +71,7 @@ pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
     if !mp.exists() {
         return Err(Error::data(&mp, "checkpoint has no model.safetensors"));
     }
-    vs.load(&mp).map_err(|e| Error::Data {
-        path: mp.clone(),
-        message: e.to_string(),
-    })
+    vs.load(&mp).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })
 }
 
 /// Loads model, optimiser and state.
@@ -94,10 +79,42 @@ pub fn load(dir: &Path, vs: &mut nn::VarStore, opt: &mut Adam) -> Result<State> 
     let state = load_state(dir)?;
     load_model(dir, vs)?;
     let op = dir.join("optim.safetensors");
-    let t = Tensor::read_safetensors(&op).map_err(|e| Error::Data {
-        path: op.clone(),
-        message: e.to_string(),
-    })?;
+    let t = Tensor::read_safetensors(&op).map_err(|e| Error::Data { path: op.clone(), message: e.to_string() })?;
     opt.load_state(t, state.step)?;
     Ok(state)
+}
+
+/// Writes a checkpoint of any learner: the model, named tensor groups (`<name>.safetensors`, e.g.
+/// the optimiser moments and the regulariser anchor) and a JSON state file `state_name`, all
+/// atomically, the state last.
+pub fn save_parts<S: Serialize>(
+    dir: &Path,
+    vs: &nn::VarStore,
+    groups: &[(&str, Vec<(String, Tensor)>)],
+    state_name: &str,
+    state: &S,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mp = dir.join("model.safetensors");
+    vs.save(tmp(&mp)).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })?;
+    let mut done = vec![(tmp(&mp), mp)];
+    for (name, tensors) in groups {
+        let p = dir.join(format!("{name}.safetensors"));
+        Tensor::write_safetensors(tensors, tmp(&p)).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })?;
+        done.push((tmp(&p), p));
+    }
+    let sp = dir.join(state_name);
+    let text = serde_json::to_string_pretty(state).map_err(|e| Error::data(&sp, e.to_string()))?;
+    std::fs::write(tmp(&sp), text).map_err(|e| Error::io(&sp, e))?;
+    done.push((tmp(&sp), sp));
+    for (from, to) in done {
+        rename(&from, &to)?;
+    }
+    Ok(())
+}
+
+/// Reads a named tensor group written by [`save_parts`].
+pub fn load_group(dir: &Path, name: &str) -> Result<Vec<(String, Tensor)>> {
+    let p = dir.join(format!("{name}.safetensors"));
+    Tensor::read_safetensors(&p).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })
 }

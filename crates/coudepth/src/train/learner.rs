@@ -1,12 +1,17 @@
-//! The stereo learner: the disparity generator with its VarStore, the stereo objective, and
-//! depth prediction for evaluation.
+//! Learners: the networks of a mode with their VarStore and objective — [`StereoLearner`]
+//! (disparity generator on left‖right), [`SfmLearner`] (depth + pose/intrinsics networks) — and
+//! [`Learner`], which holds either, so that pre-training, online learning and evaluation are
+//! written once.
 
-use crate::config::{Config, LossConfig};
-use crate::data::sample::{DepthMap, StereoSample};
+use crate::config::{Config, LossConfig, Mode};
+use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
+use crate::geometry::warp::k_tensor;
+use crate::loss::sfm::sfm_loss;
 use crate::loss::stereo::{StereoLoss, stereo_loss};
-use crate::model::{DispNet, stereo_disparity};
+use crate::model::pose::PoseNet;
+use crate::model::{DispNet, sfm_disparity, stereo_disparity};
 use std::path::Path;
 use tch::{Device, Kind, Tensor, nn};
 
@@ -30,13 +35,7 @@ impl StereoLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let net = DispNet::new(&vs.root(), &cfg.model, 6)?;
-        let mut l = StereoLearner {
-            vs,
-            net,
-            max_disp: cfg.model.stereo_max_disp,
-            loss_cfg: cfg.loss.clone(),
-            device,
-        };
+        let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
         if !cfg.model.imagenet_weights.is_empty() {
             load_imagenet(&mut l.vs, Path::new(&cfg.model.imagenet_weights))?;
         }
@@ -53,8 +52,7 @@ impl StereoLearner {
     /// Disparity on the **left** view's grid: mirror both images and swap them (the mirrored
     /// right image acts as a left view), predict, mirror back. N×1×H×W, width fraction.
     pub fn disparity_left(&self, left: &Tensor, right: &Tensor, train: bool) -> Tensor {
-        self.disparity(&right.flip([3]), &left.flip([3]), train)
-            .flip([3])
+        self.disparity(&right.flip([3]), &left.flip([3]), train).flip([3])
     }
 
     /// The stereo loss on a batch (training mode).
@@ -68,32 +66,200 @@ impl StereoLearner {
     pub fn predict_depth(&self, s: &StereoSample, left_grid: bool) -> Result<DepthMap> {
         let l = tensor::batch(&[&s.left], self.device)?;
         let r = tensor::batch(&[&s.right], self.device)?;
-        let disp = tch::no_grad(|| {
-            if left_grid {
-                self.disparity_left(&l, &r, false)
-            } else {
-                self.disparity(&l, &r, false)
-            }
-        });
+        let disp = tch::no_grad(|| if left_grid { self.disparity_left(&l, &r, false) } else { self.disparity(&l, &r, false) });
         disparity_to_depth(&disp, s.k.fx, s.baseline, s.left.width, s.left.height)
+    }
+}
+
+/// Depth network + pose/intrinsics network for structure from motion, in one VarStore
+/// (`depth.*`, `pose.*`).
+pub struct SfmLearner {
+    /// Parameters of both networks.
+    pub vs: nn::VarStore,
+    /// Disparity generator (3-channel input).
+    pub depth: DispNet,
+    /// Pose + intrinsics generator.
+    pub pose: PoseNet,
+    /// Learn intrinsics (else the sample's are used).
+    pub learn_intrinsics: bool,
+    /// Loss weights.
+    pub loss_cfg: LossConfig,
+    /// Device.
+    pub device: Device,
+}
+
+/// The networks' view of one batch of video pairs.
+pub struct SfmForward {
+    /// The loss terms.
+    pub loss: crate::loss::sfm::SfmLoss,
+    /// Intrinsics used (N×3×3).
+    pub k: Tensor,
+}
+
+impl SfmLearner {
+    /// Builds both networks on `device`.
+    pub fn new(cfg: &Config, device: Device) -> Result<Self> {
+        let vs = nn::VarStore::new(device);
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
+        let m = &cfg.model;
+        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels);
+        Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
+    }
+
+    /// SfM disparity (depth = 1/disp, scale-ambiguous) N×1×H×W of normalised N×3×H×W frames.
+    pub fn disparity(&self, x: &Tensor, train: bool) -> Tensor {
+        sfm_disparity(&self.depth.forward_t(x, train))
+    }
+
+    /// Runs the pose network both ways: `(t1_from_t, t_from_t1, K)` with K the mean of the two
+    /// predicted intrinsics (N×3×3, pixels).
+    pub fn poses(&self, t: &Tensor, t1: &Tensor, train: bool) -> (Tensor, Tensor, Tensor) {
+        let f = self.pose.forward_t(t, t1, train);
+        let r = self.pose.forward_t(t1, t, train);
+        let k = (&f.k + &r.k) / 2.0;
+        (f.b_from_a, r.b_from_a, k)
+    }
+
+    /// The SfM loss of a batch. `k_known` (N×3×3) replaces the learned intrinsics when
+    /// `learn_intrinsics` is off; `smooth_weight` is β_s.
+    pub fn forward(&self, t: &Tensor, t1: &Tensor, k_known: Option<&Tensor>, smooth_weight: f64) -> Result<SfmForward> {
+        let disp_t = self.disparity(t, true);
+        let disp_t1 = self.disparity(t1, true);
+        let (t1_from_t, t_from_t1, k_pred) = self.poses(t, t1, true);
+        let k = if self.learn_intrinsics {
+            k_pred
+        } else {
+            k_known
+                .map(|k| k.shallow_clone())
+                .ok_or_else(|| Error::config("model.learn_intrinsics", "false, but the data carries no intrinsics"))?
+        };
+        let loss = sfm_loss(
+            t,
+            t1,
+            &disp_t,
+            &disp_t1,
+            &k,
+            &t1_from_t,
+            &t_from_t1,
+            &self.loss_cfg,
+            smooth_weight,
+            self.loss_cfg.sfm_smooth_on_depth,
+        );
+        Ok(SfmForward { loss, k })
+    }
+
+    /// Depth of frame t (1/disparity, unscaled) at the sample's resolution.
+    pub fn predict_depth(&self, v: &VideoSample) -> Result<DepthMap> {
+        let x = tensor::batch(&[&v.t], self.device)?;
+        let disp = tch::no_grad(|| self.disparity(&x, false));
+        let d = disp.reciprocal();
+        let (w, h) = (v.t.width, v.t.height);
+        let data = Vec::<f32>::try_from(d.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?;
+        Ok(DepthMap { width: w, height: h, data })
+    }
+
+    /// Predicted (fx, fy, cx, cy) in pixels for the pair.
+    pub fn predict_intrinsics(&self, v: &VideoSample) -> Result<[f64; 4]> {
+        let a = tensor::batch(&[&v.t], self.device)?;
+        let b = tensor::batch(&[&v.t1], self.device)?;
+        let (_, _, k) = tch::no_grad(|| self.poses(&a, &b, false));
+        Ok([k.double_value(&[0, 0, 0]), k.double_value(&[0, 1, 1]), k.double_value(&[0, 0, 2]), k.double_value(&[0, 1, 2])])
+    }
+}
+
+/// Scalar terms of one loss evaluation, for logs.
+pub type Terms = Vec<(&'static str, f64)>;
+
+/// A learner of either mode.
+pub enum Learner {
+    /// Stereo.
+    Stereo(StereoLearner),
+    /// Structure from motion.
+    Sfm(SfmLearner),
+}
+
+fn frames<'a>(samples: &[&'a Sample], pick: impl Fn(&'a Sample) -> Option<&'a Frame>, what: &str) -> Result<Vec<&'a Frame>> {
+    samples.iter().map(|s| pick(s).ok_or_else(|| Error::data(s.id(), format!("a {what} sample was expected here")))).collect()
+}
+
+impl Learner {
+    /// The learner of `cfg.mode` on `device`.
+    pub fn new(cfg: &Config, device: Device) -> Result<Self> {
+        Ok(match cfg.mode {
+            Mode::Stereo => Learner::Stereo(StereoLearner::new(cfg, device)?),
+            Mode::Sfm => Learner::Sfm(SfmLearner::new(cfg, device)?),
+        })
+    }
+    /// The parameters.
+    pub fn vs(&self) -> &nn::VarStore {
+        match self {
+            Learner::Stereo(l) => &l.vs,
+            Learner::Sfm(l) => &l.vs,
+        }
+    }
+    /// The parameters, mutably (loading checkpoints).
+    pub fn vs_mut(&mut self) -> &mut nn::VarStore {
+        match self {
+            Learner::Stereo(l) => &mut l.vs,
+            Learner::Sfm(l) => &mut l.vs,
+        }
+    }
+    /// Device.
+    pub fn device(&self) -> Device {
+        match self {
+            Learner::Stereo(l) => l.device,
+            Learner::Sfm(l) => l.device,
+        }
+    }
+
+    /// The training loss of a batch of samples (BN in training mode) and its logged terms.
+    /// `sfm_smooth` is β_s for SfM (pre-training and online differ).
+    pub fn loss(&self, batch: &[&Sample], sfm_smooth: f64) -> Result<(Tensor, Terms)> {
+        match self {
+            Learner::Stereo(l) => {
+                let lf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.left) } else { None }, "stereo")?;
+                let rf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.right) } else { None }, "stereo")?;
+                let loss = l.loss(&tensor::batch(&lf, l.device)?, &tensor::batch(&rf, l.device)?);
+                let terms = vec![("photometric", loss.photometric.double_value(&[])), ("smoothness", loss.smoothness.double_value(&[]))];
+                Ok((loss.total, terms))
+            }
+            Learner::Sfm(l) => {
+                let a = frames(batch, |s| if let Sample::Video(x) = s { Some(&x.t) } else { None }, "video")?;
+                let b = frames(batch, |s| if let Sample::Video(x) = s { Some(&x.t1) } else { None }, "video")?;
+                let ks: Option<Vec<Tensor>> = batch
+                    .iter()
+                    .map(|s| if let Sample::Video(v) = s { v.k.as_ref().map(|k| k_tensor(k, Kind::Float)) } else { None })
+                    .collect();
+                let k_known = ks.map(|v| Tensor::stack(&v, 0).to_device(l.device));
+                let f = l.forward(&tensor::batch(&a, l.device)?, &tensor::batch(&b, l.device)?, k_known.as_ref(), sfm_smooth)?;
+                let terms = vec![
+                    ("photometric", f.loss.photo.double_value(&[])),
+                    ("geometry", f.loss.geom.double_value(&[])),
+                    ("smoothness", f.loss.smooth.double_value(&[])),
+                    ("mask", f.loss.mask_fraction),
+                ];
+                Ok((f.loss.total, terms))
+            }
+        }
+    }
+
+    /// Depth prediction for evaluation: metric depth of the stereo camera whose GT is used
+    /// (`stereo_left`), or frame t's unscaled SfM depth.
+    pub fn predict_depth(&self, s: &Sample, stereo_left: bool) -> Result<DepthMap> {
+        match (self, s) {
+            (Learner::Stereo(l), Sample::Stereo(x)) => l.predict_depth(x, stereo_left),
+            (Learner::Sfm(l), Sample::Video(v)) => l.predict_depth(v),
+            _ => Err(Error::data(s.id(), "sample does not match the learner's mode")),
+        }
     }
 }
 
 /// Converts a 1×1×h×w width-fraction disparity to metric depth at `width` × `height`:
 /// disparity resized bilinearly, then `depth = fx·B / (disp·W)` (fx in pixels at `width`).
-pub fn disparity_to_depth(
-    disp: &Tensor,
-    fx: f64,
-    baseline: f64,
-    width: u32,
-    height: u32,
-) -> Result<DepthMap> {
+pub fn disparity_to_depth(disp: &Tensor, fx: f64, baseline: f64, width: u32, height: u32) -> Result<DepthMap> {
     let s = disp.size();
     if s.len() != 4 || s[0] != 1 || s[1] != 1 {
-        return Err(Error::Shape {
-            context: "disparity_to_depth",
-            message: format!("expected 1×1×H×W, got {s:?}"),
-        });
+        return Err(Error::Shape { context: "disparity_to_depth", message: format!("expected 1×1×H×W, got {s:?}") });
     }
     let d = if s[2] != height as i64 || s[3] != width as i64 {
         disp.upsample_bilinear2d([height as i64, width as i64], false, None, None)
@@ -101,27 +267,15 @@ pub fn disparity_to_depth(
         disp.shallow_clone()
     };
     let depth = (d * width as f64).clamp_min(1e-6).reciprocal() * (fx * baseline);
-    let data = Vec::<f32>::try_from(
-        depth
-            .to_device(Device::Cpu)
-            .to_kind(Kind::Float)
-            .flatten(0, -1),
-    )?;
-    Ok(DepthMap {
-        width,
-        height,
-        data,
-    })
+    let data = Vec::<f32>::try_from(depth.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?;
+    Ok(DepthMap { width, height, data })
 }
 
 /// Copies ImageNet ResNet18 weights (torchvision names: `conv1.weight`, `bn1.*`, `layerN.B.*`)
 /// from a `.safetensors` file into the encoder. A 6-channel first convolution gets the RGB kernel
 /// repeated twice along the input channels and halved.
 pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
-    let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Data {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Data { path: path.to_path_buf(), message: e.to_string() })?;
     let vars = vs.variables();
     let mut copied = 0;
     for (name, t) in tensors {
@@ -132,24 +286,14 @@ pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
             src = Tensor::cat(&[&src, &src], 1) / 2.0;
         }
         if src.size() != dst.size() {
-            return Err(Error::data(
-                path,
-                format!(
-                    "'{name}' has shape {:?}, the encoder expects {:?}",
-                    src.size(),
-                    dst.size()
-                ),
-            ));
+            return Err(Error::data(path, format!("'{name}' has shape {:?}, the encoder expects {:?}", src.size(), dst.size())));
         }
         let mut d = dst.shallow_clone();
         tch::no_grad(|| d.copy_(&src));
         copied += 1;
     }
     if copied == 0 {
-        return Err(Error::data(
-            path,
-            "no torchvision ResNet tensor names matched the encoder",
-        ));
+        return Err(Error::data(path, "no torchvision ResNet tensor names matched the encoder"));
     }
     tracing::info!("loaded {copied} ImageNet tensors from {}", path.display());
     Ok(())
@@ -160,6 +304,22 @@ mod tests {
     use super::*;
 
     #[test]
+    fn sfm_learner_loss_is_finite_and_differentiable() {
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        let l = Learner::new(&cfg, Device::Cpu).unwrap();
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("rooms").unwrap(), 1, 4);
+        let s = Sample::Video(seq.video(1, 96, 64));
+        let (loss, terms) = l.loss(&[&s, &s], 0.001).unwrap();
+        assert!(loss.double_value(&[]).is_finite(), "{terms:?}");
+        loss.backward();
+        let with_grad = l.vs().trainable_variables().iter().filter(|t| t.grad().defined()).count();
+        assert!(with_grad > 10);
+        let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
+        assert!(l.loss(&[&stereo], 0.001).is_err());
+    }
+
+    #[test]
     fn imagenet_weights_load_with_the_6_channel_rule() {
         let cfg = Config::tiny();
         let l = StereoLearner::new(&cfg, Device::Cpu).unwrap();
@@ -168,44 +328,19 @@ mod tests {
         let gamma = Tensor::rand([c0], (Kind::Float, Device::Cpu));
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("r18.safetensors");
-        Tensor::write_safetensors(
-            &[
-                ("conv1.weight", &rgb),
-                ("bn1.weight", &gamma),
-                ("fc.weight", &gamma),
-            ],
-            &p,
-        )
-        .unwrap();
+        Tensor::write_safetensors(&[("conv1.weight", &rgb), ("bn1.weight", &gamma), ("fc.weight", &gamma)], &p).unwrap();
         let mut vs = l.vs;
         load_imagenet(&mut vs, &p).unwrap();
         let v = vs.variables();
         let w = &v["encoder.conv1.weight"];
         assert_eq!(w.size(), vec![c0, 6, 7, 7]);
         // Both halves are the RGB kernel divided by two.
-        assert!(
-            (w.narrow(1, 0, 3) - &rgb / 2.0)
-                .abs()
-                .max()
-                .double_value(&[])
-                < 1e-7
-        );
-        assert!(
-            (w.narrow(1, 3, 3) - &rgb / 2.0)
-                .abs()
-                .max()
-                .double_value(&[])
-                < 1e-7
-        );
+        assert!((w.narrow(1, 0, 3) - &rgb / 2.0).abs().max().double_value(&[]) < 1e-7);
+        assert!((w.narrow(1, 3, 3) - &rgb / 2.0).abs().max().double_value(&[]) < 1e-7);
         assert!(v["encoder.bn1.weight"].equal(&gamma));
         // A file with no matching names is an error naming it.
         let q = dir.path().join("other.safetensors");
         Tensor::write_safetensors(&[("head.weight", &gamma)], &q).unwrap();
-        assert!(
-            load_imagenet(&mut vs, &q)
-                .unwrap_err()
-                .to_string()
-                .contains("other.safetensors")
-        );
+        assert!(load_imagenet(&mut vs, &q).unwrap_err().to_string().contains("other.safetensors"));
     }
 }

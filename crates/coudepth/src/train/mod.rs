@@ -4,7 +4,8 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod learner;
+pub mod online;
 pub mod pretrain;
 
 pub use adam::Adam;
-pub use learner::StereoLearner;
+pub use learner::{Learner, SfmLearner, StereoLearner};

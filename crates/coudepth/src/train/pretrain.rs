@@ -3,11 +3,10 @@
 
 use super::adam::Adam;
 use super::checkpoint::{self, State};
-use super::learner::StereoLearner;
+use super::learner::Learner;
 use crate::config::{Config, Mode};
-use crate::data::sample::StereoSample;
+use crate::data::sample::Sample;
 use crate::data::splits::{self, Group, Split, World};
-use crate::data::tensor;
 use crate::error::{Error, Result};
 use crate::rng::SeededRng;
 use std::io::Write;
@@ -27,20 +26,19 @@ pub struct Progress {
     pub loss: f64,
 }
 
-/// Renders the stereo frames of `split` of `group` at the config's resolution.
-pub fn render_stereo(
-    cfg: &Config,
-    group: Group,
-    split: Split,
-    on_frame: &mut dyn FnMut(),
-) -> Vec<StereoSample> {
+/// Renders the samples of `split` of `group` for `cfg.mode` (stereo pairs or video pairs) at the
+/// config's resolution.
+pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
     let refs = splits::frames(&cfg.data, cfg.seed, group, split);
     let mut world = World::new();
+    let (w, h) = (cfg.data.width, cfg.data.height);
     refs.iter()
         .map(|f| {
-            let s = world
-                .sequence(f)
-                .stereo(f.frame, cfg.data.width, cfg.data.height);
+            let seq = world.sequence(f);
+            let s = match cfg.mode {
+                Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
+                Mode::Sfm => Sample::Video(seq.video(f.frame, w, h)),
+            };
             on_frame();
             s
         })
@@ -75,46 +73,41 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
     out
 }
 
-/// Pre-trains the stereo network on the pre-training splits of `data.online_group` and
+/// Pre-trains the networks of `cfg.mode` on the pre-training splits of `data.online_group` and
 /// `data.other_group`, writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
 /// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
-pub fn pretrain_stereo(
+/// `data` supplies the two groups' samples instead of rendering them.
+pub fn pretrain(
     cfg: &Config,
     run_dir: &Path,
-    data: Option<(Vec<StereoSample>, Vec<StereoSample>)>,
+    data: Option<(Vec<Sample>, Vec<Sample>)>,
     on_step: &mut dyn FnMut(&Progress),
-) -> Result<(StereoLearner, State)> {
-    if cfg.mode != Mode::Stereo {
-        return Err(Error::config("mode", "pretrain_stereo needs mode = stereo"));
-    }
+) -> Result<(Learner, State)> {
     let device = crate::device::parse_device(&cfg.runtime.device)?;
     std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
     cfg.save(&run_dir.join("config.toml"))?;
     crate::rng::seed_torch(cfg.seed);
-    let mut learner = StereoLearner::new(cfg, device)?;
-    let mut opt = Adam::new(
-        &learner.vs,
-        cfg.pretrain.lr,
-        cfg.pretrain.beta1,
-        cfg.pretrain.beta2,
-    );
+    let mut learner = Learner::new(cfg, device)?;
+    let mut opt = Adam::new(learner.vs(), cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
     let ck = run_dir.join("checkpoint");
     let mut state = if ck.join("state.json").exists() {
-        let mut s = checkpoint::load(&ck, &mut learner.vs, &mut opt)?;
+        let mut s = checkpoint::load(&ck, learner.vs_mut(), &mut opt)?;
+        if s.mode != cfg.mode {
+            return Err(Error::config(
+                "mode",
+                format!("{} holds a {:?} checkpoint, the config asks for {:?}", ck.display(), s.mode, cfg.mode),
+            ));
+        }
         if s.epoch >= cfg.pretrain.epochs {
             return Ok((learner, s));
         }
         // A finished run asked for more epochs continues where it stopped.
         s.finished = false;
-        tracing::info!(
-            "resuming pre-training at epoch {} batch {}",
-            s.epoch,
-            s.batch_in_epoch
-        );
+        tracing::info!("resuming pre-training at epoch {} batch {}", s.epoch, s.batch_in_epoch);
         s
     } else {
         State {
-            mode: Mode::Stereo,
+            mode: cfg.mode,
             step: 0,
             epoch: 0,
             batch_in_epoch: 0,
@@ -129,10 +122,7 @@ pub fn pretrain_stereo(
         None => {
             let ga = Group::parse(&cfg.data.online_group)?;
             let gb = Group::parse(&cfg.data.other_group)?;
-            (
-                render_stereo(cfg, ga, Split::Pretrain, &mut || {}),
-                render_stereo(cfg, gb, Split::Pretrain, &mut || {}),
-            )
+            (render_split(cfg, ga, Split::Pretrain, &mut || {}), render_split(cfg, gb, Split::Pretrain, &mut || {}))
         }
     };
     if a.is_empty() || b.is_empty() {
@@ -151,8 +141,7 @@ pub fn pretrain_stereo(
         .open(&csv_path)
         .map_err(|e| Error::io(&csv_path, e))?;
     if fresh {
-        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms")
-            .map_err(|e| Error::io(&csv_path, e))?;
+        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms").map_err(|e| Error::io(&csv_path, e))?;
     }
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
@@ -161,21 +150,14 @@ pub fn pretrain_stereo(
         let batches: Vec<&[(u8, usize)]> = order.chunks(bs).collect();
         for (bi, chunk) in batches.iter().enumerate().skip(state.batch_in_epoch) {
             let t0 = Instant::now();
-            let pick = |&(g, i): &(u8, usize)| if g == 0 { &a[i] } else { &b[i] };
-            let lefts: Vec<&crate::data::Frame> = chunk.iter().map(|x| &pick(x).left).collect();
-            let rights: Vec<&crate::data::Frame> = chunk.iter().map(|x| &pick(x).right).collect();
-            let l = tensor::batch(&lefts, device)?;
-            let r = tensor::batch(&rights, device)?;
+            let batch: Vec<&Sample> = chunk.iter().map(|&(g, i)| if g == 0 { &a[i] } else { &b[i] }).collect();
             opt.zero_grad();
-            let loss = learner.loss(&l, &r);
-            let lv = loss.total.double_value(&[]);
+            let (loss, terms) = learner.loss(&batch, cfg.loss.sfm_smooth_pretrain)?;
+            let lv = loss.double_value(&[]);
             if !lv.is_finite() {
-                return Err(Error::Training(format!(
-                    "non-finite loss at pre-training step {}",
-                    state.step
-                )));
+                return Err(Error::Training(format!("non-finite loss at pre-training step {} ({terms:?})", state.step)));
             }
-            loss.total.backward();
+            loss.backward();
             opt.step();
             state.step += 1;
             state.batch_in_epoch = bi + 1;
@@ -190,39 +172,23 @@ pub fn pretrain_stereo(
                 state.loss_var += 0.1 * ((lv - state.loss_mean).powi(2) - state.loss_var);
             }
             let ms = t0.elapsed().as_secs_f64() * 1e3;
-            writeln!(
-                csv,
-                "{},{},{:.6},{:.6},{:.6},{:.2}",
-                state.step,
-                state.epoch,
-                lv,
-                loss.photometric.double_value(&[]),
-                loss.smoothness.double_value(&[]),
-                ms
-            )
-            .map_err(|e| Error::io(&csv_path, e))?;
-            on_step(&Progress {
-                step: state.step as usize,
-                total,
-                epoch: state.epoch,
-                loss: lv,
-            });
-            if cfg.pretrain.checkpoint_every > 0
-                && state.step as usize % cfg.pretrain.checkpoint_every == 0
-            {
-                checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+            let cols: Vec<String> = terms.iter().map(|(_, v)| format!("{v:.6}")).collect();
+            writeln!(csv, "{},{},{:.6},{},{:.2}", state.step, state.epoch, lv, cols.join(","), ms).map_err(|e| Error::io(&csv_path, e))?;
+            on_step(&Progress { step: state.step as usize, total, epoch: state.epoch, loss: lv });
+            if cfg.pretrain.checkpoint_every > 0 && state.step as usize % cfg.pretrain.checkpoint_every == 0 {
+                checkpoint::save(&ck, learner.vs(), &opt, &state)?;
             }
         }
         state.epoch += 1;
         state.batch_in_epoch = 0;
         state.rng_epoch_start = rng;
         state.finished = state.epoch >= cfg.pretrain.epochs;
-        checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+        checkpoint::save(&ck, learner.vs(), &opt, &state)?;
     }
     if !ck.join("state.json").exists() {
         // Zero epochs: the initial network is the checkpoint.
         state.finished = true;
-        checkpoint::save(&ck, &learner.vs, &opt, &state)?;
+        checkpoint::save(&ck, learner.vs(), &opt, &state)?;
     }
     Ok((learner, state))
 }
@@ -243,8 +209,7 @@ mod tests {
         b.sort();
         assert_eq!(b, vec![0, 1, 2, 3, 4]);
         // Group a (3 items) cycles: each index at least once.
-        let a: std::collections::HashSet<usize> =
-            o.iter().filter(|x| x.0 == 0).map(|x| x.1).collect();
+        let a: std::collections::HashSet<usize> = o.iter().filter(|x| x.0 == 0).map(|x| x.1).collect();
         assert_eq!(a.len(), 3);
     }
 }

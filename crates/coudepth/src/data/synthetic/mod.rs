@@ -29,11 +29,7 @@ pub struct Domain {
 impl Domain {
     /// `kind` for a clear look, `kind-look` otherwise.
     pub fn name(&self) -> String {
-        if self.look == Look::Clear {
-            self.kind.name().to_string()
-        } else {
-            format!("{}-{}", self.kind.name(), self.look.name())
-        }
+        if self.look == Look::Clear { self.kind.name().to_string() } else { format!("{}-{}", self.kind.name(), self.look.name()) }
     }
     /// Parses `kind` or `kind-look`.
     pub fn parse(name: &str) -> Result<Domain> {
@@ -45,11 +41,7 @@ impl Domain {
         let look = Look::ALL.iter().copied().find(|s| s.name() == l);
         match (kind, look) {
             (Some(kind), Some(look)) => Ok(Domain { kind, look }),
-            _ => Err(Error::Unknown {
-                what: "domain",
-                name: name.to_string(),
-                known: all_domain_names().join(", "),
-            }),
+            _ => Err(Error::Unknown { what: "domain", name: name.to_string(), known: all_domain_names().join(", ") }),
         }
     }
     /// The camera rig of this domain.
@@ -95,66 +87,18 @@ impl Rig {
     /// NYU-like lens for rooms/corridors, and a fourth indoor camera for offices/kitchens.
     pub fn for_kind(kind: SceneKind) -> Rig {
         match kind {
-            SceneKind::City => Rig {
-                fx_w: 0.58,
-                fy_h: 1.92,
-                cx_w: 0.5,
-                cy_h: 0.5,
-                baseline: 0.54,
-                height: 1.65,
-                speed: 7.0,
-                fps: 10.0,
-            },
-            SceneKind::Residential => Rig {
-                fx_w: 0.58,
-                fy_h: 1.92,
-                cx_w: 0.5,
-                cy_h: 0.5,
-                baseline: 0.54,
-                height: 1.65,
-                speed: 6.0,
-                fps: 10.0,
-            },
-            SceneKind::Highway => Rig {
-                fx_w: 0.5,
-                fy_h: 1.6,
-                cx_w: 0.51,
-                cy_h: 0.47,
-                baseline: 0.4,
-                height: 1.5,
-                speed: 20.0,
-                fps: 15.0,
-            },
-            SceneKind::Campus => Rig {
-                fx_w: 0.5,
-                fy_h: 1.6,
-                cx_w: 0.51,
-                cy_h: 0.47,
-                baseline: 0.4,
-                height: 1.5,
-                speed: 2.5,
-                fps: 5.0,
-            },
-            SceneKind::Rooms | SceneKind::Corridor => Rig {
-                fx_w: 0.81,
-                fy_h: 1.08,
-                cx_w: 0.5,
-                cy_h: 0.5,
-                baseline: 0.12,
-                height: 1.45,
-                speed: 0.5,
-                fps: 5.0,
-            },
-            SceneKind::Office | SceneKind::Kitchen => Rig {
-                fx_w: 0.72,
-                fy_h: 0.96,
-                cx_w: 0.49,
-                cy_h: 0.52,
-                baseline: 0.1,
-                height: 1.35,
-                speed: 0.45,
-                fps: 5.0,
-            },
+            SceneKind::City => Rig { fx_w: 0.58, fy_h: 1.92, cx_w: 0.5, cy_h: 0.5, baseline: 0.54, height: 1.65, speed: 7.0, fps: 10.0 },
+            SceneKind::Residential => {
+                Rig { fx_w: 0.58, fy_h: 1.92, cx_w: 0.5, cy_h: 0.5, baseline: 0.54, height: 1.65, speed: 6.0, fps: 10.0 }
+            }
+            SceneKind::Highway => Rig { fx_w: 0.5, fy_h: 1.6, cx_w: 0.51, cy_h: 0.47, baseline: 0.4, height: 1.5, speed: 20.0, fps: 15.0 },
+            SceneKind::Campus => Rig { fx_w: 0.5, fy_h: 1.6, cx_w: 0.51, cy_h: 0.47, baseline: 0.4, height: 1.5, speed: 2.5, fps: 5.0 },
+            SceneKind::Rooms | SceneKind::Corridor => {
+                Rig { fx_w: 0.81, fy_h: 1.08, cx_w: 0.5, cy_h: 0.5, baseline: 0.12, height: 1.45, speed: 0.5, fps: 5.0 }
+            }
+            SceneKind::Office | SceneKind::Kitchen => {
+                Rig { fx_w: 0.72, fy_h: 0.96, cx_w: 0.49, cy_h: 0.52, baseline: 0.1, height: 1.35, speed: 0.45, fps: 5.0 }
+            }
         }
     }
     /// Intrinsics at `width` × `height`.
@@ -189,14 +133,7 @@ impl Sequence {
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
         }
-        Sequence {
-            domain,
-            seed,
-            frames,
-            rig,
-            layout,
-            phases,
-        }
+        Sequence { domain, seed, frames, rig, layout, phases }
     }
 
     /// Scene time of frame `i`, seconds.
@@ -220,17 +157,12 @@ impl Sequence {
                 };
                 // Speed varies smoothly (stop-and-go in the city); lateral sway within the lane.
                 let s = self.rig.speed;
-                let z =
-                    s * t + 0.15 * s / 0.4 * (0.4 * t + p[0]).sin() - 0.15 * s / 0.4 * p[0].sin();
+                let z = s * t + 0.15 * s / 0.4 * (0.4 * t + p[0]).sin() - 0.15 * s / 0.4 * p[0].sin();
                 let x = lane + 0.25 * (0.3 * t + p[1]).sin();
                 let dxdz = 0.25 * 0.3 * (0.3 * t + p[1]).cos() / s.max(0.1);
                 let yaw = dxdz.atan() + 0.03 * (0.7 * t + p[2]).sin();
                 let pitch = 0.012 * (1.3 * t + p[3]).sin();
-                let fwd = [
-                    yaw.sin() * pitch.cos(),
-                    pitch.sin(),
-                    yaw.cos() * pitch.cos(),
-                ];
+                let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
                 let y = self.rig.height + 0.02 * (2.1 * t + p[4]).sin();
                 Pose::looking([x, y, z], fwd, down)
             }
@@ -242,15 +174,7 @@ impl Sequence {
                     // Walk along the corridor, back and forth.
                     let zz = free_z * (w * 0.5 * t + p[0]).sin();
                     let dir = (w * 0.5 * t + p[0]).cos().signum();
-                    (
-                        0.3 * free_x * (0.7 * t + p[1]).sin(),
-                        zz,
-                        if dir >= 0.0 {
-                            0.0
-                        } else {
-                            std::f64::consts::PI
-                        },
-                    )
+                    (0.3 * free_x * (0.7 * t + p[1]).sin(), zz, if dir >= 0.0 { 0.0 } else { std::f64::consts::PI })
                 } else {
                     let a = w * t + p[0];
                     // Look roughly along the direction of travel on an ellipse.
@@ -262,11 +186,7 @@ impl Sequence {
                 };
                 let yaw = yaw0 + 0.45 * (0.35 * t + p[2]).sin();
                 let pitch = -0.28 + 0.1 * (0.5 * t + p[3]).sin();
-                let fwd = [
-                    yaw.sin() * pitch.cos(),
-                    pitch.sin(),
-                    yaw.cos() * pitch.cos(),
-                ];
+                let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
                 let roll = 0.03 * (0.8 * t + p[5]).sin();
                 let d = [roll.sin() * yaw.cos(), -roll.cos(), -roll.sin() * yaw.sin()];
                 let y = self.rig.height + 0.05 * (0.9 * t + p[4]).sin();
@@ -277,34 +197,18 @@ impl Sequence {
 
     /// `world_from_right`: the right camera, at +baseline along the left camera's x axis.
     pub fn world_from_right(&self, i: usize) -> Pose {
-        self.world_from_left(i)
-            .compose(&Pose::translation([self.rig.baseline, 0.0, 0.0]))
+        self.world_from_left(i).compose(&Pose::translation([self.rig.baseline, 0.0, 0.0]))
     }
 
     fn noise_seed(&self, i: usize, cam: u64) -> u64 {
-        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ ((i as u64) << 8)
-            ^ cam
-            ^ ((self.domain.look as u64) << 40)
+        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((i as u64) << 8) ^ cam ^ ((self.domain.look as u64) << 40)
     }
 
     /// Renders camera `cam` (0 = left, 1 = right) at frame `i` and resolution `width` × `height`.
     pub fn render(&self, i: usize, cam: u8, width: u32, height: u32) -> View {
         let k = self.rig.intrinsics(width, height);
-        let pose = if cam == 0 {
-            self.world_from_left(i)
-        } else {
-            self.world_from_right(i)
-        };
-        render::render(
-            &self.layout,
-            self.domain.look,
-            self.domain.kind.indoor(),
-            self.time(i),
-            &pose,
-            &k,
-            self.noise_seed(i, cam as u64),
-        )
+        let pose = if cam == 0 { self.world_from_left(i) } else { self.world_from_right(i) };
+        render::render(&self.layout, self.domain.look, self.domain.kind.indoor(), self.time(i), &pose, &k, self.noise_seed(i, cam as u64))
     }
 
     /// The stereo pair at frame `i`, with ground-truth depth for both cameras.
@@ -325,9 +229,7 @@ impl Sequence {
 
     /// `t_from_t1` for frames (i, i+1) of the left camera.
     pub fn t_from_t1(&self, i: usize) -> Pose {
-        self.world_from_left(i)
-            .inverse()
-            .compose(&self.world_from_left(i + 1))
+        self.world_from_left(i).inverse().compose(&self.world_from_left(i + 1))
     }
 
     /// The monocular pair (i, i+1) of the left camera, with depth, intrinsics and pose.
@@ -362,13 +264,7 @@ mod tests {
     use tch::{Device, Kind, Tensor};
 
     fn grey() -> Material {
-        Material {
-            pattern: Pattern::Checker(0.3),
-            a: [0.2; 3],
-            b: [0.8; 3],
-            detail: 0.2,
-            seed: 1,
-        }
+        Material { pattern: Pattern::Checker(0.3), a: [0.2; 3], b: [0.8; 3], detail: 0.2, seed: 1 }
     }
 
     #[test]
@@ -387,30 +283,15 @@ mod tests {
     fn a_plane_at_known_distance_renders_its_exact_depth() {
         // A wall facing the camera at z = 5 m (camera at the origin looking along +z, y up world).
         let wall = Object {
-            shape: Shape::Plane {
-                p: [0.0, 0.0, 5.0],
-                n: [0.0, 0.0, -1.0],
-                u: [1.0, 0.0, 0.0],
-                v: [0.0, 1.0, 0.0],
-            },
+            shape: Shape::Plane { p: [0.0, 0.0, 5.0], n: [0.0, 0.0, -1.0], u: [1.0, 0.0, 0.0], v: [0.0, 1.0, 0.0] },
             material: grey(),
             velocity: [0.0; 3],
         };
-        let layout = Layout {
-            objects: vec![],
-            unbounded: vec![wall],
-            sky: false,
-            road_half: 0.0,
-            room: None,
-        };
+        let layout = Layout { objects: vec![], unbounded: vec![wall], sky: false, road_half: 0.0, room: None };
         let k = Intrinsics::from_normalized(0.6, 0.8, 0.5, 0.5, 40, 30);
         let pose = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
         let v = render::render(&layout, Look::Clear, false, 0.0, &pose, &k, 0);
-        assert!(
-            v.depth.data.iter().all(|&d| (d - 5.0).abs() < 1e-5),
-            "{:?}",
-            &v.depth.data[..4]
-        );
+        assert!(v.depth.data.iter().all(|&d| (d - 5.0).abs() < 1e-5), "{:?}", &v.depth.data[..4]);
     }
 
     #[test]
@@ -418,18 +299,8 @@ mod tests {
         // A sphere of radius 1 at (0.7, 0.3, 6) (y up world); its front-most point faces the
         // camera. Project that point with K: the depth at that pixel must be its z.
         let c = [0.7, 0.3, 6.0];
-        let sphere = Object {
-            shape: Shape::Sphere { c, r: 1.0 },
-            material: grey(),
-            velocity: [0.0; 3],
-        };
-        let layout = Layout {
-            objects: vec![sphere],
-            unbounded: vec![],
-            sky: true,
-            road_half: 0.0,
-            room: None,
-        };
+        let sphere = Object { shape: Shape::Sphere { c, r: 1.0 }, material: grey(), velocity: [0.0; 3] };
+        let layout = Layout { objects: vec![sphere], unbounded: vec![], sky: true, road_half: 0.0, room: None };
         let k = Intrinsics::from_normalized(0.8, 1.0, 0.5, 0.5, 96, 64);
         let world_from_cam = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
         let v = render::render(&layout, Look::Clear, false, 0.0, &world_from_cam, &k, 0);
@@ -459,17 +330,13 @@ mod tests {
 
     fn mean_abs_masked(a: &Tensor, b: &Tensor, mask: &Tensor) -> f64 {
         let m = mask.to_kind(Kind::Float);
-        ((a - b).abs().mean_dim(1, true, Kind::Float) * &m)
-            .sum(Kind::Float)
-            .double_value(&[])
+        ((a - b).abs().mean_dim(1, true, Kind::Float) * &m).sum(Kind::Float).double_value(&[])
             / m.sum(Kind::Float).double_value(&[]).max(1.0)
     }
 
     fn img(f: &crate::data::Frame) -> Tensor {
         // Back to 0..255 units for readable errors.
-        (frame_tensor(f, Device::Cpu) * crate::data::tensor::STD + crate::data::tensor::MEAN)
-            .unsqueeze(0)
-            * 255.0
+        (frame_tensor(f, Device::Cpu) * crate::data::tensor::STD + crate::data::tensor::MEAN).unsqueeze(0) * 255.0
     }
 
     #[test]
@@ -481,14 +348,9 @@ mod tests {
             let depth = s.depth_left.as_ref().unwrap();
             let z = Tensor::from_slice(&depth.data).view([1, 1, h, w]);
             let valid = z.gt(0.0);
-            let disp_px = (z.clamp_min(1e-3).reciprocal() * (s.k.fx * s.baseline))
-                * valid.to_kind(Kind::Float);
-            let u = Tensor::arange(w, (Kind::Float, Device::Cpu))
-                .view([1, 1, w])
-                .expand([1, h, w], false);
-            let v = Tensor::arange(h, (Kind::Float, Device::Cpu))
-                .view([1, h, 1])
-                .expand([1, h, w], false);
+            let disp_px = (z.clamp_min(1e-3).reciprocal() * (s.k.fx * s.baseline)) * valid.to_kind(Kind::Float);
+            let u = Tensor::arange(w, (Kind::Float, Device::Cpu)).view([1, 1, w]).expand([1, h, w], false);
+            let v = Tensor::arange(h, (Kind::Float, Device::Cpu)).view([1, h, 1]).expand([1, h, w], false);
             let ur = &u - disp_px.squeeze_dim(1);
             let pix = Tensor::stack(&[ur.shallow_clone(), v.shallow_clone()], 3);
             let (l, r) = (img(&s.left), img(&s.right));
@@ -496,26 +358,16 @@ mod tests {
             let inside = ur.ge(0.0).unsqueeze(1).logical_and(&valid);
             let e_gt = mean_abs_masked(&recon, &l, &inside);
             let e_zero = mean_abs_masked(&r, &l, &inside);
-            assert!(
-                e_gt < 0.4 * e_zero,
-                "{name}: GT-disparity error {e_gt:.2} vs zero-disparity {e_zero:.2}"
-            );
+            assert!(e_gt < 0.4 * e_zero, "{name}: GT-disparity error {e_gt:.2} vs zero-disparity {e_zero:.2}");
             // The library's right-from-left warp with the right camera's GT agrees as well.
             let zr = Tensor::from_slice(&s.depth_right.as_ref().unwrap().data).view([1, 1, h, w]);
             let vr = zr.gt(0.0);
-            let dfrac = zr.clamp_min(1e-3).reciprocal()
-                * (s.k.fx * s.baseline / w as f64)
-                * vr.to_kind(Kind::Float);
+            let dfrac = zr.clamp_min(1e-3).reciprocal() * (s.k.fx * s.baseline / w as f64) * vr.to_kind(Kind::Float);
             let rec_r = crate::geometry::warp::reconstruct_right_from_left(&l, &dfrac);
-            let inside_r = (u.unsqueeze(1) + &dfrac * w as f64)
-                .lt((w - 1) as f64)
-                .logical_and(&vr);
+            let inside_r = (u.unsqueeze(1) + &dfrac * w as f64).lt((w - 1) as f64).logical_and(&vr);
             let e_r = mean_abs_masked(&rec_r, &r, &inside_r);
             let e_r0 = mean_abs_masked(&l, &r, &inside_r);
-            assert!(
-                e_r < 0.4 * e_r0,
-                "{name}: right-from-left {e_r:.2} vs {e_r0:.2}"
-            );
+            assert!(e_r < 0.4 * e_r0, "{name}: right-from-left {e_r:.2} vs {e_r0:.2}");
         }
     }
 
@@ -527,16 +379,11 @@ mod tests {
             let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12);
             let s = seq.video(5, 128, 96);
             let (w, h) = (128i64, 96i64);
-            let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data)
-                .view([1, 1, h, w])
-                .to_kind(Kind::Double);
+            let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data).view([1, 1, h, w]).to_kind(Kind::Double);
             let valid = z.gt(0.0);
             let t1_from_t = s.t_from_t1.unwrap().inverse();
-            let (uv, _) = project_to_reference(
-                &z.clamp_min(1e-3),
-                &k_tensor(&s.k.unwrap(), Kind::Double),
-                &pose_tensor(&t1_from_t, Kind::Double),
-            );
+            let (uv, _) =
+                project_to_reference(&z.clamp_min(1e-3), &k_tensor(&s.k.unwrap(), Kind::Double), &pose_tensor(&t1_from_t, Kind::Double));
             let (a, b) = (img(&s.t), img(&s.t1));
             let recon = sample_at_pixels(&b.to_kind(Kind::Double), &uv).to_kind(Kind::Float);
             let uu = uv.select(3, 0);
@@ -555,10 +402,7 @@ mod tests {
             let inside = inside.logical_and(&flow.ge(2.0).unsqueeze(1));
             let e_gt = mean_abs_masked(&recon, &a, &inside);
             let e_static = mean_abs_masked(&b, &a, &inside);
-            assert!(
-                e_gt < 0.5 * e_static,
-                "{name}: GT warp {e_gt:.2} vs no motion {e_static:.2}"
-            );
+            assert!(e_gt < 0.5 * e_static, "{name}: GT warp {e_gt:.2} vs no motion {e_static:.2}");
         }
     }
 
@@ -568,24 +412,12 @@ mod tests {
             let d = Domain::parse(name).unwrap();
             let v = Sequence::new(d, 1, 4).render(1, 0, 64, 32);
             let valid = v.depth.data.iter().filter(|&&x| x > 0.0).count();
-            assert!(
-                valid > 64 * 32 / 3,
-                "{name}: only {valid} valid depth pixels"
-            );
+            assert!(valid > 64 * 32 / 3, "{name}: only {valid} valid depth pixels");
             let mean = v.rgb.data.iter().map(|&x| x as f64).sum::<f64>() / v.rgb.data.len() as f64;
-            let var = v
-                .rgb
-                .data
-                .iter()
-                .map(|&x| (x as f64 - mean).powi(2))
-                .sum::<f64>()
-                / v.rgb.data.len() as f64;
+            let var = v.rgb.data.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / v.rgb.data.len() as f64;
             assert!(var.sqrt() > 3.0, "{name}: image has no contrast");
             if d.kind.indoor() {
-                assert!(
-                    v.depth.data.iter().all(|&x| x > 0.0),
-                    "{name}: indoor scenes have no sky"
-                );
+                assert!(v.depth.data.iter().all(|&x| x > 0.0), "{name}: indoor scenes have no sky");
             }
         }
         assert!(Domain::parse("mars").is_err());

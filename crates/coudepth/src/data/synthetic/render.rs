@@ -27,14 +27,7 @@ pub enum Look {
 
 impl Look {
     /// All looks.
-    pub const ALL: [Look; 6] = [
-        Look::Clear,
-        Look::Overcast,
-        Look::Fog,
-        Look::Dusk,
-        Look::Night,
-        Look::Rain,
-    ];
+    pub const ALL: [Look; 6] = [Look::Clear, Look::Overcast, Look::Fog, Look::Dusk, Look::Night, Look::Rain];
     /// Lower-case name.
     pub fn name(self) -> &'static str {
         match self {
@@ -130,12 +123,7 @@ pub struct View {
 
 const TILE: u32 = 16;
 
-fn tile_lists(
-    objects: &[Object],
-    time: f64,
-    cam_from_world: &Pose,
-    k: &Intrinsics,
-) -> (u32, u32, Vec<Vec<u32>>) {
+fn tile_lists(objects: &[Object], time: f64, cam_from_world: &Pose, k: &Intrinsics) -> (u32, u32, Vec<Vec<u32>>) {
     let (w, h) = (k.width, k.height);
     let tx = w.div_ceil(TILE);
     let ty = h.div_ceil(TILE);
@@ -153,11 +141,8 @@ fn tile_lists(
         let mut behind = 0;
         let mut straddle = false;
         for c in 0..8 {
-            let p = [
-                if c & 1 == 0 { lo[0] } else { hi[0] },
-                if c & 2 == 0 { lo[1] } else { hi[1] },
-                if c & 4 == 0 { lo[2] } else { hi[2] },
-            ];
+            let p =
+                [if c & 1 == 0 { lo[0] } else { hi[0] }, if c & 2 == 0 { lo[1] } else { hi[1] }, if c & 4 == 0 { lo[2] } else { hi[2] }];
             let q = cam_from_world.apply(p);
             if q[2] < 0.05 {
                 behind += 1;
@@ -181,12 +166,7 @@ fn tile_lists(
                 continue;
             }
             let cl = |x: f64, n: u32| ((x.max(0.0) as u32) / TILE).min(n - 1);
-            (
-                cl(umin - 1.0, tx),
-                cl(umax + 1.0, tx),
-                cl(vmin - 1.0, ty),
-                cl(vmax + 1.0, ty),
-            )
+            (cl(umin - 1.0, tx), cl(umax + 1.0, tx), cl(vmin - 1.0, ty), cl(vmax + 1.0, ty))
         };
         for yy in y0..=y1 {
             for xx in x0..=x1 {
@@ -200,15 +180,7 @@ fn tile_lists(
 /// Renders `layout` at scene time `time` (seconds) from a camera with pose `world_from_cam`
 /// and intrinsics `k` (pixels, for k.width × k.height). `noise_seed` selects this view's sensor
 /// noise and rain streaks. Returns the image and the exact z-depth (metres; 0 where the ray sees sky).
-pub fn render(
-    layout: &Layout,
-    look: Look,
-    indoor: bool,
-    time: f64,
-    world_from_cam: &Pose,
-    k: &Intrinsics,
-    noise_seed: u64,
-) -> View {
+pub fn render(layout: &Layout, look: Look, indoor: bool, time: f64, world_from_cam: &Pose, k: &Intrinsics, noise_seed: u64) -> View {
     let (w, h) = (k.width, k.height);
     let cam_from_world = world_from_cam.inverse();
     let (tx, _ty, lists) = tile_lists(&layout.objects, time, &cam_from_world, k);
@@ -238,11 +210,7 @@ pub fn render(
             let tile = (v / TILE) * tx + u / TILE;
             for &oi in &lists[tile as usize] {
                 let o = &layout.objects[oi as usize];
-                let origin = if o.is_moving() {
-                    sub(eye, scale(o.velocity, time))
-                } else {
-                    eye
-                };
+                let origin = if o.is_moving() { sub(eye, scale(o.velocity, time)) } else { eye };
                 if let Some(hit) = o.shape.intersect(origin, d, 1e-4)
                     && hit.t < best_t
                 {
@@ -259,8 +227,7 @@ pub fn render(
                     let e = dn[1].max(0.0);
                     let mut c = [0.0; 3];
                     for ch in 0..3 {
-                        c[ch] =
-                            light.horizon[ch] + (light.zenith[ch] - light.horizon[ch]) * e.sqrt();
+                        c[ch] = light.horizon[ch] + (light.zenith[ch] - light.horizon[ch]) * e.sqrt();
                     }
                     if e > 0.02 {
                         let cl = super::texture::fbm(dn[0] / e, dn[2] / e, 1.5, 0.01, 77, 5);
@@ -272,11 +239,7 @@ pub fn render(
                     c
                 }
                 Some((hit, oi, unb)) => {
-                    let o = if unb {
-                        &layout.unbounded[oi]
-                    } else {
-                        &layout.objects[oi]
-                    };
+                    let o = if unb { &layout.unbounded[oi] } else { &layout.objects[oi] };
                     depth[(v * w + u) as usize] = hit.t as f32;
                     let mut n = hit.n;
                     if dot(n, dn) > 0.0 {
@@ -296,10 +259,7 @@ pub fn render(
                     }
                     let mut c = [0.0; 3];
                     for ch in 0..3 {
-                        c[ch] = albedo[ch]
-                            * (light.ambient[ch]
-                                + light.sun[ch] * ndl
-                                + lamp * [1.0, 0.95, 0.85][ch]);
+                        c[ch] = albedo[ch] * (light.ambient[ch] + light.sun[ch] * ndl + lamp * [1.0, 0.95, 0.85][ch]);
                     }
                     let dist = hit.t * dist_scale;
                     let f = (-light.fog_density * dist).exp();
@@ -342,16 +302,5 @@ pub fn render(
         let s = c.clamp(0.0, 1.0).powf(1.0 / 2.2) + sigma * rng.normal();
         data.push((s.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
     }
-    View {
-        rgb: Frame {
-            width: w,
-            height: h,
-            data,
-        },
-        depth: DepthMap {
-            width: w,
-            height: h,
-            data: depth,
-        },
-    }
+    View { rgb: Frame { width: w, height: h, data }, depth: DepthMap { width: w, height: h, data: depth } }
 }

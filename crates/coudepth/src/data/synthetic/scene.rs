@@ -97,12 +97,7 @@ impl Shape {
                     return None;
                 }
                 let x = sub(add(o, scale(d, t)), p);
-                Some(Hit {
-                    t,
-                    n,
-                    u: dot(x, u),
-                    v: dot(x, v),
-                })
+                Some(Hit { t, n, u: dot(x, u), v: dot(x, v) })
             }
             Shape::Cuboid { c, h, yaw } => {
                 let lo = rot_y(sub(o, c), -yaw);
@@ -143,12 +138,7 @@ impl Shape {
                 let mut ln = [0.0; 3];
                 ln[axis] = lp[axis].signum();
                 let (u, v) = box_uv(add(lp, h), axis);
-                Some(Hit {
-                    t,
-                    n: rot_y(ln, yaw),
-                    u,
-                    v,
-                })
+                Some(Hit { t, n: rot_y(ln, yaw), u, v })
             }
             Shape::Room { c, h } => {
                 let lo = sub(o, c);
@@ -191,12 +181,7 @@ impl Shape {
                                     let px = ox + t * d[0];
                                     let pz = oz + t * d[2];
                                     let n = [px / r, 0.0, pz / r];
-                                    best = Some(Hit {
-                                        t,
-                                        n,
-                                        u: pz.atan2(px) * r,
-                                        v: y,
-                                    });
+                                    best = Some(Hit { t, n, u: pz.atan2(px) * r, v: y });
                                     break;
                                 }
                             }
@@ -210,12 +195,7 @@ impl Shape {
                         let px = ox + t * d[0];
                         let pz = oz + t * d[2];
                         if px * px + pz * pz <= r * r {
-                            best = Some(Hit {
-                                t,
-                                n: [0.0, 1.0, 0.0],
-                                u: px,
-                                v: pz,
-                            });
+                            best = Some(Hit { t, n: [0.0, 1.0, 0.0], u: px, v: pz });
                         }
                     }
                 }
@@ -242,12 +222,7 @@ impl Shape {
                 };
                 let p = add(oc, scale(d, t));
                 let n = scale(p, 1.0 / r);
-                Some(Hit {
-                    t,
-                    n,
-                    u: n[2].atan2(n[0]) * r,
-                    v: n[1].clamp(-1.0, 1.0).asin() * r,
-                })
+                Some(Hit { t, n, u: n[2].atan2(n[0]) * r, v: n[1].clamp(-1.0, 1.0).asin() * r })
             }
         }
     }
@@ -260,19 +235,12 @@ impl Shape {
                 let (s, co) = yaw.sin_cos();
                 let ex = co.abs() * h[0] + s.abs() * h[2];
                 let ez = s.abs() * h[0] + co.abs() * h[2];
-                Some((
-                    [c[0] - ex, c[1] - h[1], c[2] - ez],
-                    [c[0] + ex, c[1] + h[1], c[2] + ez],
-                ))
+                Some(([c[0] - ex, c[1] - h[1], c[2] - ez], [c[0] + ex, c[1] + h[1], c[2] + ez]))
             }
-            Shape::Cylinder { base, r, height } => Some((
-                [base[0] - r, base[1], base[2] - r],
-                [base[0] + r, base[1] + height, base[2] + r],
-            )),
-            Shape::Sphere { c, r } => Some((
-                [c[0] - r, c[1] - r, c[2] - r],
-                [c[0] + r, c[1] + r, c[2] + r],
-            )),
+            Shape::Cylinder { base, r, height } => {
+                Some(([base[0] - r, base[1], base[2] - r], [base[0] + r, base[1] + height, base[2] + r]))
+            }
+            Shape::Sphere { c, r } => Some(([c[0] - r, c[1] - r, c[2] - r], [c[0] + r, c[1] + r, c[2] + r])),
         }
     }
 }
@@ -290,11 +258,7 @@ pub struct Object {
 
 impl Object {
     fn fixed(shape: Shape, material: Material) -> Self {
-        Object {
-            shape,
-            material,
-            velocity: [0.0; 3],
-        }
+        Object { shape, material, velocity: [0.0; 3] }
     }
     /// Whether the object moves.
     pub fn is_moving(&self) -> bool {
@@ -351,36 +315,21 @@ impl SceneKind {
     }
     /// Whether the scene is indoor (depth within ~10 m, NYU-like camera).
     pub fn indoor(self) -> bool {
-        matches!(
-            self,
-            SceneKind::Rooms | SceneKind::Corridor | SceneKind::Office | SceneKind::Kitchen
-        )
+        matches!(self, SceneKind::Rooms | SceneKind::Corridor | SceneKind::Office | SceneKind::Kitchen)
     }
 }
 
 fn mat(seed: u64, pattern: Pattern, a: [f64; 3], b: [f64; 3], detail: f64) -> Material {
-    Material {
-        pattern,
-        a,
-        b,
-        detail,
-        seed,
-    }
+    Material { pattern, a, b, detail, seed }
 }
 
 fn jitter(rng: &mut SeededRng, c: [f64; 3], amount: f64) -> [f64; 3] {
-    let f = |x: f64, r: &mut SeededRng| {
-        (x * (1.0 + amount * (r.uniform() * 2.0 - 1.0))).clamp(0.0, 1.0)
-    };
+    let f = |x: f64, r: &mut SeededRng| (x * (1.0 + amount * (r.uniform() * 2.0 - 1.0))).clamp(0.0, 1.0);
     [f(c[0], rng), f(c[1], rng), f(c[2], rng)]
 }
 
 fn random_colour(rng: &mut SeededRng) -> [f64; 3] {
-    [
-        rng.range(0.1, 0.9),
-        rng.range(0.1, 0.9),
-        rng.range(0.1, 0.9),
-    ]
+    [rng.range(0.1, 0.9), rng.range(0.1, 0.9), rng.range(0.1, 0.9)]
 }
 
 fn random_pattern(rng: &mut SeededRng, scale_m: f64) -> Pattern {
@@ -412,39 +361,19 @@ fn car(x: f64, z: f64, yaw: f64, vel: [f64; 3], out: &mut Vec<Object>, rng: &mut
     let body = random_colour(rng);
     let len = rng.range(3.8, 4.8);
     let wid = rng.range(1.6, 1.9);
-    let m_body = mat(
-        rng.next_u64(),
-        Pattern::Noise(0.6),
-        body,
-        jitter(rng, body, 0.3),
-        0.15,
-    );
-    let m_cabin = mat(
-        rng.next_u64(),
-        Pattern::Stripes(0.4),
-        [0.1, 0.12, 0.15],
-        jitter(rng, body, 0.2),
-        0.2,
-    );
+    let m_body = mat(rng.next_u64(), Pattern::Noise(0.6), body, jitter(rng, body, 0.3), 0.15);
+    let m_cabin = mat(rng.next_u64(), Pattern::Stripes(0.4), [0.1, 0.12, 0.15], jitter(rng, body, 0.2), 0.2);
     let (s, c) = yaw.sin_cos();
     let off = |dz: f64| [x + s * dz, 0.0, z + c * dz];
     let b = off(0.0);
     out.push(Object {
-        shape: Shape::Cuboid {
-            c: [b[0], 0.75, b[2]],
-            h: [wid / 2.0, 0.45, len / 2.0],
-            yaw,
-        },
+        shape: Shape::Cuboid { c: [b[0], 0.75, b[2]], h: [wid / 2.0, 0.45, len / 2.0], yaw },
         material: m_body,
         velocity: vel,
     });
     let cb = off(-0.2);
     out.push(Object {
-        shape: Shape::Cuboid {
-            c: [cb[0], 1.4, cb[2]],
-            h: [wid / 2.0 - 0.1, 0.25, len / 4.0],
-            yaw,
-        },
+        shape: Shape::Cuboid { c: [cb[0], 1.4, cb[2]], h: [wid / 2.0 - 0.1, 0.25, len / 4.0], yaw },
         material: m_cabin,
         velocity: vel,
     });
@@ -452,88 +381,25 @@ fn car(x: f64, z: f64, yaw: f64, vel: [f64; 3], out: &mut Vec<Object>, rng: &mut
 
 fn person(x: f64, z: f64, vel: [f64; 3], out: &mut Vec<Object>, rng: &mut SeededRng) {
     let shirt = random_colour(rng);
-    let m = mat(
-        rng.next_u64(),
-        Pattern::Stripes(0.12),
-        shirt,
-        jitter(rng, shirt, 0.5),
-        0.2,
-    );
-    let skin = mat(
-        rng.next_u64(),
-        Pattern::Noise(0.05),
-        [0.8, 0.6, 0.45],
-        [0.6, 0.42, 0.3],
-        0.1,
-    );
+    let m = mat(rng.next_u64(), Pattern::Stripes(0.12), shirt, jitter(rng, shirt, 0.5), 0.2);
+    let skin = mat(rng.next_u64(), Pattern::Noise(0.05), [0.8, 0.6, 0.45], [0.6, 0.42, 0.3], 0.1);
     let h = rng.range(1.5, 1.85);
-    out.push(Object {
-        shape: Shape::Cylinder {
-            base: [x, 0.0, z],
-            r: 0.22,
-            height: h - 0.25,
-        },
-        material: m,
-        velocity: vel,
-    });
-    out.push(Object {
-        shape: Shape::Sphere {
-            c: [x, h - 0.12, z],
-            r: 0.13,
-        },
-        material: skin,
-        velocity: vel,
-    });
+    out.push(Object { shape: Shape::Cylinder { base: [x, 0.0, z], r: 0.22, height: h - 0.25 }, material: m, velocity: vel });
+    out.push(Object { shape: Shape::Sphere { c: [x, h - 0.12, z], r: 0.13 }, material: skin, velocity: vel });
 }
 
 fn tree(x: f64, z: f64, out: &mut Vec<Object>, rng: &mut SeededRng) {
-    let trunk = mat(
-        rng.next_u64(),
-        Pattern::Stripes(0.07),
-        [0.35, 0.25, 0.15],
-        [0.2, 0.14, 0.08],
-        0.4,
-    );
-    let leaf = mat(
-        rng.next_u64(),
-        Pattern::Noise(0.3),
-        [0.1, rng.range(0.3, 0.5), 0.1],
-        [0.35, 0.6, 0.2],
-        0.5,
-    );
+    let trunk = mat(rng.next_u64(), Pattern::Stripes(0.07), [0.35, 0.25, 0.15], [0.2, 0.14, 0.08], 0.4);
+    let leaf = mat(rng.next_u64(), Pattern::Noise(0.3), [0.1, rng.range(0.3, 0.5), 0.1], [0.35, 0.6, 0.2], 0.5);
     let h = rng.range(2.0, 4.0);
-    out.push(Object::fixed(
-        Shape::Cylinder {
-            base: [x, 0.0, z],
-            r: rng.range(0.12, 0.3),
-            height: h,
-        },
-        trunk,
-    ));
-    out.push(Object::fixed(
-        Shape::Sphere {
-            c: [x, h + 1.0, z],
-            r: rng.range(1.2, 2.5),
-        },
-        leaf,
-    ));
+    out.push(Object::fixed(Shape::Cylinder { base: [x, 0.0, z], r: rng.range(0.12, 0.3), height: h }, trunk));
+    out.push(Object::fixed(Shape::Sphere { c: [x, h + 1.0, z], r: rng.range(1.2, 2.5) }, leaf));
 }
 
 fn ground(rng: &mut SeededRng, road_half: f64, off_road: [f64; 3]) -> Object {
     Object::fixed(
-        Shape::Plane {
-            p: [0.0; 3],
-            n: [0.0, 1.0, 0.0],
-            u: [1.0, 0.0, 0.0],
-            v: [0.0, 0.0, 1.0],
-        },
-        mat(
-            rng.next_u64(),
-            Pattern::Road(road_half),
-            [0.3, 0.3, 0.32],
-            off_road,
-            0.25,
-        ),
+        Shape::Plane { p: [0.0; 3], n: [0.0, 1.0, 0.0], u: [1.0, 0.0, 0.0], v: [0.0, 0.0, 1.0] },
+        mat(rng.next_u64(), Pattern::Road(road_half), [0.3, 0.3, 0.32], off_road, 0.25),
     )
 }
 
@@ -560,28 +426,12 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                     let x = side * (road + 3.0 + depth / 2.0 + rng.range(0.0, 1.0));
                     let wall = random_colour(rng);
                     let m = if rng.chance(0.5) {
-                        mat(
-                            rng.next_u64(),
-                            Pattern::Windows(rng.range(1.5, 3.0), rng.range(2.8, 3.5)),
-                            [0.15, 0.18, 0.22],
-                            wall,
-                            0.3,
-                        )
+                        mat(rng.next_u64(), Pattern::Windows(rng.range(1.5, 3.0), rng.range(2.8, 3.5)), [0.15, 0.18, 0.22], wall, 0.3)
                     } else {
-                        mat(
-                            rng.next_u64(),
-                            Pattern::Bricks(0.25, 0.08),
-                            [0.2, 0.18, 0.16],
-                            wall,
-                            0.3,
-                        )
+                        mat(rng.next_u64(), Pattern::Bricks(0.25, 0.08), [0.2, 0.18, 0.16], wall, 0.3)
                     };
                     objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [x, hgt / 2.0, z + w / 2.0],
-                            h: [depth / 2.0, hgt / 2.0, w / 2.0],
-                            yaw: 0.0,
-                        },
+                        Shape::Cuboid { c: [x, hgt / 2.0, z + w / 2.0], h: [depth / 2.0, hgt / 2.0, w / 2.0], yaw: 0.0 },
                         m,
                     ));
                     z += w + rng.range(0.0, 1.5);
@@ -594,33 +444,14 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 let mut z = z0;
                 while z < z1 {
                     z += rng.range(10.0, 25.0);
-                    let m = mat(
-                        rng.next_u64(),
-                        Pattern::Stripes(0.3),
-                        [0.3, 0.3, 0.3],
-                        [0.6, 0.6, 0.6],
-                        0.2,
-                    );
-                    objects.push(Object::fixed(
-                        Shape::Cylinder {
-                            base: [side * (road + 0.6), 0.0, z],
-                            r: 0.1,
-                            height: 5.0,
-                        },
-                        m,
-                    ));
+                    let m = mat(rng.next_u64(), Pattern::Stripes(0.3), [0.3, 0.3, 0.3], [0.6, 0.6, 0.6], 0.2);
+                    objects.push(Object::fixed(Shape::Cylinder { base: [side * (road + 0.6), 0.0, z], r: 0.1, height: 5.0 }, m));
                 }
                 let mut z = z0;
                 while z < z1 {
                     z += rng.range(8.0, 20.0);
                     let vz = rng.range(-1.5, 1.5);
-                    person(
-                        side * (road + rng.range(1.0, 2.5)),
-                        z,
-                        [0.0, 0.0, vz],
-                        &mut objects,
-                        rng,
-                    );
+                    person(side * (road + rng.range(1.0, 2.5)), z, [0.0, 0.0, vz], &mut objects, rng);
                 }
             }
             // Moving traffic in both directions.
@@ -630,14 +461,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 let dir = if rng.chance(0.5) { 1.0 } else { -1.0 };
                 let speed = rng.range(4.0, 10.0);
                 // Traffic keeps to the left lane; the ego lane (+x) stays clear.
-                car(
-                    -road * 0.4 + rng.range(-0.3, 0.3),
-                    z,
-                    0.0,
-                    [0.0, 0.0, dir * speed],
-                    &mut objects,
-                    rng,
-                );
+                car(-road * 0.4 + rng.range(-0.3, 0.3), z, 0.0, [0.0, 0.0, dir * speed], &mut objects, rng);
             }
         }
         SceneKind::Residential => {
@@ -651,44 +475,19 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                     let hgt = rng.range(4.0, 8.0);
                     let x = side * (road + rng.range(6.0, 10.0) + w / 2.0);
                     let wall = random_colour(rng);
-                    let m = mat(
-                        rng.next_u64(),
-                        random_pattern(rng, 1.0),
-                        wall,
-                        jitter(rng, wall, 0.4),
-                        0.3,
-                    );
+                    let m = mat(rng.next_u64(), random_pattern(rng, 1.0), wall, jitter(rng, wall, 0.4), 0.3);
                     objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [x, hgt / 2.0, z + w / 2.0],
-                            h: [w / 2.0, hgt / 2.0, w / 2.0],
-                            yaw: rng.range(-0.2, 0.2),
-                        },
+                        Shape::Cuboid { c: [x, hgt / 2.0, z + w / 2.0], h: [w / 2.0, hgt / 2.0, w / 2.0], yaw: rng.range(-0.2, 0.2) },
                         m,
                     ));
                     // A roof-like darker slab.
-                    let roof = mat(
-                        rng.next_u64(),
-                        Pattern::Bricks(0.3, 0.15),
-                        [0.3, 0.1, 0.08],
-                        [0.5, 0.2, 0.15],
-                        0.2,
-                    );
+                    let roof = mat(rng.next_u64(), Pattern::Bricks(0.3, 0.15), [0.3, 0.1, 0.08], [0.5, 0.2, 0.15], 0.2);
                     objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [x, hgt + 0.4, z + w / 2.0],
-                            h: [w / 2.0 + 0.4, 0.4, w / 2.0 + 0.4],
-                            yaw: 0.0,
-                        },
+                        Shape::Cuboid { c: [x, hgt + 0.4, z + w / 2.0], h: [w / 2.0 + 0.4, 0.4, w / 2.0 + 0.4], yaw: 0.0 },
                         roof,
                     ));
                     if rng.chance(0.7) {
-                        tree(
-                            side * (road + rng.range(1.5, 4.5)),
-                            z + rng.range(0.0, w),
-                            &mut objects,
-                            rng,
-                        );
+                        tree(side * (road + rng.range(1.5, 4.5)), z + rng.range(0.0, w), &mut objects, rng);
                     }
                     z += w + rng.range(4.0, 12.0);
                 }
@@ -701,14 +500,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
             let mut z = z0;
             while z < z1 {
                 z += rng.range(40.0, 80.0);
-                car(
-                    -road * 0.5,
-                    z,
-                    0.0,
-                    [0.0, 0.0, -rng.range(4.0, 8.0)],
-                    &mut objects,
-                    rng,
-                );
+                car(-road * 0.5, z, 0.0, [0.0, 0.0, -rng.range(4.0, 8.0)], &mut objects, rng);
             }
         }
         SceneKind::Highway => {
@@ -716,38 +508,13 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
             road_half = road;
             unbounded.push(ground(rng, road, [0.45, 0.42, 0.25]));
             for side in [-1.0, 1.0] {
-                let m = mat(
-                    rng.next_u64(),
-                    Pattern::Stripes(2.0),
-                    [0.55, 0.55, 0.55],
-                    [0.75, 0.75, 0.75],
-                    0.2,
-                );
+                let m = mat(rng.next_u64(), Pattern::Stripes(2.0), [0.55, 0.55, 0.55], [0.75, 0.75, 0.75], 0.2);
                 let mut z = z0;
                 while z < z1 {
-                    objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [side * (road + 0.5), 0.6, z + 10.0],
-                            h: [0.1, 0.15, 10.0],
-                            yaw: 0.0,
-                        },
-                        m,
-                    ));
-                    let pm = mat(
-                        rng.next_u64(),
-                        Pattern::Noise(0.1),
-                        [0.4, 0.4, 0.4],
-                        [0.6, 0.6, 0.6],
-                        0.2,
-                    );
-                    objects.push(Object::fixed(
-                        Shape::Cylinder {
-                            base: [side * (road + 0.5), 0.0, z],
-                            r: 0.06,
-                            height: 0.6,
-                        },
-                        pm,
-                    ));
+                    objects
+                        .push(Object::fixed(Shape::Cuboid { c: [side * (road + 0.5), 0.6, z + 10.0], h: [0.1, 0.15, 10.0], yaw: 0.0 }, m));
+                    let pm = mat(rng.next_u64(), Pattern::Noise(0.1), [0.4, 0.4, 0.4], [0.6, 0.6, 0.6], 0.2);
+                    objects.push(Object::fixed(Shape::Cylinder { base: [side * (road + 0.5), 0.0, z], r: 0.06, height: 0.6 }, pm));
                     z += 20.0;
                 }
                 let mut z = z0;
@@ -759,20 +526,8 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 while z < z1 + 200.0 {
                     z += rng.range(40.0, 90.0);
                     let r = rng.range(20.0, 50.0);
-                    let hill = mat(
-                        rng.next_u64(),
-                        Pattern::Noise(6.0),
-                        [0.2, 0.35, 0.15],
-                        [0.45, 0.5, 0.3],
-                        0.3,
-                    );
-                    objects.push(Object::fixed(
-                        Shape::Sphere {
-                            c: [side * (road + 40.0 + r), -r * 0.6, z],
-                            r,
-                        },
-                        hill,
-                    ));
+                    let hill = mat(rng.next_u64(), Pattern::Noise(6.0), [0.2, 0.35, 0.15], [0.45, 0.5, 0.3], 0.3);
+                    objects.push(Object::fixed(Shape::Sphere { c: [side * (road + 40.0 + r), -r * 0.6, z], r }, hill));
                 }
             }
             let mut z = z0;
@@ -781,11 +536,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 // Lane 3 (the rightmost) is the ego lane: traffic uses lanes 0..2.
                 let lane = rng.below(3) as f64;
                 let x = -road + 2.0 + lane * (road - 1.0) / 2.0;
-                let speed = if x > 0.0 {
-                    rng.range(18.0, 30.0)
-                } else {
-                    -rng.range(18.0, 30.0)
-                };
+                let speed = if x > 0.0 { rng.range(18.0, 30.0) } else { -rng.range(18.0, 30.0) };
                 car(x, z, 0.0, [0.0, 0.0, speed], &mut objects, rng);
             }
         }
@@ -805,19 +556,9 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                     let hgt = rng.range(8.0, 16.0);
                     let x = side * (road + rng.range(18.0, 30.0) + w / 2.0);
                     let wall = random_colour(rng);
-                    let m = mat(
-                        rng.next_u64(),
-                        Pattern::Windows(2.5, 3.5),
-                        [0.2, 0.2, 0.25],
-                        wall,
-                        0.3,
-                    );
+                    let m = mat(rng.next_u64(), Pattern::Windows(2.5, 3.5), [0.2, 0.2, 0.25], wall, 0.3);
                     objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [x, hgt / 2.0, z + w / 2.0],
-                            h: [w / 2.0, hgt / 2.0, w / 2.0],
-                            yaw: 0.0,
-                        },
+                        Shape::Cuboid { c: [x, hgt / 2.0, z + w / 2.0], h: [w / 2.0, hgt / 2.0, w / 2.0], yaw: 0.0 },
                         m,
                     ));
                     z += w + rng.range(10.0, 30.0);
@@ -826,32 +567,13 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 while z < z1 {
                     z += rng.range(6.0, 16.0);
                     let vz = rng.range(-1.5, 1.5);
-                    person(
-                        side * rng.range(1.2, road + 4.0),
-                        z,
-                        [rng.range(-0.2, 0.2), 0.0, vz],
-                        &mut objects,
-                        rng,
-                    );
+                    person(side * rng.range(1.2, road + 4.0), z, [rng.range(-0.2, 0.2), 0.0, vz], &mut objects, rng);
                 }
                 let mut z = z0;
                 while z < z1 {
                     z += rng.range(15.0, 35.0);
-                    let m = mat(
-                        rng.next_u64(),
-                        Pattern::Wood(0.05),
-                        [0.45, 0.3, 0.15],
-                        [0.3, 0.2, 0.1],
-                        0.3,
-                    );
-                    objects.push(Object::fixed(
-                        Shape::Cuboid {
-                            c: [side * (road + 0.8), 0.45, z],
-                            h: [0.3, 0.45, 0.9],
-                            yaw: 0.0,
-                        },
-                        m,
-                    ));
+                    let m = mat(rng.next_u64(), Pattern::Wood(0.05), [0.45, 0.3, 0.15], [0.3, 0.2, 0.1], 0.3);
+                    objects.push(Object::fixed(Shape::Cuboid { c: [side * (road + 0.8), 0.45, z], h: [0.3, 0.45, 0.9], yaw: 0.0 }, m));
                 }
             }
         }
@@ -859,110 +581,40 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
             room = Some(indoor_layout(kind, rng, &mut objects, &mut unbounded));
         }
     }
-    Layout {
-        objects,
-        unbounded,
-        sky: !kind.indoor(),
-        road_half,
-        room,
-    }
+    Layout { objects, unbounded, sky: !kind.indoor(), road_half, room }
 }
 
 /// Half extents (x, y, z) in metres of an indoor scene's room.
 fn room_size(kind: SceneKind, rng: &mut SeededRng) -> [f64; 3] {
     match kind {
-        SceneKind::Corridor => [
-            rng.range(1.1, 1.6),
-            rng.range(1.3, 1.5),
-            rng.range(9.0, 14.0),
-        ],
-        SceneKind::Office => [
-            rng.range(3.0, 4.5),
-            rng.range(1.35, 1.6),
-            rng.range(3.0, 4.5),
-        ],
-        SceneKind::Kitchen => [
-            rng.range(2.0, 3.0),
-            rng.range(1.3, 1.5),
-            rng.range(2.5, 3.5),
-        ],
-        _ => [
-            rng.range(2.0, 3.5),
-            rng.range(1.3, 1.6),
-            rng.range(2.5, 4.5),
-        ],
+        SceneKind::Corridor => [rng.range(1.1, 1.6), rng.range(1.3, 1.5), rng.range(9.0, 14.0)],
+        SceneKind::Office => [rng.range(3.0, 4.5), rng.range(1.35, 1.6), rng.range(3.0, 4.5)],
+        SceneKind::Kitchen => [rng.range(2.0, 3.0), rng.range(1.3, 1.5), rng.range(2.5, 3.5)],
+        _ => [rng.range(2.0, 3.5), rng.range(1.3, 1.6), rng.range(2.5, 4.5)],
     }
 }
 
-fn indoor_layout(
-    kind: SceneKind,
-    rng: &mut SeededRng,
-    objects: &mut Vec<Object>,
-    unbounded: &mut Vec<Object>,
-) -> [f64; 3] {
+fn indoor_layout(kind: SceneKind, rng: &mut SeededRng, objects: &mut Vec<Object>, unbounded: &mut Vec<Object>) -> [f64; 3] {
     // The room: centre at floor level + half height; floor at y = 0.
     let h = room_size(kind, rng);
     let c = [0.0, h[1], 0.0];
     let wall = random_colour(rng);
     let wall_m = if rng.chance(0.5) {
-        mat(
-            rng.next_u64(),
-            Pattern::Noise(0.8),
-            wall,
-            jitter(rng, wall, 0.5),
-            0.3,
-        )
+        mat(rng.next_u64(), Pattern::Noise(0.8), wall, jitter(rng, wall, 0.5), 0.3)
     } else {
-        mat(
-            rng.next_u64(),
-            Pattern::Stripes(0.25),
-            wall,
-            jitter(rng, wall, 0.4),
-            0.3,
-        )
+        mat(rng.next_u64(), Pattern::Stripes(0.25), wall, jitter(rng, wall, 0.4), 0.3)
     };
     unbounded.push(Object::fixed(Shape::Room { c, h }, wall_m));
     // A floor slab with its own texture (slightly above the room floor).
     let floor_m = if rng.chance(0.5) {
-        mat(
-            rng.next_u64(),
-            Pattern::Checker(rng.range(0.2, 0.5)),
-            [0.3, 0.3, 0.3],
-            [0.75, 0.72, 0.7],
-            0.2,
-        )
+        mat(rng.next_u64(), Pattern::Checker(rng.range(0.2, 0.5)), [0.3, 0.3, 0.3], [0.75, 0.72, 0.7], 0.2)
     } else {
-        mat(
-            rng.next_u64(),
-            Pattern::Wood(0.08),
-            [0.45, 0.3, 0.18],
-            [0.65, 0.45, 0.3],
-            0.3,
-        )
+        mat(rng.next_u64(), Pattern::Wood(0.08), [0.45, 0.3, 0.18], [0.65, 0.45, 0.3], 0.3)
     };
-    objects.push(Object::fixed(
-        Shape::Cuboid {
-            c: [0.0, 0.005, 0.0],
-            h: [h[0] - 0.01, 0.005, h[2] - 0.01],
-            yaw: 0.0,
-        },
-        floor_m,
-    ));
-    let ceil_m = mat(
-        rng.next_u64(),
-        Pattern::Checker(0.6),
-        [0.8, 0.8, 0.78],
-        [0.9, 0.9, 0.9],
-        0.1,
-    );
-    objects.push(Object::fixed(
-        Shape::Cuboid {
-            c: [0.0, 2.0 * h[1] - 0.005, 0.0],
-            h: [h[0] - 0.01, 0.005, h[2] - 0.01],
-            yaw: 0.0,
-        },
-        ceil_m,
-    ));
+    objects.push(Object::fixed(Shape::Cuboid { c: [0.0, 0.005, 0.0], h: [h[0] - 0.01, 0.005, h[2] - 0.01], yaw: 0.0 }, floor_m));
+    let ceil_m = mat(rng.next_u64(), Pattern::Checker(0.6), [0.8, 0.8, 0.78], [0.9, 0.9, 0.9], 0.1);
+    objects
+        .push(Object::fixed(Shape::Cuboid { c: [0.0, 2.0 * h[1] - 0.005, 0.0], h: [h[0] - 0.01, 0.005, h[2] - 0.01], yaw: 0.0 }, ceil_m));
     // Furniture along the walls (within `band` of a wall), leaving the middle free for the camera.
     let n = match kind {
         SceneKind::Corridor => 16,
@@ -973,32 +625,14 @@ fn indoor_layout(
     for i in 0..n {
         let colour = random_colour(rng);
         let pattern = random_pattern(rng, 1.0);
-        let m = mat(
-            rng.next_u64(),
-            pattern,
-            colour,
-            jitter(rng, colour, 0.5),
-            0.3,
-        );
+        let m = mat(rng.next_u64(), pattern, colour, jitter(rng, colour, 0.5), 0.3);
         // Pick a wall: 0 = -x, 1 = +x, 2 = -z, 3 = +z (corridors: mostly side walls).
-        let wall_i = if kind == SceneKind::Corridor {
-            rng.below(2)
-        } else {
-            i % 4
-        };
+        let wall_i = if kind == SceneKind::Corridor { rng.below(2) } else { i % 4 };
         let (w, hh, d) = match kind {
             SceneKind::Corridor => (rng.range(0.8, 1.0), rng.range(0.9, 1.05), 0.04),
-            SceneKind::Office => (
-                rng.range(0.6, 1.6),
-                rng.range(0.35, 1.0),
-                rng.range(0.3, 0.45),
-            ),
+            SceneKind::Office => (rng.range(0.6, 1.6), rng.range(0.35, 1.0), rng.range(0.3, 0.45)),
             SceneKind::Kitchen => (rng.range(0.6, 1.4), rng.range(0.45, 0.5), 0.32),
-            _ => (
-                rng.range(0.5, 1.8),
-                rng.range(0.2, 0.9),
-                rng.range(0.25, 0.5),
-            ),
+            _ => (rng.range(0.5, 1.8), rng.range(0.2, 0.9), rng.range(0.25, 0.5)),
         };
         let y = hh;
         let (cx, cz, hx, hz) = match wall_i {
@@ -1007,120 +641,43 @@ fn indoor_layout(
             2 => (rng.range(-h[0] + w, h[0] - w), -h[2] + d, w / 2.0, d),
             _ => (rng.range(-h[0] + w, h[0] - w), h[2] - d, w / 2.0, d),
         };
-        objects.push(Object::fixed(
-            Shape::Cuboid {
-                c: [cx, y, cz],
-                h: [hx, hh, hz],
-                yaw: 0.0,
-            },
-            m,
-        ));
+        objects.push(Object::fixed(Shape::Cuboid { c: [cx, y, cz], h: [hx, hh, hz], yaw: 0.0 }, m));
         if kind == SceneKind::Kitchen && rng.chance(0.6) {
             // Upper cabinet over the counter.
-            let m2 = mat(
-                rng.next_u64(),
-                Pattern::Wood(0.05),
-                colour,
-                jitter(rng, colour, 0.3),
-                0.2,
-            );
-            objects.push(Object::fixed(
-                Shape::Cuboid {
-                    c: [cx, 1.75, cz],
-                    h: [hx.min(0.2), 0.35, hz.min(0.2).max(hz * 0.6)],
-                    yaw: 0.0,
-                },
-                m2,
-            ));
+            let m2 = mat(rng.next_u64(), Pattern::Wood(0.05), colour, jitter(rng, colour, 0.3), 0.2);
+            objects
+                .push(Object::fixed(Shape::Cuboid { c: [cx, 1.75, cz], h: [hx.min(0.2), 0.35, hz.min(0.2).max(hz * 0.6)], yaw: 0.0 }, m2));
         }
         if kind == SceneKind::Office && rng.chance(0.5) {
             // Monitor on the desk.
-            let m2 = mat(
-                rng.next_u64(),
-                Pattern::Noise(0.05),
-                [0.05, 0.05, 0.07],
-                [0.2, 0.25, 0.35],
-                0.3,
-            );
-            objects.push(Object::fixed(
-                Shape::Cuboid {
-                    c: [cx, 2.0 * hh + 0.2, cz],
-                    h: [hx.min(0.3), 0.2, hz.min(0.3)],
-                    yaw: 0.0,
-                },
-                m2,
-            ));
+            let m2 = mat(rng.next_u64(), Pattern::Noise(0.05), [0.05, 0.05, 0.07], [0.2, 0.25, 0.35], 0.3);
+            objects.push(Object::fixed(Shape::Cuboid { c: [cx, 2.0 * hh + 0.2, cz], h: [hx.min(0.3), 0.2, hz.min(0.3)], yaw: 0.0 }, m2));
         }
     }
     // Pictures and posters on the walls (thin boxes with their own texture).
     for _ in 0..8 {
         let colour = random_colour(rng);
-        let m = mat(
-            rng.next_u64(),
-            random_pattern(rng, 0.6),
-            colour,
-            random_colour(rng),
-            0.3,
-        );
+        let m = mat(rng.next_u64(), random_pattern(rng, 0.6), colour, random_colour(rng), 0.3);
         let (pw, ph) = (rng.range(0.4, 1.4), rng.range(0.3, 1.0));
         let y = rng.range(1.2, (2.0 * h[1] - 0.3 - ph / 2.0).max(1.3));
         let shape = match rng.below(4) {
-            0 => Shape::Cuboid {
-                c: [-h[0] + 0.02, y, rng.range(-h[2] + pw, h[2] - pw)],
-                h: [0.02, ph / 2.0, pw / 2.0],
-                yaw: 0.0,
-            },
-            1 => Shape::Cuboid {
-                c: [h[0] - 0.02, y, rng.range(-h[2] + pw, h[2] - pw)],
-                h: [0.02, ph / 2.0, pw / 2.0],
-                yaw: 0.0,
-            },
-            2 => Shape::Cuboid {
-                c: [rng.range(-h[0] + pw, h[0] - pw), y, -h[2] + 0.02],
-                h: [pw / 2.0, ph / 2.0, 0.02],
-                yaw: 0.0,
-            },
-            _ => Shape::Cuboid {
-                c: [rng.range(-h[0] + pw, h[0] - pw), y, h[2] - 0.02],
-                h: [pw / 2.0, ph / 2.0, 0.02],
-                yaw: 0.0,
-            },
+            0 => Shape::Cuboid { c: [-h[0] + 0.02, y, rng.range(-h[2] + pw, h[2] - pw)], h: [0.02, ph / 2.0, pw / 2.0], yaw: 0.0 },
+            1 => Shape::Cuboid { c: [h[0] - 0.02, y, rng.range(-h[2] + pw, h[2] - pw)], h: [0.02, ph / 2.0, pw / 2.0], yaw: 0.0 },
+            2 => Shape::Cuboid { c: [rng.range(-h[0] + pw, h[0] - pw), y, -h[2] + 0.02], h: [pw / 2.0, ph / 2.0, 0.02], yaw: 0.0 },
+            _ => Shape::Cuboid { c: [rng.range(-h[0] + pw, h[0] - pw), y, h[2] - 0.02], h: [pw / 2.0, ph / 2.0, 0.02], yaw: 0.0 },
         };
         objects.push(Object::fixed(shape, m));
     }
     // A few small objects: lamps (cylinders) and balls (spheres) near walls.
     for _ in 0..4 {
         let colour = random_colour(rng);
-        let m = mat(
-            rng.next_u64(),
-            Pattern::Stripes(0.05),
-            colour,
-            jitter(rng, colour, 0.6),
-            0.2,
-        );
-        let x = if rng.chance(0.5) {
-            -h[0] + 0.4
-        } else {
-            h[0] - 0.4
-        };
+        let m = mat(rng.next_u64(), Pattern::Stripes(0.05), colour, jitter(rng, colour, 0.6), 0.2);
+        let x = if rng.chance(0.5) { -h[0] + 0.4 } else { h[0] - 0.4 };
         let z = rng.range(-h[2] + 0.4, h[2] - 0.4);
         if rng.chance(0.5) {
-            objects.push(Object::fixed(
-                Shape::Cylinder {
-                    base: [x, 0.0, z],
-                    r: rng.range(0.05, 0.2),
-                    height: rng.range(0.5, 1.6),
-                },
-                m,
-            ));
+            objects.push(Object::fixed(Shape::Cylinder { base: [x, 0.0, z], r: rng.range(0.05, 0.2), height: rng.range(0.5, 1.6) }, m));
         } else {
-            objects.push(Object::fixed(
-                Shape::Sphere {
-                    c: [x, 0.3, z],
-                    r: 0.25,
-                },
-                m,
-            ));
+            objects.push(Object::fixed(Shape::Sphere { c: [x, 0.3, z], r: 0.25 }, m));
         }
     }
     h
@@ -1133,50 +690,24 @@ mod tests {
     #[test]
     fn plane_hit_distance_is_exact() {
         // Ray straight down from y = 2 onto the ground plane y = 0.
-        let p = Shape::Plane {
-            p: [0.0; 3],
-            n: [0.0, 1.0, 0.0],
-            u: [1.0, 0.0, 0.0],
-            v: [0.0, 0.0, 1.0],
-        };
+        let p = Shape::Plane { p: [0.0; 3], n: [0.0, 1.0, 0.0], u: [1.0, 0.0, 0.0], v: [0.0, 0.0, 1.0] };
         let h = p.intersect([0.0, 2.0, 0.0], [0.0, -0.5, 0.0], 0.0).unwrap();
         assert!((h.t - 4.0).abs() < 1e-12);
     }
 
     #[test]
     fn sphere_cylinder_box_room_hits() {
-        let s = Shape::Sphere {
-            c: [0.0, 0.0, 5.0],
-            r: 1.0,
-        };
+        let s = Shape::Sphere { c: [0.0, 0.0, 5.0], r: 1.0 };
         assert!((s.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap().t - 4.0).abs() < 1e-12);
-        let c = Shape::Cylinder {
-            base: [0.0, -1.0, 5.0],
-            r: 0.5,
-            height: 2.0,
-        };
+        let c = Shape::Cylinder { base: [0.0, -1.0, 5.0], r: 0.5, height: 2.0 };
         assert!((c.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap().t - 4.5).abs() < 1e-12);
-        let b = Shape::Cuboid {
-            c: [0.0, 0.0, 5.0],
-            h: [1.0, 1.0, 1.0],
-            yaw: 0.0,
-        };
+        let b = Shape::Cuboid { c: [0.0, 0.0, 5.0], h: [1.0, 1.0, 1.0], yaw: 0.0 };
         let hb = b.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap();
         assert!((hb.t - 4.0).abs() < 1e-12 && (hb.n[2] + 1.0).abs() < 1e-12);
         // A 45°-rotated unit cube presents its edge at distance 5 - sqrt(2).
-        let r = Shape::Cuboid {
-            c: [0.0, 0.0, 5.0],
-            h: [1.0, 1.0, 1.0],
-            yaw: std::f64::consts::FRAC_PI_4,
-        };
-        assert!(
-            (r.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap().t - (5.0 - 2f64.sqrt())).abs()
-                < 1e-9
-        );
-        let room = Shape::Room {
-            c: [0.0; 3],
-            h: [2.0, 2.0, 3.0],
-        };
+        let r = Shape::Cuboid { c: [0.0, 0.0, 5.0], h: [1.0, 1.0, 1.0], yaw: std::f64::consts::FRAC_PI_4 };
+        assert!((r.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap().t - (5.0 - 2f64.sqrt())).abs() < 1e-9);
+        let room = Shape::Room { c: [0.0; 3], h: [2.0, 2.0, 3.0] };
         let hr = room.intersect([0.0; 3], [0.0, 0.0, 1.0], 0.0).unwrap();
         assert!((hr.t - 3.0).abs() < 1e-12 && (hr.n[2] + 1.0).abs() < 1e-12);
     }

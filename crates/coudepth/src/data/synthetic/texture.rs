@@ -107,11 +107,7 @@ pub struct Material {
 }
 
 fn mix(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
-    [
-        a[0] + (b[0] - a[0]) * t,
-        a[1] + (b[1] - a[1]) * t,
-        a[2] + (b[2] - a[2]) * t,
-    ]
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
 }
 
 impl Material {
@@ -130,11 +126,7 @@ impl Material {
             }
             Pattern::Bricks(bw, bh) => {
                 let row = (v / bh).floor();
-                let off = if (row as i64).rem_euclid(2) == 1 {
-                    0.5 * bw
-                } else {
-                    0.0
-                };
+                let off = if (row as i64).rem_euclid(2) == 1 { 0.5 * bw } else { 0.0 };
                 let uu = u + off;
                 let fu = (uu / bw).rem_euclid(1.0) * bw;
                 let fv = (v / bh).rem_euclid(1.0) * bh;
@@ -168,40 +160,24 @@ impl Material {
                 // u = lateral position (metres), v = along the road.
                 let lateral = u.abs();
                 if lateral < half {
-                    let asphalt = 0.3
-                        + 0.2 * fbm(u, v, 0.4, fp, s, 6)
-                        + 0.3 * fbm(u, v, 4.0, fp, s ^ 0x77, 3);
+                    let asphalt = 0.3 + 0.2 * fbm(u, v, 0.4, fp, s, 6) + 0.3 * fbm(u, v, 4.0, fp, s ^ 0x77, 3);
                     // Centre line dashes and edge lines.
                     let dash = square(v, 6.0, fp);
-                    let centre = if lateral < 0.08_f64.max(fp * 0.5) {
-                        dash
-                    } else {
-                        0.0
-                    };
-                    let edge = if (lateral - (half - 0.3)).abs() < 0.08_f64.max(fp * 0.5) {
-                        1.0
-                    } else {
-                        0.0
-                    };
+                    let centre = if lateral < 0.08_f64.max(fp * 0.5) { dash } else { 0.0 };
+                    let edge = if (lateral - (half - 0.3)).abs() < 0.08_f64.max(fp * 0.5) { 1.0 } else { 0.0 };
                     let line = centre.max(edge);
                     // Marked lanes are bright: encode as > 1 and let `b` be the lane colour.
-                    return mix(
-                        mix(self.a, [0.05, 0.05, 0.05], 1.0 - asphalt),
-                        [0.9, 0.9, 0.85],
-                        line,
-                    );
+                    return mix(mix(self.a, [0.05, 0.05, 0.05], 1.0 - asphalt), [0.9, 0.9, 0.85], line);
                 }
                 0.2 + 0.8 * fbm(u, v, 2.5, fp, s.wrapping_add(3), 7)
             }
             Pattern::Wood(p) => {
-                let r = ((u * u + 0.3 * v * v).sqrt() / p + 2.0 * fbm(u, v, p * 4.0, fp, s, 3))
-                    .rem_euclid(1.0);
+                let r = ((u * u + 0.3 * v * v).sqrt() / p + 2.0 * fbm(u, v, p * 4.0, fp, s, 3)).rem_euclid(1.0);
                 0.5 + 0.5 * (std::f64::consts::TAU * r).sin()
             }
         };
         let base = mix(self.a, self.b, t.clamp(0.0, 1.0));
-        let d =
-            1.0 - self.detail + self.detail * 2.0 * fbm(u * 1.7, v * 1.7, 0.08, fp, s ^ 0xA5A5, 4);
+        let d = 1.0 - self.detail + self.detail * 2.0 * fbm(u * 1.7, v * 1.7, 0.08, fp, s ^ 0xA5A5, 4);
         // Large-scale stains and weathering (wavelengths of metres), so that surfaces keep
         // texture when seen from far away, as real ones do.
         let stain = 0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4);
@@ -227,13 +203,7 @@ mod tests {
     #[test]
     fn far_textures_are_filtered_towards_the_mean() {
         // With a footprint much larger than the pattern, a checker becomes uniform grey.
-        let m = Material {
-            pattern: Pattern::Checker(0.1),
-            a: [0.0; 3],
-            b: [1.0; 3],
-            detail: 0.0,
-            seed: 1,
-        };
+        let m = Material { pattern: Pattern::Checker(0.1), a: [0.0; 3], b: [1.0; 3], detail: 0.0, seed: 1 };
         let v1 = m.albedo(0.03, 0.03, 10.0)[0];
         let v2 = m.albedo(0.13, 0.03, 10.0)[0];
         assert!((v1 - v2).abs() < 0.1, "{v1} vs {v2}");

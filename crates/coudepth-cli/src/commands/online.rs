@@ -1,0 +1,126 @@
+//! `coudepth online`: continual online learning over the ordered online stream, from a
+//! pre-trained run.
+
+use crate::common::{ConfigArgs, bar};
+use anyhow::{Context, Result};
+use coudepth::Config;
+use coudepth::data::splits::{Group, Split};
+use coudepth::train::online::{OnlineInputs, boundary_spikes, run_online};
+use coudepth::train::pretrain::render_split;
+use coudepth::train::{Learner, checkpoint};
+use std::path::{Path, PathBuf};
+
+/// Arguments of `coudepth online`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The pre-training run to start from (its config and checkpoint).
+    #[arg(long)]
+    from: PathBuf,
+    /// stereo or sfm (must match the pre-training run).
+    #[arg(long)]
+    mode: Option<String>,
+    /// ft, comoda, reg, rep or prop (overrides online.method).
+    #[arg(long)]
+    method: Option<String>,
+    /// Run directory (an existing one is resumed).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    cfg: ConfigArgs,
+}
+
+/// Everything an online run needs, built from a pre-training run.
+pub struct Prepared {
+    /// Resolved config.
+    pub cfg: Config,
+    /// The pre-trained learner.
+    pub learner: Learner,
+    /// Tracker initial (μ, σ²).
+    pub tracker_init: (f64, f64),
+}
+
+/// Loads the pre-trained learner of `from` under `cfg`.
+pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
+    let device = coudepth::device::parse_device(&cfg.runtime.device)?;
+    let mut learner = Learner::new(&cfg, device)?;
+    let ck = from.join("checkpoint");
+    checkpoint::load_model(&ck, learner.vs_mut()).with_context(|| format!("loading the pre-trained model of {}", from.display()))?;
+    let tracker_init = match checkpoint::load_state(&ck) {
+        Ok(s) if s.loss_var > 0.0 => (s.loss_mean, s.loss_var),
+        _ => (0.7, 0.7),
+    };
+    Ok(Prepared { cfg, learner, tracker_init })
+}
+
+/// Renders the online stream and the pre-training replay set of `cfg`.
+pub fn data(cfg: &Config) -> Result<(Vec<coudepth::data::Sample>, Vec<coudepth::data::Sample>)> {
+    let online = Group::parse(&cfg.data.online_group)?;
+    let other = Group::parse(&cfg.data.other_group)?;
+    let stream = render_split(cfg, online, Split::Online, &mut || {});
+    let mut pre = render_split(cfg, online, Split::Pretrain, &mut || {});
+    pre.extend(render_split(cfg, other, Split::Pretrain, &mut || {}));
+    Ok((stream, pre))
+}
+
+/// Runs one online run with a progress bar; returns the learner and state.
+pub fn run_with_bar(
+    p: Prepared,
+    stream: &[coudepth::data::Sample],
+    pre: &[coudepth::data::Sample],
+    out: &Path,
+) -> Result<(Learner, coudepth::train::online::OnlineState)> {
+    let pb = bar(stream.len() as u64, &p.cfg.online.method);
+    let inputs = OnlineInputs { stream, pretrain_set: pre, tracker_init: p.tracker_init, stop_after: None };
+    let r = run_online(&p.cfg, p.learner, &inputs, out, &mut |r| {
+        pb.set_position(r.position as u64 + 1);
+        pb.set_message(format!("{} {}", r.domain, if r.replay { "replay" } else { "online" }));
+    })?;
+    pb.finish_and_clear();
+    Ok(r)
+}
+
+/// Runs the command.
+pub fn run(a: Args) -> Result<()> {
+    let mut cfg = match &a.cfg.config {
+        Some(_) => a.cfg.resolve()?,
+        None => {
+            let mut c = Config::load(&a.from.join("config.toml")).with_context(|| format!("reading {}/config.toml", a.from.display()))?;
+            for s in &a.cfg.overrides {
+                c.set(s)?;
+            }
+            if let Some(d) = &a.cfg.device {
+                c.runtime.device = d.clone();
+            }
+            coudepth::device::set_threads(a.cfg.threads.unwrap_or(c.runtime.threads));
+            c
+        }
+    };
+    if let Some(m) = &a.mode {
+        cfg.set(&format!("mode={m}"))?;
+    }
+    if let Some(m) = &a.method {
+        cfg.set(&format!("online.method={m}"))?;
+    }
+    let p = prepare(cfg.clone(), &a.from)?;
+    let (stream, pre) = data(&cfg)?;
+    let (_, state) = run_with_bar(p, &stream, &pre, &a.out)?;
+    println!(
+        "online ({}): {} steps over {} frames, {} skipped; replay memory {} frames / {} bytes; run in {}",
+        cfg.online.method,
+        state.step,
+        stream.len(),
+        state.skipped,
+        state.replay.entries.len(),
+        state.replay.bytes(),
+        a.out.display()
+    );
+    let spikes = boundary_spikes(&a.out.join("online.csv"), &state.boundaries, 5)?;
+    if !spikes.is_empty() {
+        println!("\n| true boundary (stream position) | new domain | max D_t in next 5 frames | median D_t | rank of that D_t |");
+        println!("|---:|---|---:|---:|---:|");
+        for s in spikes {
+            println!("| {} | {} | {:.2} | {:.3} | {} |", s.position, s.domain, s.max_d_t, s.median_d_t, s.rank);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,124 @@
+//! Regularisation with soft task boundaries (METHOD.md §3.2): importance Ω = |θ| (detached, at the
+//! current value), `L_reg = Σ Ω·|θ − θ_anchor|` over every trainable parameter (BN running
+//! statistics excluded), added as `γ·D_t·L_reg`. The anchor is the parameters one optimiser step
+//! earlier: one extra copy, updated in place, no extra forward or backward pass.
+
+use crate::train::adam::trainable;
+use tch::{Kind, Tensor, nn};
+
+/// The anchor copy and the penalty.
+pub struct Regularizer {
+    /// γ (paper: 1e-2).
+    pub gamma: f64,
+    names: Vec<String>,
+    params: Vec<Tensor>,
+    anchor: Vec<Tensor>,
+}
+
+impl Regularizer {
+    /// Anchor = the current parameters (so the first penalty is 0).
+    pub fn new(vs: &nn::VarStore, gamma: f64) -> Self {
+        let vars = trainable(vs);
+        let anchor = vars.iter().map(|(_, t)| t.detach().copy()).collect();
+        let (names, params) = vars.into_iter().unzip();
+        Regularizer { gamma, names, params, anchor }
+    }
+
+    /// L_reg = Σ_i |θ_i|.detach() · |θ_i − anchor_i| (a scalar attached to θ).
+    pub fn penalty(&self) -> Tensor {
+        let mut total: Option<Tensor> = None;
+        for (p, a) in self.params.iter().zip(&self.anchor) {
+            let term = (p.detach().abs() * (p - a).abs()).sum(Kind::Float);
+            total = Some(match total {
+                Some(t) => t + term,
+                None => term,
+            });
+        }
+        total.unwrap_or_else(|| Tensor::zeros([], (Kind::Float, tch::Device::Cpu)))
+    }
+
+    /// Copies the current parameters into the anchor in place (call right before the optimiser
+    /// step, so that the next step's anchor is this step's pre-update value).
+    pub fn update_anchor(&mut self) {
+        tch::no_grad(|| {
+            for (p, a) in self.params.iter().zip(self.anchor.iter_mut()) {
+                a.copy_(p);
+            }
+        });
+    }
+
+    /// The anchor as named tensors (`anchor.<var>`), for checkpoints.
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        self.names.iter().zip(&self.anchor).map(|(n, a)| (format!("anchor.{n}"), a.shallow_clone())).collect()
+    }
+
+    /// Restores the anchor from named tensors.
+    pub fn load_state(&mut self, tensors: &[(String, Tensor)]) -> crate::Result<()> {
+        for (n, a) in self.names.iter().zip(self.anchor.iter_mut()) {
+            let key = format!("anchor.{n}");
+            let t = tensors
+                .iter()
+                .find(|(k, _)| *k == key)
+                .ok_or_else(|| crate::Error::Training(format!("checkpoint lacks regulariser anchor '{key}'")))?;
+            tch::no_grad(|| a.copy_(&t.1));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::Adam;
+    use tch::Device;
+
+    #[test]
+    fn penalty_and_gradient_by_hand() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root().var("w", &[3], nn::Init::Const(0.0));
+        tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[0.5f32, -2.0, 1.0])));
+        let mut reg = Regularizer::new(&vs, 0.01);
+        // Anchor = θ: penalty 0.
+        assert_eq!(reg.penalty().double_value(&[]), 0.0);
+        // Move θ to (1, -1, 1) keeping the anchor (0.5, -2, 1).
+        tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0])));
+        // Σ |θ|·|θ − a| = 1·0.5 + 1·1 + 1·0 = 1.5.
+        let pen = reg.penalty();
+        assert!((pen.double_value(&[]) - 1.5).abs() < 1e-6);
+        // d/dθ = |θ|·sign(θ − a) (Ω detached) = (1, 1, 0).
+        let d_t = 2.0;
+        (pen * (reg.gamma * d_t)).backward();
+        let g = p.grad();
+        let want = [0.02, 0.02, 0.0];
+        for (i, w) in want.iter().enumerate() {
+            assert!((g.double_value(&[i as i64]) - w).abs() < 1e-6, "{i}: {}", g.double_value(&[i as i64]));
+        }
+        reg.update_anchor();
+        assert_eq!(reg.penalty().double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn with_zero_novelty_the_update_equals_plain_adam() {
+        let run = |use_reg: bool| {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let p = vs.root().var("w", &[4], nn::Init::Const(0.3));
+            let mut opt = Adam::new(&vs, 0.05, 0.9, 0.99);
+            let mut reg = Regularizer::new(&vs, 0.01);
+            for step in 0..5 {
+                opt.zero_grad();
+                let x = Tensor::from_slice(&[1.0f32, -2.0, 3.0, 0.5]) * (step as f64 + 1.0);
+                let mut loss = (&p * x).sum(Kind::Float).square();
+                if use_reg {
+                    loss = loss + reg.penalty() * (reg.gamma * 0.0);
+                }
+                loss.backward();
+                if use_reg {
+                    reg.update_anchor();
+                }
+                opt.step();
+            }
+            Vec::<f32>::try_from(&p.detach()).unwrap()
+        };
+        assert_eq!(run(false), run(true));
+    }
+}

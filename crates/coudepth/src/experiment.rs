@@ -1,0 +1,322 @@
+//! The experiment protocol (METHOD.md §4–5): pre-train once on two groups, run each method online
+//! on one group (FT once, the others with every seed), evaluate the final models on both test
+//! sets — TDP (the group trained online) and NDP (the other one) — per domain, and after every
+//! domain change of the stream (forgetting curves). Cells are cached: a finished one is not
+//! recomputed.
+
+use crate::config::Config;
+use crate::continual::Method;
+use crate::data::sample::Sample;
+use crate::data::splits::{Group, Split};
+use crate::error::{Error, Result};
+use crate::eval::suite::{TestSet, eval_rows};
+use crate::eval::{EvalResult, Metrics};
+use crate::train::Learner;
+use crate::train::online::{OnlineInputs, StepRecord, run_online};
+use crate::train::pretrain::{Progress, pretrain, render_split};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// An experiment file (`experiments/*.toml`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// Name (the table it reproduces).
+    pub name: String,
+    /// `stereo` or `sfm`.
+    pub mode: String,
+    /// `tiny` or `paper`.
+    pub preset: String,
+    /// The group trained online (TDP).
+    pub online_group: String,
+    /// The other pre-training group (NDP).
+    pub other_group: String,
+    /// Methods, in table order.
+    pub methods: Vec<String>,
+    /// Online seeds (FT runs with the first only).
+    pub seeds: Vec<u64>,
+    /// Config overrides `key=value`.
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+impl Spec {
+    /// Loads a spec file.
+    pub fn load(path: &Path) -> Result<Spec> {
+        let t = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let s: Spec = toml::from_str(&t).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
+        if s.seeds.is_empty() || s.methods.is_empty() {
+            return Err(Error::config(path.display().to_string(), "methods and seeds must not be empty"));
+        }
+        for m in &s.methods {
+            Method::parse(m)?;
+        }
+        Ok(s)
+    }
+
+    /// The experiment's base config.
+    pub fn config(&self) -> Result<Config> {
+        let mut c = Config::preset(&self.preset)?;
+        c.set(&format!("mode={}", self.mode))?;
+        c.set(&format!("data.online_group={}", self.online_group))?;
+        c.set(&format!("data.other_group={}", self.other_group))?;
+        for s in &self.set {
+            c.set(s)?;
+        }
+        Ok(c)
+    }
+}
+
+/// Results of one (method, seed) cell.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Cell {
+    /// Method name.
+    pub method: String,
+    /// Online seed.
+    pub seed: u64,
+    /// Final model on the online group's test set.
+    pub tdp: EvalResult,
+    /// Final model on the other group's test set.
+    pub ndp: EvalResult,
+    /// After each domain of the stream: (domain, TDP AbsRel, NDP AbsRel).
+    pub after_domain: Vec<(String, f64, f64)>,
+    /// Samples stored in the replay memory at the end.
+    pub stored: usize,
+    /// Replay memory bytes at the end.
+    pub memory_bytes: u64,
+    /// Mean online step time, ms.
+    pub mean_step_ms: f64,
+    /// Stream positions of the true domain boundaries.
+    pub boundaries: Vec<usize>,
+}
+
+/// The whole experiment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Outcome {
+    /// The spec.
+    pub spec: Spec,
+    /// The pre-trained model ("none" row): TDP, NDP.
+    pub none: (EvalResult, EvalResult),
+    /// Every cell.
+    pub cells: Vec<Cell>,
+}
+
+/// Progress of the runner.
+pub enum Event<'a> {
+    /// Pre-training step.
+    Pretrain(&'a Progress),
+    /// A cell starts (method, seed, stream length).
+    CellStart(&'a str, u64, usize),
+    /// An online step.
+    Online(&'a StepRecord),
+    /// A cell was loaded from cache.
+    Cached(&'a str, u64),
+    /// Evaluating.
+    Evaluating(&'a str),
+}
+
+fn load_learner(cfg: &Config, model: &Path) -> Result<Learner> {
+    let device = crate::device::parse_device(&cfg.runtime.device)?;
+    let mut l = Learner::new(cfg, device)?;
+    l.vs_mut().load(model).map_err(|e| Error::Data { path: model.to_path_buf(), message: e.to_string() })?;
+    Ok(l)
+}
+
+/// The two test sets of an experiment: (TDP, NDP).
+pub fn test_sets(cfg: &Config) -> Result<[TestSet; 2]> {
+    Ok([TestSet::render(cfg, Group::parse(&cfg.data.online_group)?), TestSet::render(cfg, Group::parse(&cfg.data.other_group)?)])
+}
+
+fn eval_pair(cfg: &Config, l: &Learner, sets: &[TestSet; 2]) -> Result<(EvalResult, EvalResult)> {
+    let r = eval_rows(cfg, l, sets)?;
+    let get = |g: &str| r.get(g).cloned().ok_or_else(|| Error::Training(format!("no result for test set {g}")));
+    Ok((get(&cfg.data.online_group)?, get(&cfg.data.other_group)?))
+}
+
+/// Runs (or resumes) an experiment into `out`: `pretrain/`, `online/<method>-s<seed>/` (each
+/// with `cell.json` once finished), `results.json`.
+pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<Outcome> {
+    let cfg = spec.config()?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let pre_dir = out.join("pretrain");
+    let (learner, pstate) = pretrain(&cfg, &pre_dir, None, &mut |p| on_event(Event::Pretrain(p)))?;
+    let tracker_init = if pstate.loss_var > 0.0 { (pstate.loss_mean, pstate.loss_var) } else { (0.7, 0.7) };
+    on_event(Event::Evaluating("pretrained"));
+    let sets = test_sets(&cfg)?;
+    let none = eval_pair(&cfg, &learner, &sets)?;
+    drop(learner);
+    let online_group = Group::parse(&cfg.data.online_group)?;
+    let mut data: Option<(Vec<Sample>, Vec<Sample>)> = None;
+    let mut cells = Vec::new();
+    for m in &spec.methods {
+        let method = Method::parse(m)?;
+        let seeds: Vec<u64> = if method == Method::Ft { spec.seeds[..1].to_vec() } else { spec.seeds.clone() };
+        for seed in seeds {
+            let dir = out.join("online").join(format!("{}-s{seed}", method.name()));
+            let cell_path = dir.join("cell.json");
+            if let Ok(t) = std::fs::read_to_string(&cell_path)
+                && let Ok(c) = serde_json::from_str::<Cell>(&t)
+            {
+                on_event(Event::Cached(method.name(), seed));
+                cells.push(c);
+                continue;
+            }
+            if data.is_none() {
+                let stream = render_split(&cfg, online_group, Split::Online, &mut || {});
+                let mut pre = render_split(&cfg, online_group, Split::Pretrain, &mut || {});
+                pre.extend(render_split(&cfg, Group::parse(&cfg.data.other_group)?, Split::Pretrain, &mut || {}));
+                data = Some((stream, pre));
+            }
+            let Some((stream, pre)) = data.as_ref() else { continue };
+            let mut c = cfg.clone();
+            c.online.method = method.name().into();
+            c.online.seed = seed;
+            let l = load_learner(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
+            on_event(Event::CellStart(method.name(), seed, stream.len()));
+            let mut ms = Vec::new();
+            let inputs = OnlineInputs { stream, pretrain_set: pre, tracker_init, stop_after: None };
+            let (l, st) = run_online(&c, l, &inputs, &dir, &mut |r| {
+                ms.push(r.step_ms);
+                on_event(Event::Online(r));
+            })?;
+            on_event(Event::Evaluating(method.name()));
+            let (tdp, ndp) = eval_pair(&c, &l, &sets)?;
+            let mut after_domain = Vec::new();
+            let mut snaps: Vec<PathBuf> = std::fs::read_dir(dir.join("domains"))
+                .map_err(|e| Error::io(dir.join("domains"), e))?
+                .flatten()
+                .map(|e| e.path())
+                .collect();
+            snaps.sort();
+            for s in snaps {
+                let name = s.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+                let domain = name.split_once('-').map(|x| x.1.to_string()).unwrap_or(name);
+                let sl = load_learner(&c, &s.join("model.safetensors"))?;
+                let (t, n) = eval_pair(&c, &sl, &sets)?;
+                after_domain.push((domain, t.mean.abs_rel, n.mean.abs_rel));
+            }
+            let mean_step_ms = if ms.is_empty() { f64::NAN } else { ms.iter().sum::<f64>() / ms.len() as f64 };
+            let cell = Cell {
+                method: method.name().into(),
+                seed,
+                tdp,
+                ndp,
+                after_domain,
+                stored: st.replay.entries.len(),
+                memory_bytes: st.replay.bytes(),
+                mean_step_ms,
+                boundaries: st.boundaries.clone(),
+            };
+            let t = serde_json::to_string_pretty(&cell).map_err(|e| Error::data(&cell_path, e.to_string()))?;
+            crate::continual::replay::write_atomic(&cell_path, t.as_bytes())?;
+            cells.push(cell);
+        }
+    }
+    let outcome = Outcome { spec: spec.clone(), none, cells };
+    let rp = out.join("results.json");
+    let t = serde_json::to_string_pretty(&outcome).map_err(|e| Error::data(&rp, e.to_string()))?;
+    std::fs::write(&rp, t).map_err(|e| Error::io(&rp, e))?;
+    Ok(outcome)
+}
+
+/// Mean and population standard deviation (ddof 0) of each metric over `results`.
+pub fn mean_std(results: &[&Metrics]) -> (Metrics, Metrics) {
+    let owned: Vec<Metrics> = results.iter().map(|m| **m).collect();
+    let mean = Metrics::mean(&owned).unwrap_or_default();
+    let n = owned.len().max(1) as f64;
+    let mut sd = Metrics::default();
+    for m in &owned {
+        sd.abs_rel += (m.abs_rel - mean.abs_rel).powi(2) / n;
+        sd.sq_rel += (m.sq_rel - mean.sq_rel).powi(2) / n;
+        sd.rmse += (m.rmse - mean.rmse).powi(2) / n;
+        sd.rmse_log += (m.rmse_log - mean.rmse_log).powi(2) / n;
+        sd.a1 += (m.a1 - mean.a1).powi(2) / n;
+        sd.a2 += (m.a2 - mean.a2).powi(2) / n;
+        sd.a3 += (m.a3 - mean.a3).powi(2) / n;
+    }
+    let s = |x: f64| x.sqrt();
+    (
+        mean,
+        Metrics {
+            abs_rel: s(sd.abs_rel),
+            sq_rel: s(sd.sq_rel),
+            rmse: s(sd.rmse),
+            rmse_log: s(sd.rmse_log),
+            a1: s(sd.a1),
+            a2: s(sd.a2),
+            a3: s(sd.a3),
+        },
+    )
+}
+
+/// Per method (table order): (label, TDP mean, TDP std, NDP mean, NDP std, runs), with the
+/// pre-trained model first as "none".
+pub fn table_rows(o: &Outcome) -> Vec<(String, Metrics, Metrics, Metrics, Metrics, usize)> {
+    let mut rows = vec![("none".to_string(), o.none.0.mean, Metrics::default(), o.none.1.mean, Metrics::default(), 1)];
+    for m in &o.spec.methods {
+        let cells: Vec<&Cell> = o.cells.iter().filter(|c| &c.method == m).collect();
+        if cells.is_empty() {
+            continue;
+        }
+        let (tm, ts) = mean_std(&cells.iter().map(|c| &c.tdp.mean).collect::<Vec<_>>());
+        let (nm, ns) = mean_std(&cells.iter().map(|c| &c.ndp.mean).collect::<Vec<_>>());
+        let label = Method::parse(m).map(|x| x.label().to_string()).unwrap_or_else(|_| m.clone());
+        rows.push((label, tm, ts, nm, ns, cells.len()));
+    }
+    rows
+}
+
+/// Per-domain AbsRel (mean over seeds) of each row, for the TDP (`ndp = false`) or NDP test set.
+pub fn per_domain(o: &Outcome, ndp: bool) -> (Vec<String>, Vec<(String, Vec<f64>)>) {
+    let pick = |r: &(EvalResult, EvalResult)| if ndp { r.1.clone() } else { r.0.clone() };
+    let domains: Vec<String> = pick(&o.none).per_domain.keys().cloned().collect();
+    let mut rows = vec![(
+        "none".to_string(),
+        domains.iter().map(|d| pick(&o.none).per_domain.get(d).map(|m| m.abs_rel).unwrap_or(f64::NAN)).collect(),
+    )];
+    for m in &o.spec.methods {
+        let cells: Vec<&Cell> = o.cells.iter().filter(|c| &c.method == m).collect();
+        if cells.is_empty() {
+            continue;
+        }
+        let mut v = Vec::new();
+        for d in &domains {
+            let xs: Vec<f64> =
+                cells.iter().filter_map(|c| if ndp { &c.ndp } else { &c.tdp }.per_domain.get(d).map(|m| m.abs_rel)).collect();
+            v.push(if xs.is_empty() { f64::NAN } else { xs.iter().sum::<f64>() / xs.len() as f64 });
+        }
+        let label = Method::parse(m).map(|x| x.label().to_string()).unwrap_or_else(|_| m.clone());
+        rows.push((label, v));
+    }
+    (domains, rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn population_std_by_hand() {
+        let a = Metrics { abs_rel: 1.0, a1: 0.5, ..Default::default() };
+        let b = Metrics { abs_rel: 3.0, a1: 0.7, ..Default::default() };
+        let (m, s) = mean_std(&[&a, &b]);
+        assert!((m.abs_rel - 2.0).abs() < 1e-12 && (s.abs_rel - 1.0).abs() < 1e-12);
+        assert!((m.a1 - 0.6).abs() < 1e-12 && (s.a1 - 0.1).abs() < 1e-12);
+        let (_, s1) = mean_std(&[&a]);
+        assert_eq!(s1.abs_rel, 0.0);
+    }
+
+    #[test]
+    fn shipped_experiment_files_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            if e.path().extension().is_some_and(|x| x == "toml") {
+                let s = Spec::load(&e.path()).unwrap();
+                s.config().unwrap();
+                n += 1;
+            }
+        }
+        assert!(n >= 6);
+    }
+}

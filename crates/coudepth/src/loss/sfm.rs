@@ -1,0 +1,196 @@
+//! The structure-from-motion objective (METHOD.md §2.3, SC-SfMLearner style): inverse warping
+//! both ways, auto-mask, geometry consistency with the self-discovered weight, smoothness.
+
+use super::{edge_aware_smoothness, ssim_term};
+use crate::config::LossConfig;
+use crate::geometry::warp::{project_to_reference, sample_at_pixels};
+use tch::{Kind, Tensor};
+
+/// The terms of one direction.
+pub struct Direction {
+    /// Σ(w·photometric·mask)/Σ mask.
+    pub photo: Tensor,
+    /// Σ(depth_diff·mask)/Σ mask.
+    pub geom: Tensor,
+    /// Fraction of pixels kept by the mask (for logging).
+    pub mask_fraction: f64,
+}
+
+/// One direction: reconstruct `target` (N×3×H×W normalised) from `reference` with the target's
+/// depth `depth_tgt` and the reference's `depth_ref` (N×1×H×W), intrinsics `k` (N×3×3 or 3×3,
+/// pixels) and `ref_from_target` (N×3×4). `min_mask` = the least number of masked values (over
+/// 3 channels) below which both terms are 0.
+pub fn direction(
+    target: &Tensor,
+    reference: &Tensor,
+    depth_tgt: &Tensor,
+    depth_ref: &Tensor,
+    k: &Tensor,
+    ref_from_target: &Tensor,
+    cfg: &LossConfig,
+    min_mask: f64,
+) -> Direction {
+    let s = target.size();
+    let (h, w) = (s[2] as f64, s[3] as f64);
+    let (pix, z) = project_to_reference(depth_tgt, k, ref_from_target);
+    let recon = sample_at_pixels(reference, &pix);
+    let sampled_depth = sample_at_pixels(depth_ref, &pix);
+    let u = pix.select(3, 0);
+    let v = pix.select(3, 1);
+    let valid = u.ge(-0.5).logical_and(&u.le(w - 0.5)).logical_and(&v.ge(-0.5)).logical_and(&v.le(h - 0.5)).unsqueeze(1);
+    let diff = (target - &recon).abs().clamp(0.0, 1.0);
+    // Auto-mask (no gradient): keep pixels the warp explains better than no motion at all.
+    let identity = (target - reference).abs().mean_dim(1, true, Kind::Float);
+    let auto = diff.mean_dim(1, true, Kind::Float).lt_tensor(&identity).logical_and(&valid).to_kind(Kind::Float).detach();
+    let depth_diff = ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0);
+    let weight = 1.0 - &depth_diff;
+    let photo_map = (&diff * cfg.l1_weight + ssim_term(target, &recon) * cfg.ssim_weight) * &weight;
+    let mask3 = auto.expand_as(&photo_map);
+    let count = mask3.sum(Kind::Float).double_value(&[]);
+    let mask_fraction = auto.mean(Kind::Float).double_value(&[]);
+    if count <= min_mask {
+        let zero = (photo_map.sum(Kind::Float) * 0.0).shallow_clone();
+        return Direction { photo: zero.shallow_clone(), geom: zero, mask_fraction };
+    }
+    let photo = (&photo_map * &mask3).sum(Kind::Float) / count;
+    let geom = (&depth_diff * &auto).sum(Kind::Float) / auto.sum(Kind::Float).clamp_min(1.0);
+    Direction { photo, geom, mask_fraction }
+}
+
+/// All terms of the SfM loss.
+pub struct SfmLoss {
+    /// (photo_f + photo_r) + 0.5·(geom_f + geom_r) + β_s·(smooth_t + smooth_t1).
+    pub total: Tensor,
+    /// photo_f + photo_r.
+    pub photo: Tensor,
+    /// geom_f + geom_r.
+    pub geom: Tensor,
+    /// smooth_t + smooth_t1.
+    pub smooth: Tensor,
+    /// Mean mask fraction of the two directions.
+    pub mask_fraction: f64,
+}
+
+/// Both directions summed. `t`, `t1`: N×3×H×W normalised frames; `disp_t`, `disp_t1`: N×1×H×W
+/// SfM disparities (depth = 1/disp); `k`: N×3×3 intrinsics; `t1_from_t` and `t_from_t1`:
+/// N×3×4 poses; `smooth_weight` = β_s; `smooth_on_depth` = the authors' variant.
+#[allow(clippy::too_many_arguments)]
+pub fn sfm_loss(
+    t: &Tensor,
+    t1: &Tensor,
+    disp_t: &Tensor,
+    disp_t1: &Tensor,
+    k: &Tensor,
+    t1_from_t: &Tensor,
+    t_from_t1: &Tensor,
+    cfg: &LossConfig,
+    smooth_weight: f64,
+    smooth_on_depth: bool,
+) -> SfmLoss {
+    let s = t.size();
+    // 1e4 of the 3-channel count at 256×320, scaled with the image area.
+    let min_mask = 1e4 * (s[2] * s[3]) as f64 / (256.0 * 320.0);
+    let (d_t, d_t1) = (disp_t.reciprocal(), disp_t1.reciprocal());
+    let f = direction(t, t1, &d_t, &d_t1, k, t1_from_t, cfg, min_mask);
+    let r = direction(t1, t, &d_t1, &d_t, k, t_from_t1, cfg, min_mask);
+    let smooth = if smooth_on_depth {
+        edge_aware_smoothness(&d_t, &d_t) + edge_aware_smoothness(&d_t1, &d_t1)
+    } else {
+        edge_aware_smoothness(disp_t, t) + edge_aware_smoothness(disp_t1, t1)
+    };
+    let photo = &f.photo + &r.photo;
+    let geom = &f.geom + &r.geom;
+    let total = &photo + &geom * 0.5 + &smooth * smooth_weight;
+    SfmLoss { total, photo, geom, smooth, mask_fraction: 0.5 * (f.mask_fraction + r.mask_fraction) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::geometry::warp::{k_tensor, pose_tensor};
+    use crate::geometry::{Intrinsics, Pose};
+    use tch::Device;
+
+    const F: (Kind, Device) = (Kind::Double, Device::Cpu);
+
+    fn setup() -> (Tensor, Tensor, Tensor, Tensor) {
+        tch::manual_seed(5);
+        let (h, w) = (12, 16);
+        // A smooth textured image; depth = a tilted plane.
+        let u = Tensor::arange(w, F).view([1, 1, 1, w]);
+        let v = Tensor::arange(h, F).view([1, 1, h, 1]);
+        let img = ((&u * 0.6).sin() * (&v * 0.4).cos()).expand([1, 3, h, w], false).contiguous();
+        let depth = (v * 0.05 + 3.0).expand([1, 1, h, w], false).contiguous();
+        let k =
+            k_tensor(&Intrinsics { fx: 20.0, fy: 20.0, cx: 7.5, cy: 5.5, width: w as u32, height: h as u32 }, Kind::Double).unsqueeze(0);
+        (img, depth, k, Tensor::zeros([1], F))
+    }
+
+    #[test]
+    fn identity_pose_and_any_depth_reproduce_the_image() {
+        let (img, depth, k, _) = setup();
+        let cfg = Config::tiny().loss;
+        let id = pose_tensor(&Pose::identity(), Kind::Double);
+        let d = direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0);
+        // Nothing moves: the reconstruction is exact, depth_diff 0. The auto-mask drops every
+        // pixel (no better than no motion), so both terms are 0.
+        assert!(d.photo.double_value(&[]).abs() < 1e-12);
+        assert!(d.geom.double_value(&[]).abs() < 1e-12);
+        let (pix, z) = project_to_reference(&depth, &k, &id);
+        assert!((sample_at_pixels(&img, &pix) - &img).abs().max().double_value(&[]) < 1e-9);
+        assert!((z - &depth).abs().max().double_value(&[]) < 1e-12);
+    }
+
+    #[test]
+    fn warp_gradient_wrt_depth_and_pose_matches_finite_differences() {
+        let (img, depth, k, _) = setup();
+        let reference = (&img * 0.9 + 0.05).roll([1], [3]);
+        let wts = Tensor::randn([1, 3, 12, 16], F);
+        let pose0 = Tensor::from_slice(&[0.05f64, -0.02, 0.1, 0.01, 0.02, -0.015]).view([1, 6]);
+        let f = |d: &Tensor, p6: &Tensor| {
+            let m = crate::model::pose::pose_matrix(p6);
+            let (pix, _) = project_to_reference(d, &k, &m);
+            (sample_at_pixels(&reference, &pix) * &wts).sum(Kind::Double)
+        };
+        let d = depth.copy().set_requires_grad(true);
+        let p = pose0.copy().set_requires_grad(true);
+        f(&d, &p).backward();
+        let (gd, gp) = (d.grad(), p.grad());
+        let eps = 1e-6;
+        for i in 0..6 {
+            let mut a = pose0.copy();
+            let mut b = pose0.copy();
+            let x = pose0.double_value(&[0, i]);
+            let _ = a.get(0).get(i).fill_(x + eps);
+            let _ = b.get(0).get(i).fill_(x - eps);
+            let fd = (f(&depth, &a).double_value(&[]) - f(&depth, &b).double_value(&[])) / (2.0 * eps);
+            let an = gp.double_value(&[0, i]);
+            assert!((fd - an).abs() < 1e-4 * (1.0 + fd.abs()), "pose[{i}]: fd {fd} vs {an}");
+            let _ = (&mut a, &mut b);
+        }
+        for (vv, uu) in [(3, 4), (6, 8), (9, 10)] {
+            let mut a = depth.copy();
+            let mut b = depth.copy();
+            let x = depth.double_value(&[0, 0, vv, uu]);
+            let _ = a.get(0).get(0).get(vv).get(uu).fill_(x + eps);
+            let _ = b.get(0).get(0).get(vv).get(uu).fill_(x - eps);
+            let fd = (f(&a, &pose0).double_value(&[]) - f(&b, &pose0).double_value(&[])) / (2.0 * eps);
+            let an = gd.double_value(&[0, 0, vv, uu]);
+            assert!((fd - an).abs() < 1e-4 * (1.0 + fd.abs()), "depth({vv},{uu}): fd {fd} vs {an}");
+            let _ = (&mut a, &mut b);
+        }
+    }
+
+    #[test]
+    fn mask_count_threshold_zeroes_the_terms() {
+        let (img, depth, k, _) = setup();
+        let cfg = Config::tiny().loss;
+        let p = pose_tensor(&Pose::translation([0.1, 0.0, 0.0]), Kind::Double);
+        let reference = img.roll([2], [3]);
+        let big = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 1e9);
+        assert_eq!(big.photo.double_value(&[]), 0.0);
+        let small = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 0.0);
+        assert!(small.photo.double_value(&[]) > 0.0);
+    }
+}

@@ -1,0 +1,126 @@
+//! The pose and intrinsics generator (METHOD.md §1.2): a ResNet encoder on concat(a, b) and a
+//! head giving 10 numbers — 6 for the pose (0.01 × (translation, Euler angles)) and 4 for the
+//! camera (Gordon et al. 2019: fx = softplus·W, fy = softplus·H, cx = (o + 0.5)·W, cy = (o + 0.5)·H).
+
+use super::resnet::ResNetEncoder;
+use tch::{Kind, Tensor, nn};
+
+/// Pose + intrinsics network.
+#[derive(Debug)]
+pub struct PoseNet {
+    encoder: ResNetEncoder,
+    c1: nn::Conv2D,
+    c2: nn::Conv2D,
+    c3: nn::Conv2D,
+    c4: nn::Conv2D,
+}
+
+/// The outputs for a batch of pairs.
+pub struct PoseOutput {
+    /// `b_from_a` as N×3×4 `[R | t]` (R = Rx·Ry·Rz of the Euler angles).
+    pub b_from_a: Tensor,
+    /// Intrinsics N×3×3 in pixels at the input resolution.
+    pub k: Tensor,
+    /// The raw 6 pose numbers after the 0.01 scaling: N×6 (tx, ty, tz, a0, a1, a2).
+    pub pose6: Tensor,
+}
+
+impl PoseNet {
+    /// Encoder channels / blocks as the depth network's; `head` = width of the head (paper 256).
+    pub fn new(p: &nn::Path, channels: &[i64], blocks: &[usize], head: i64) -> Self {
+        let encoder = ResNetEncoder::new(&(p / "encoder"), 6, channels, blocks);
+        let c = |name: &str, i: i64, o: i64, k: i64| nn::conv2d(p / name, i, o, k, nn::ConvConfig { padding: k / 2, ..Default::default() });
+        PoseNet {
+            c1: c("squeeze", channels[4], head, 1),
+            c2: c("pose_0", head, head, 3),
+            c3: c("pose_1", head, head, 3),
+            c4: c("pose_2", head, 10, 1),
+            encoder,
+        }
+    }
+
+    /// The 10 raw numbers for normalised frames `a`, `b` (N×3×H×W each): N×10.
+    pub fn raw(&self, a: &Tensor, b: &Tensor, train: bool) -> Tensor {
+        let f = self.encoder.forward_t(&Tensor::cat(&[a, b], 1), train);
+        let x = f[4].apply(&self.c1).relu().apply(&self.c2).relu().apply(&self.c3).relu().apply(&self.c4);
+        x.mean_dim(&[2i64, 3][..], false, Kind::Float)
+    }
+
+    /// Pose `b_from_a` (frame a's points into frame b) and intrinsics for the pair.
+    pub fn forward_t(&self, a: &Tensor, b: &Tensor, train: bool) -> PoseOutput {
+        let s = a.size();
+        let (h, w) = (s[2] as f64, s[3] as f64);
+        let out = self.raw(a, b, train);
+        let pose6 = out.narrow(1, 0, 6) * 0.01;
+        let b_from_a = pose_matrix(&pose6);
+        let fx = out.select(1, 6).softplus() * w;
+        let fy = out.select(1, 7).softplus() * h;
+        // Continuous principal point (o + 0.5)·W, converted to the integer-pixel-centre convention.
+        let cx = (out.select(1, 8) + 0.5) * w - 0.5;
+        let cy = (out.select(1, 9) + 0.5) * h - 0.5;
+        let k = intrinsics_matrix(&fx, &fy, &cx, &cy);
+        PoseOutput { b_from_a, k, pose6 }
+    }
+}
+
+/// N×3×3 K from N-vectors fx, fy, cx, cy (skew 0).
+pub fn intrinsics_matrix(fx: &Tensor, fy: &Tensor, cx: &Tensor, cy: &Tensor) -> Tensor {
+    let z = fx.zeros_like();
+    let o = fx.ones_like();
+    Tensor::stack(&[fx, &z, cx, &z, fy, cy, &z, &z, &o], 1).view([-1, 3, 3])
+}
+
+/// N×6 (tx, ty, tz, a0, a1, a2) → N×3×4 `[R | t]` with `R = Rx(a0)·Ry(a1)·Rz(a2)`.
+pub fn pose_matrix(pose6: &Tensor) -> Tensor {
+    let t = pose6.narrow(1, 0, 3).unsqueeze(2);
+    let (a, b, c) = (pose6.select(1, 3), pose6.select(1, 4), pose6.select(1, 5));
+    let (ca, sa, cb, sb, cc, sc) = (a.cos(), a.sin(), b.cos(), b.sin(), c.cos(), c.sin());
+    let z = a.zeros_like();
+    let o = a.ones_like();
+    let rx = Tensor::stack(&[&o, &z, &z, &z, &ca, &(-&sa), &z, &sa, &ca], 1).view([-1, 3, 3]);
+    let ry = Tensor::stack(&[&cb, &z, &sb, &z, &o, &z, &(-&sb), &z, &cb], 1).view([-1, 3, 3]);
+    let rz = Tensor::stack(&[&cc, &(-&sc), &z, &sc, &cc, &z, &z, &z, &o], 1).view([-1, 3, 3]);
+    let r = rx.matmul(&ry).matmul(&rz);
+    Tensor::cat(&[r, t], 2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose;
+    use tch::Device;
+
+    #[test]
+    fn pose_matrix_matches_the_cpu_euler_convention() {
+        let p6 = Tensor::from_slice(&[0.1f64, -0.2, 0.3, 0.05, -0.4, 0.7]).view([1, 6]);
+        let m = pose_matrix(&p6);
+        let want = Pose::from_euler([0.05, -0.4, 0.7], [0.1, -0.2, 0.3]).to_3x4();
+        for i in 0..3 {
+            for j in 0..4 {
+                assert!((m.double_value(&[0, i, j]) - want[(i * 4 + j) as usize]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn head_outputs_have_their_documented_ranges() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32);
+        let a = Tensor::randn([2, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let o = net.forward_t(&a, &a, false);
+        assert_eq!(o.b_from_a.size(), vec![2, 3, 4]);
+        assert_eq!(o.k.size(), vec![2, 3, 3]);
+        assert!(o.k.select(1, 0).select(1, 0).min().double_value(&[]) > 0.0);
+        assert_eq!(o.k.double_value(&[0, 2, 2]), 1.0);
+    }
+
+    #[test]
+    fn paper_pose_network_parameter_count() {
+        // ResNet18 with a 6-channel stem (11,185,920) + head: 512·256+256, 2·(256·256·9+256),
+        // 256·10+10.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256);
+        let head = 512 * 256 + 256 + 2 * (256 * 256 * 9 + 256) + 256 * 10 + 10;
+        assert_eq!(crate::model::parameter_count(&vs), 11_185_920 + head);
+    }
+}

@@ -1,0 +1,251 @@
+//! The report of an experiment: the paper's table shapes (methods × {TDP, NDP}, mean ± std, best
+//! in bold), per-domain AbsRel, forgetting after each domain, replay and speed, plots and
+//! qualitative strips. Written as `report.md`, `results.csv` and PNGs.
+
+use super::plots::{self, Series};
+use crate::config::Config;
+use crate::continual::Method;
+use crate::error::{Error, Result};
+use crate::eval::Metrics;
+use crate::experiment::{Outcome, per_domain, table_rows, test_sets};
+use crate::train::Learner;
+use std::fmt::Write as _;
+use std::path::Path;
+
+fn cell(v: f64, sd: f64, n: usize, best: bool) -> String {
+    let s = if n > 1 { format!("{v:.4} ± {sd:.4}") } else { format!("{v:.4}") };
+    if best { format!("**{s}**") } else { s }
+}
+
+fn metric_table(rows: &[(String, Metrics, Metrics, usize)]) -> String {
+    let names = Metrics::default().columns().map(|c| c.0);
+    let mut s = String::from("| method | runs |");
+    for n in names {
+        let _ = write!(s, " {n} |");
+    }
+    s.push_str("\n|---|---:|");
+    for _ in names {
+        s.push_str("---:|");
+    }
+    s.push('\n');
+    for (i, (name, m, sd, n)) in rows.iter().enumerate() {
+        let _ = write!(s, "| {name} | {n} |");
+        for c in 0..7 {
+            let v = m.columns()[c].1;
+            let higher_better = c >= 4;
+            let best = rows.iter().all(|r| if higher_better { r.1.columns()[c].1 <= v } else { r.1.columns()[c].1 >= v });
+            let _ = write!(s, " {} |", cell(v, sd.columns()[c].1, *n, best && rows.len() > 1));
+            let _ = i;
+        }
+        s.push('\n');
+    }
+    s
+}
+
+fn read_online_csv(path: &Path) -> Vec<(f64, f64, f64, bool, bool, f64)> {
+    // (position, loss, d_t, replay, stored, memory_frames)
+    let Ok(t) = std::fs::read_to_string(path) else { return Vec::new() };
+    t.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() < 11 {
+                return None;
+            }
+            Some((f[1].parse().ok()?, f[3].parse().ok()?, f[4].parse().ok()?, f[6] == "1", f[7] == "1", f[9].parse().ok()?))
+        })
+        .collect()
+}
+
+/// Writes the report of `o` (run in `out` with config `cfg`) and returns its markdown.
+pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
+    let sp = &o.spec;
+    let mut md = format!(
+        "# {}: {} online on `{}`, NDP on `{}` ({} preset)\n\nTDP = test set of the group trained online; NDP = the other group's test set; `none` = the pre-trained model before online learning. Mean ± population std over {} seed(s) (FT once). {}\n\n",
+        sp.name,
+        sp.mode,
+        sp.online_group,
+        sp.other_group,
+        sp.preset,
+        sp.seeds.len(),
+        if sp.mode == "sfm" { "SfM depth is median-scaled per frame." } else { "Stereo depth is metric (f_x·B / disparity), unscaled." }
+    );
+    let rows = table_rows(o);
+    md.push_str("## TDP\n\n");
+    md.push_str(&metric_table(&rows.iter().map(|r| (r.0.clone(), r.1, r.2, r.5)).collect::<Vec<_>>()));
+    md.push_str("\n## NDP\n\n");
+    md.push_str(&metric_table(&rows.iter().map(|r| (r.0.clone(), r.3, r.4, r.5)).collect::<Vec<_>>()));
+    for (ndp, title) in [(false, "TDP"), (true, "NDP")] {
+        let (domains, drows) = per_domain(o, ndp);
+        let _ = write!(md, "\n## AbsRel per domain ({title} test set)\n\n| method |");
+        for d in &domains {
+            let _ = write!(md, " {d} |");
+        }
+        md.push_str("\n|---|");
+        for _ in &domains {
+            md.push_str("---:|");
+        }
+        md.push('\n');
+        for (n, v) in &drows {
+            let _ = write!(md, "| {n} |");
+            for x in v {
+                let _ = write!(md, " {x:.4} |");
+            }
+            md.push('\n');
+        }
+        let png = out.join(format!("per_domain_{}.png", title.to_lowercase()));
+        let r = plots::bars(&png, &format!("AbsRel per domain, {title} test set (lower is better)"), "AbsRel", &domains, &drows);
+        if let Err(e) = r {
+            tracing::warn!("{e}");
+        }
+    }
+    // Forgetting: NDP and TDP AbsRel after each domain of the stream (first seed of each method).
+    md.push_str("\n## After each domain of the stream (AbsRel, first seed)\n\n| method | set | pre-trained |");
+    let first_cells: Vec<&crate::experiment::Cell> = sp.methods.iter().filter_map(|m| o.cells.iter().find(|c| &c.method == m)).collect();
+    let doms: Vec<String> = first_cells.first().map(|c| c.after_domain.iter().map(|d| d.0.clone()).collect()).unwrap_or_default();
+    for d in &doms {
+        let _ = write!(md, " after {d} |");
+    }
+    md.push_str("\n|---|---|---:|");
+    for _ in &doms {
+        md.push_str("---:|");
+    }
+    md.push('\n');
+    let mut forget_series: Vec<Series> = Vec::new();
+    for c in &first_cells {
+        let label = Method::parse(&c.method).map(|m| m.label()).unwrap_or("?");
+        for (set, idx, none) in [("NDP", 2usize, o.none.1.mean.abs_rel), ("TDP", 1, o.none.0.mean.abs_rel)] {
+            let _ = write!(md, "| {label} | {set} | {none:.4} |");
+            let mut pts = vec![(0.0, none)];
+            for (k, d) in c.after_domain.iter().enumerate() {
+                let v = if idx == 1 { d.1 } else { d.2 };
+                let _ = write!(md, " {v:.4} |");
+                pts.push(((k + 1) as f64, v));
+            }
+            md.push('\n');
+            if set == "NDP" {
+                forget_series.push((label.to_string(), pts));
+            }
+        }
+    }
+    let fpng = out.join("forgetting.png");
+    if let Err(e) = plots::lines(
+        &fpng,
+        "NDP AbsRel after each online domain (0 = pre-trained); rising = forgetting",
+        "domains of the stream completed",
+        "NDP AbsRel",
+        &forget_series,
+        &[],
+        &[],
+    ) {
+        tracing::warn!("{e}");
+    }
+    // Replay and speed.
+    md.push_str(
+        "\n## Replay memory and speed\n\n| method | seed | stored frames | memory MB | mean step ms |\n|---|---:|---:|---:|---:|\n",
+    );
+    for c in &o.cells {
+        let _ = writeln!(md, "| {} | {} | {} | {:.2} | {:.1} |", c.method, c.seed, c.stored, c.memory_bytes as f64 / 1e6, c.mean_step_ms);
+    }
+    // Stream plots per method (first seed): loss, D_t, admissions, memory.
+    let mut mem_series: Vec<Series> = Vec::new();
+    for c in &first_cells {
+        let csv = out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("online.csv");
+        let rows = read_online_csv(&csv);
+        if rows.is_empty() {
+            continue;
+        }
+        let online: Vec<_> = rows.iter().filter(|r| !r.3).collect();
+        let loss: Series = ("loss L_t (online steps)".into(), online.iter().map(|r| (r.0, r.1)).collect());
+        let dt: Series = ("D_t (online steps)".into(), online.iter().map(|r| (r.0, r.2.min(50.0))).collect());
+        let stored: Series = ("stored (D_t > 1)".into(), rows.iter().filter(|r| r.4).map(|r| (r.0, r.2.min(50.0))).collect());
+        let vl: Vec<f64> = c.boundaries.iter().map(|&b| b as f64).collect();
+        let p = out.join(format!("stream_{}.png", c.method));
+        let label = Method::parse(&c.method).map(|m| m.label()).unwrap_or("?");
+        if let Err(e) = plots::lines(
+            &p,
+            &format!("{label}: novelty D_t over the stream (grey = true domain changes, capped at 50)"),
+            "stream position (frame)",
+            "D_t",
+            &[dt],
+            &vl,
+            &[stored],
+        ) {
+            tracing::warn!("{e}");
+        }
+        let p = out.join(format!("loss_{}.png", c.method));
+        if let Err(e) = plots::lines(
+            &p,
+            &format!("{label}: self-supervised loss over the stream (grey = true domain changes)"),
+            "stream position (frame)",
+            "loss",
+            &[loss],
+            &vl,
+            &[],
+        ) {
+            tracing::warn!("{e}");
+        }
+        mem_series.push((label.to_string(), rows.iter().map(|r| (r.0, r.5)).collect()));
+    }
+    if !mem_series.is_empty()
+        && let Err(e) = plots::lines(
+            &out.join("memory.png"),
+            "Replay memory over the stream",
+            "stream position (frame)",
+            "stored frames",
+            &mem_series,
+            &[],
+            &[],
+        )
+    {
+        tracing::warn!("{e}");
+    }
+    // Qualitative strips: image, GT, pre-trained, each method's final model (first seed).
+    let sets = test_sets(cfg)?;
+    let device = crate::device::parse_device(&cfg.runtime.device)?;
+    let mut models: Vec<(String, Learner)> = Vec::new();
+    let mut pre = Learner::new(cfg, device)?;
+    crate::train::checkpoint::load_model(&out.join("pretrain").join("checkpoint"), pre.vs_mut())?;
+    models.push(("none".into(), pre));
+    for c in &first_cells {
+        let mut l = Learner::new(cfg, device)?;
+        crate::train::checkpoint::load_model(&out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("checkpoint"), l.vs_mut())?;
+        models.push((c.method.clone(), l));
+    }
+    let left = cfg.eval.stereo_left_gt;
+    let mut strip = Vec::new();
+    for s in &sets {
+        let n = s.samples.len();
+        for i in [n / 5, 3 * n / 5] {
+            let Some(x) = s.samples.get(i) else { continue };
+            let Some(gt) = x.gt(left) else { continue };
+            let mut preds = Vec::new();
+            for (_, l) in &models {
+                let p = l.predict_depth(x, left)?;
+                preds.push(if sp.mode == "sfm" { crate::eval::median_scaled(&p, gt) } else { p });
+            }
+            strip.push((x.image(left).clone(), gt.clone(), preds));
+        }
+    }
+    crate::data::io::save_rgb(&super::qualitative(&strip), &out.join("qualitative.png"))?;
+    let names: Vec<&str> = models.iter().map(|m| m.0.as_str()).collect();
+    let _ = write!(
+        md,
+        "\n## Figures\n\n- `per_domain_tdp.png`, `per_domain_ndp.png`: AbsRel per domain and method\n- `forgetting.png`: NDP AbsRel after each domain of the stream\n- `stream_<method>.png`, `loss_<method>.png`: D_t and loss over the stream, true domain changes in grey, admissions as dots\n- `memory.png`: replay memory over the stream\n- `qualitative.png`: columns image, ground truth, then {}\n",
+        names.join(", ")
+    );
+    // CSV of every cell.
+    let mut csv = String::from("method,seed,set,abs_rel,sq_rel,rmse,rmse_log,a1,a2,a3\n");
+    let mut push = |m: &str, seed: u64, set: &str, x: &Metrics| {
+        let _ = writeln!(csv, "{m},{seed},{set},{},{},{},{},{},{},{}", x.abs_rel, x.sq_rel, x.rmse, x.rmse_log, x.a1, x.a2, x.a3);
+    };
+    push("none", 0, "tdp", &o.none.0.mean);
+    push("none", 0, "ndp", &o.none.1.mean);
+    for c in &o.cells {
+        push(&c.method, c.seed, "tdp", &c.tdp.mean);
+        push(&c.method, c.seed, "ndp", &c.ndp.mean);
+    }
+    std::fs::write(out.join("results.csv"), csv).map_err(|e| Error::io(out.join("results.csv"), e))?;
+    std::fs::write(out.join("report.md"), &md).map_err(|e| Error::io(out.join("report.md"), e))?;
+    Ok(md)
+}
