@@ -16,7 +16,9 @@ pub struct Args {
     /// Run directory written by `coudepth pretrain` (its config.toml and checkpoint/ are used).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// `synthetic` (the run's test sets) or `middlebury` (the Aloe pair under --root).
+    /// `synthetic` (the run's test sets), `middlebury` (the Aloe pair under --root), or the
+    /// real-frame geometry checks `kinect`, `iclnuim` (RGB-D with poses) and `kitti-frames`
+    /// (consecutive frames `ch8_00000N.png`, no ground truth).
     #[arg(long, default_value = "synthetic")]
     dataset: String,
     /// Dataset root (middlebury: the folder with aloeL.jpg, aloeR.jpg, aloeGT.png).
@@ -102,8 +104,59 @@ pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Grou
     Ok(md)
 }
 
+fn real_frames(a: &Args) -> Result<()> {
+    use coudepth::eval::realframes::{RgbdSequence, no_motion_error, predicted_error};
+    let learner = match &a.run {
+        Some(run) => Some(load_run(run, &a.cfg)?),
+        None => None,
+    };
+    let sfm = match &learner {
+        Some((cfg, Learner::Sfm(l))) => Some((l, cfg.data.width, cfg.data.height)),
+        Some(_) => bail!("the real-frame check needs an SfM run (--mode sfm)"),
+        None => None,
+    };
+    let root = a.root.clone().ok_or_else(|| anyhow::anyhow!("--root DIR is required"))?;
+    let rows = match a.dataset.as_str() {
+        "kinect" => RgbdSequence::load(&root, 1000.0, [518.0, 519.0, 325.5, 253.5])?.pair_errors(sfm)?,
+        "iclnuim" => RgbdSequence::load(&root, 5000.0, [481.2, -480.0, 319.5, 239.5])?.pair_errors(sfm)?,
+        _ => {
+            let frames: Vec<_> = (1..=5).map(|i| io::load_rgb(&root.join(format!("ch8_{i:06}.png")))).collect::<Result<_, _>>()?;
+            let mut v = Vec::new();
+            for i in 0..frames.len() - 1 {
+                let predicted = match sfm {
+                    Some((l, w, h)) => Some(predicted_error(l, &frames[i], &frames[i + 1], w, h)?),
+                    None => None,
+                };
+                v.push(coudepth::eval::realframes::PairErrors {
+                    pair: format!("{}->{}", i + 2, i + 1),
+                    gt: None,
+                    no_motion: no_motion_error(&frames[i], &frames[i + 1]),
+                    predicted,
+                    gt_coverage: None,
+                });
+            }
+            v
+        }
+    };
+    println!("Photometric error of warping frame j into frame i (mean |I_i - warp(I_j)|, 0..255), {}:", a.dataset);
+    println!("| pair | GT depth + pose | coverage | no motion | predicted depth + pose + K |");
+    println!("|---|---:|---:|---:|---:|");
+    let f = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
+    for r in &rows {
+        println!("| {} | {} | {} | {:.2} | {} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+    }
+    if let Some(out) = &a.out {
+        mkdir(out)?;
+        std::fs::write(out.join(format!("{}.json", a.dataset)), serde_json::to_string_pretty(&rows)?)?;
+    }
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
+    if ["kinect", "iclnuim", "kitti-frames"].contains(&a.dataset.as_str()) {
+        return real_frames(&a);
+    }
     let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
     let (cfg, learner) = load_run(run, &a.cfg)?;
     match a.dataset.as_str() {

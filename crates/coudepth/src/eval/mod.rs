@@ -2,6 +2,7 @@
 
 pub mod metrics;
 pub mod middlebury;
+pub mod realframes;
 pub mod suite;
 
 pub use metrics::{Metrics, Protocol};
