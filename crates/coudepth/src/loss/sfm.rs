@@ -194,3 +194,48 @@ mod tests {
         assert!(small.photo.double_value(&[]) > 0.0);
     }
 }
+
+#[cfg(test)]
+mod world_tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::data::synthetic::{Domain, Sequence};
+    use crate::data::tensor::batch;
+    use crate::geometry::warp::{k_tensor, pose_tensor};
+    use tch::Device;
+
+    /// The objective must prefer the true depth and pose: its value with ground truth is far below
+    /// its value with a constant depth or with no motion.
+    #[test]
+    fn ground_truth_scores_better_than_constant_depth_or_no_motion() {
+        let cfg = Config::tiny().loss;
+        // (At 96×64 forward driving has too little parallax for the depth to matter much: a
+        // residential street scores GT 0.401 vs constant 0.394 there, so it is not asserted.)
+        for (name, w, h) in [("rooms", 96, 64), ("office", 96, 64), ("city", 192, 128), ("residential", 192, 128)] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 2, 10);
+            let v = seq.video(4, w, h);
+            let t = batch(&[&v.t], Device::Cpu).unwrap();
+            let t1 = batch(&[&v.t1], Device::Cpu).unwrap();
+            let depth = |d: &crate::data::DepthMap| {
+                // Sky (0) gets a far depth so that its disparity is ~0.
+                let x: Vec<f32> = d.data.iter().map(|&z| if z > 0.0 { z } else { 200.0 }).collect();
+                Tensor::from_slice(&x).view([1, 1, h as i64, w as i64])
+            };
+            let (dt, dt1) = (depth(v.depth_t.as_ref().unwrap()), depth(v.depth_t1.as_ref().unwrap()));
+            let k = k_tensor(&v.k.unwrap(), Kind::Float).unsqueeze(0);
+            let t_from_t1 = v.t_from_t1.unwrap();
+            let (p_f, p_r) = (pose_tensor(&t_from_t1.inverse(), Kind::Float), pose_tensor(&t_from_t1, Kind::Float));
+            let id = pose_tensor(&crate::geometry::Pose::identity(), Kind::Float);
+            let f = |a: &Tensor, b: &Tensor, pf: &Tensor, pr: &Tensor| {
+                sfm_loss(&t, &t1, &a.reciprocal(), &b.reciprocal(), &k, pf, pr, &cfg, 0.0, false).photo.double_value(&[])
+            };
+            let gt = f(&dt, &dt1, &p_f, &p_r);
+            let median = dt.median().double_value(&[]);
+            let c = Tensor::full([1, 1, h as i64, w as i64], median, (Kind::Float, Device::Cpu));
+            let constant = f(&c, &c, &p_f, &p_r);
+            let still = f(&dt, &dt1, &id, &id);
+            eprintln!("{name} {w}x{h}: photo GT {gt:.4}, constant depth {constant:.4}, no motion {still:.4}");
+            assert!(gt < constant && gt < still, "{name}: GT {gt} constant {constant} still {still}");
+        }
+    }
+}
