@@ -95,8 +95,8 @@ pub fn run(a: Args) -> Result<()> {
             }
         });
         report(&mut results, &format!("stereo train step {h}x{w} batch 1 (fwd+bwd+Adam)"), p, step);
-        // The continual step's overhead: FT = loss + backward + Adam; Prop. adds the tracker,
-        // the penalty γ·D_t·Σ|θ|·|θ − anchor| in the same backward, and the in-place anchor copy.
+        // The continual step's overhead: FT = loss + backward + Adam; Prop. adds the tracker and
+        // the fused regulariser step (gradient of γ·D_t·Σ|θ|·|θ − anchor|, in-place anchor copy).
         let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
         let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
         let (ft, prop) = {
@@ -109,15 +109,10 @@ pub fn run(a: Args) -> Result<()> {
                     opt.zero_grad();
                     let loss = learner.loss(&l, &r).total;
                     let lv = loss.double_value(&[]);
-                    let total = if use_reg {
-                        let d = tracker.distance(lv);
-                        loss + reg.penalty() * (reg.gamma * d)
-                    } else {
-                        loss
-                    };
-                    total.backward();
+                    loss.backward();
                     if use_reg {
-                        reg.update_anchor();
+                        let d = tracker.distance(lv);
+                        reg.apply(reg.gamma * d);
                         tracker.update(lv);
                     }
                     opt.step();

@@ -37,6 +37,37 @@ impl Regularizer {
         total.unwrap_or_else(|| Tensor::zeros([], (Kind::Float, tch::Device::Cpu)))
     }
 
+    /// The fused continual step after `backward()`: adds the penalty's gradient
+    /// `scale · |θ|·sign(θ − anchor)` (scale = γ·D_t; Ω = |θ| detached, so this is exactly the
+    /// autograd gradient of `scale · L_reg`) to every parameter's gradient, copies θ into the
+    /// anchor, and returns L_reg (before the copy). No autograd graph is built for the penalty.
+    pub fn apply(&mut self, scale: f64) -> f64 {
+        let mut total: Option<Tensor> = None;
+        tch::no_grad(|| {
+            for (p, a) in self.params.iter().zip(self.anchor.iter_mut()) {
+                // Few passes over memory: diff, w = |θ|·sign(diff) in place, a fused dot for the
+                // value, w scaled in place and added to the gradient, then the anchor copy.
+                let diff = p - &*a;
+                let mut w = p.abs();
+                let _ = w.g_mul_(&diff.sign());
+                let v = w.view([-1]).dot(&diff.view([-1]));
+                total = Some(match total.take() {
+                    Some(t) => t + v,
+                    None => v,
+                });
+                if scale != 0.0 {
+                    let mut g = p.grad();
+                    if g.defined() {
+                        let _ = w.g_mul_scalar_(scale);
+                        let _ = g.g_add_(&w);
+                    }
+                }
+                a.copy_(p);
+            }
+        });
+        total.map(|t| t.double_value(&[])).unwrap_or(0.0)
+    }
+
     /// Copies the current parameters into the anchor in place (call right before the optimiser
     /// step, so that the next step's anchor is this step's pre-update value).
     pub fn update_anchor(&mut self) {
@@ -98,6 +129,30 @@ mod tests {
     }
 
     #[test]
+    fn the_fused_step_equals_the_autograd_penalty() {
+        // Same θ, anchor and D_t: apply() adds exactly the gradient autograd gives, and returns L_reg.
+        let setup = || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let p = vs.root().var("w", &[4], nn::Init::Const(0.0));
+            tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[0.5f32, -2.0, 1.0, 3.0])));
+            let reg = Regularizer::new(&vs, 0.01);
+            tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0, 2.5])));
+            (vs, p, reg)
+        };
+        let (_v1, p1, reg1) = setup();
+        let base = |p: &Tensor| (p * Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0])).sum(Kind::Float);
+        (base(&p1) + reg1.penalty() * (0.01 * 3.0)).backward();
+        let (_v2, p2, mut reg2) = setup();
+        base(&p2).backward();
+        let l_reg = reg2.apply(0.01 * 3.0);
+        // Σ|θ|·|θ − a| = 1·0.5 + 1·1 + 0 + 2.5·0.5 = 2.75.
+        assert!((l_reg - 2.75).abs() < 1e-6, "{l_reg}");
+        assert!((p1.grad() - p2.grad()).abs().max().double_value(&[]) < 1e-7);
+        // The anchor is now θ.
+        assert_eq!(reg2.penalty().double_value(&[]), 0.0);
+    }
+
+    #[test]
     fn with_zero_novelty_the_update_equals_plain_adam() {
         let run = |use_reg: bool| {
             let vs = nn::VarStore::new(Device::Cpu);
@@ -107,13 +162,11 @@ mod tests {
             for step in 0..5 {
                 opt.zero_grad();
                 let x = Tensor::from_slice(&[1.0f32, -2.0, 3.0, 0.5]) * (step as f64 + 1.0);
-                let mut loss = (&p * x).sum(Kind::Float).square();
-                if use_reg {
-                    loss = loss + reg.penalty() * (reg.gamma * 0.0);
-                }
+                let loss = (&p * x).sum(Kind::Float).square();
                 loss.backward();
                 if use_reg {
-                    reg.update_anchor();
+                    // D_t = 0: the fused step adds nothing and only moves the anchor.
+                    reg.apply(reg.gamma * 0.0);
                 }
                 opt.step();
             }

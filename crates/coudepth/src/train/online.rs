@@ -207,16 +207,10 @@ pub fn run_online(
         let mut l_reg = 0.0;
         let mut stored = false;
         if l_t.is_finite() {
-            let total = if method.regularises() {
-                let pen = reg.penalty();
-                l_reg = pen.double_value(&[]);
-                loss + pen * (reg.gamma * d_t)
-            } else {
-                loss
-            };
-            total.backward();
+            loss.backward();
             if method.regularises() {
-                reg.update_anchor();
+                // γ·D_t·L_reg: its gradient is added to the loss's, and the anchor moves to θ_t.
+                l_reg = reg.apply(reg.gamma * d_t);
             }
             opt.step();
             if !replay_step || cfg.online.tracker_on_replay {
