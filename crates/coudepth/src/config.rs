@@ -61,6 +61,11 @@ pub struct DataConfig {
     pub test_sequences: usize,
     /// Every `test_stride`-th frame of a test sequence is a test frame.
     pub test_stride: usize,
+    /// SfM pairs of the outdoor groups are frames (t, t + frame_gap) (1 = consecutive; larger
+    /// gaps give forward driving enough parallax at small resolutions).
+    pub frame_gap: usize,
+    /// The same for the indoor group.
+    pub frame_gap_indoor: usize,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
     pub online_group: String,
     /// The other pre-training group (NDP is measured on it).
@@ -216,6 +221,8 @@ impl Config {
                 online_sequences: 5,
                 test_sequences: 4,
                 test_stride: 10,
+                frame_gap: 1,
+                frame_gap_indoor: 1,
                 online_group: "outdoor".into(),
                 other_group: "indoor".into(),
             },
@@ -282,6 +289,9 @@ impl Config {
         c.data.online_sequences = 1;
         c.data.test_sequences = 2;
         c.data.test_stride = 8;
+        // At 96 px wide, consecutive driving frames move ~13× fewer pixels than KITTI's at
+        // 1242 px: pair every third frame outdoors (indoor hand-held motion is large enough).
+        c.data.frame_gap = 3;
         c.model.encoder_channels = vec![16, 16, 32, 64, 128];
         c.model.encoder_blocks = vec![1, 1, 1, 1];
         c.model.decoder_channels = vec![8, 16, 16, 32, 64];
@@ -396,8 +406,10 @@ impl Config {
         if !(0.0..=1.0).contains(&self.online.replay_probability) {
             return Err(Error::config("online.replay_probability", "must be in [0, 1]"));
         }
-        if self.data.test_stride == 0 || self.data.frames_per_sequence < 2 {
-            return Err(Error::config("data", "test_stride must be ≥ 1 and frames_per_sequence ≥ 2"));
+        let gap = self.data.frame_gap.max(self.data.frame_gap_indoor);
+        if self.data.test_stride == 0 || self.data.frame_gap == 0 || self.data.frame_gap_indoor == 0 || self.data.frames_per_sequence <= gap
+        {
+            return Err(Error::config("data", "test_stride and frame_gap must be ≥ 1 and frames_per_sequence > frame_gap"));
         }
         for (k, g) in [("data.online_group", &self.data.online_group), ("data.other_group", &self.data.other_group)] {
             crate::data::splits::Group::parse(g).map_err(|e| Error::config(k, e.to_string()))?;

@@ -131,8 +131,10 @@ pub struct FrameRef {
     pub seed: u64,
     /// Frames in that scene's sequence.
     pub frames: usize,
-    /// Frame index (the video pair is (frame, frame + 1)).
+    /// Frame index (the video pair is (frame, frame + gap)).
     pub frame: usize,
+    /// Frame gap of the video pair.
+    pub gap: usize,
 }
 
 /// The frames of `split` of `group`, in order (online: domain after domain, sequence after
@@ -148,13 +150,16 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
     for (di, domain) in domains.iter().enumerate() {
         for s in 0..n_seq {
             let seed = master_seed.wrapping_mul(1_000_003) + group.seed_base(split) + (di as u64) * 1000 + s as u64;
-            // The last frame has no successor; video pairs use (i, i+1).
+            // The last frame has no successor. Video pairs use (i, i + gap): the SfM renderer
+            // skips the frames whose partner would fall beyond the sequence.
+            let gap = if group.indoor() { cfg.frame_gap_indoor } else { cfg.frame_gap }.max(1);
+            let last = n - 1;
             let idx: Vec<usize> = match split {
-                Split::Test => (0..n - 1).step_by(cfg.test_stride).collect(),
-                _ => (0..n - 1).collect(),
+                Split::Test => (0..last).step_by(cfg.test_stride).collect(),
+                _ => (0..last).collect(),
             };
             for frame in idx {
-                out.push(FrameRef { domain: *domain, seed, frames: n, frame });
+                out.push(FrameRef { domain: *domain, seed, frames: n, frame, gap });
             }
         }
     }

@@ -29,7 +29,10 @@ pub struct Progress {
 /// Renders the samples of `split` of `group` for `cfg.mode` (stereo pairs or video pairs) at the
 /// config's resolution.
 pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
-    let refs = splits::frames(&cfg.data, cfg.seed, group, split);
+    let mut refs = splits::frames(&cfg.data, cfg.seed, group, split);
+    if cfg.mode == Mode::Sfm {
+        refs.retain(|f| f.frame + f.gap < f.frames);
+    }
     let mut world = World::new();
     let (w, h) = (cfg.data.width, cfg.data.height);
     refs.iter()
@@ -37,7 +40,7 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
             let seq = world.sequence(f);
             let s = match cfg.mode {
                 Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
-                Mode::Sfm => Sample::Video(seq.video(f.frame, w, h)),
+                Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
             };
             on_frame();
             s

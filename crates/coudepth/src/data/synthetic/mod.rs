@@ -234,15 +234,20 @@ impl Sequence {
 
     /// The monocular pair (i, i+1) of the left camera, with depth, intrinsics and pose.
     pub fn video(&self, i: usize, width: u32, height: u32) -> VideoSample {
+        self.video_pair(i, i + 1, width, height)
+    }
+
+    /// The monocular pair (i, j) of the left camera; `t_from_t1` maps frame j's points into frame i.
+    pub fn video_pair(&self, i: usize, j: usize, width: u32, height: u32) -> VideoSample {
         let a = self.render(i, 0, width, height);
-        let b = self.render(i + 1, 0, width, height);
+        let b = self.render(j, 0, width, height);
         VideoSample {
             t: a.rgb,
             t1: b.rgb,
             depth_t: Some(a.depth),
             depth_t1: Some(b.depth),
             k: Some(self.rig.intrinsics(width, height)),
-            t_from_t1: Some(self.t_from_t1(i)),
+            t_from_t1: Some(self.world_from_left(i).inverse().compose(&self.world_from_left(j))),
             domain: self.domain.name(),
             id: format!("{}/{}/{}", self.domain.name(), self.seed, i),
         }
