@@ -19,8 +19,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job: pre-train and evaluate on the embedded synthetic world, print the tables,
-    /// write a report directory.
+    /// The main job on the embedded synthetic world: stereo and SfM pre-training, online learning
+    /// with FT / COMODA / Prop., TDP/NDP tables, plots and a report directory.
     Demo(commands::demo::Args),
     /// Render synthetic-world sequences to disk, or list the domains.
     Synth(commands::synth::Args),
@@ -34,7 +34,7 @@ enum Command {
     Run(commands::run::Args),
     /// Print a run directory's metrics as tables.
     Report(commands::report::Args),
-    /// Benchmarks: renderer, training step, inference.
+    /// Benchmarks: renderer, training step, inference, FT vs Prop. online step, peak RSS.
     Bench(commands::bench::Args),
 }
 
