@@ -69,3 +69,17 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
 pub fn mkdir(p: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(p).with_context(|| format!("creating {}", p.display()))
 }
+
+/// Options shared by the commands that run experiment files (`run`, `demo`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct RunOptions {
+    /// Extra config overrides `key=value` (repeatable), after the experiment's own.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Device: cpu, cuda or cuda:N.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch CPU threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}

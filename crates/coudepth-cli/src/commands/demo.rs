@@ -2,7 +2,7 @@
 //! domain, then the stereo and the SfM experiment (pre-train once, cached; online with FT,
 //! COMODA and Prop.; TDP/NDP tables, plots, qualitative strips).
 
-use crate::common::mkdir;
+use crate::common::{RunOptions, mkdir};
 use anyhow::Result;
 use coudepth::data::io;
 use coudepth::data::synthetic::{Domain, Look, SceneKind, Sequence};
@@ -22,15 +22,8 @@ pub struct Args {
     /// Which halves to run: stereo, sfm or both.
     #[arg(long, default_value = "both")]
     only: String,
-    /// Config overrides `key=value` for both experiments (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    overrides: Vec<String>,
-    /// Device: cpu, cuda or cuda:N.
-    #[arg(long)]
-    device: Option<String>,
-    /// libtorch CPU threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    threads: usize,
+    #[command(flatten)]
+    opts: RunOptions,
 }
 
 const STEREO: &str = include_str!("../../../../experiments/demo_stereo.toml");
@@ -66,9 +59,9 @@ pub fn run(a: Args) -> Result<()> {
         }
         let mut spec: Spec = toml::from_str(text)?;
         spec.seeds = (0..a.seeds.max(1)).collect();
-        spec.set.extend(a.overrides.iter().cloned());
+        spec.set.extend(a.opts.overrides.iter().cloned());
         let out = a.out.join(name);
-        let md = super::run::run_spec(spec, &out, a.device.as_deref(), a.threads)?;
+        let md = super::run::run_spec(spec, &out, a.opts.device.as_deref(), a.opts.threads)?;
         println!("{md}");
         report.push_str(&md);
         report.push_str(&format!("\nFigures of this experiment are in `{name}/`.\n\n"));

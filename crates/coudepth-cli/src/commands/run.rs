@@ -1,7 +1,7 @@
 //! `coudepth run EXPERIMENT.toml`: an experiment end to end (pre-train, online for each method
 //! and seed, TDP/NDP evaluation, report); resumable — finished cells are not recomputed.
 
-use crate::common::bar;
+use crate::common::{RunOptions, bar};
 use anyhow::Result;
 use coudepth::experiment::{Event, Spec};
 use indicatif::ProgressBar;
@@ -15,15 +15,8 @@ pub struct Args {
     /// Output directory (default runs/<name>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Extra config overrides `key=value` (repeatable), after the file's own.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    overrides: Vec<String>,
-    /// Device: cpu, cuda or cuda:N.
-    #[arg(long)]
-    device: Option<String>,
-    /// libtorch CPU threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    threads: usize,
+    #[command(flatten)]
+    opts: RunOptions,
 }
 
 /// Runs an experiment with progress bars and writes its report; returns the markdown.
@@ -70,9 +63,9 @@ pub fn run_spec(mut spec: Spec, out: &Path, device: Option<&str>, threads: usize
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     let mut spec = Spec::load(&a.spec)?;
-    spec.set.extend(a.overrides.iter().cloned());
+    spec.set.extend(a.opts.overrides.iter().cloned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&spec.name));
-    let md = run_spec(spec, &out, a.device.as_deref(), a.threads)?;
+    let md = run_spec(spec, &out, a.opts.device.as_deref(), a.opts.threads)?;
     println!("{md}");
     println!("report: {}", out.join("report.md").display());
     Ok(())

@@ -34,13 +34,6 @@ pub struct Suite {
     pub rows: Vec<(String, BTreeMap<String, EvalResult>)>,
 }
 
-impl Suite {
-    /// The result of `row` on `set`.
-    pub fn get(&self, row: &str, set: &str) -> Option<&EvalResult> {
-        self.rows.iter().find(|r| r.0 == row).and_then(|r| r.1.get(set))
-    }
-}
-
 /// Evaluates each `(name, learner)` on every test set; with `baselines`, first a freshly
 /// initialised network ("untrained") and the constant depth equal to the test set's median GT
 /// ("constant").

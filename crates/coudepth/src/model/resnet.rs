@@ -1,7 +1,7 @@
 //! ResNet encoder (ResNet18 by default) with torchvision parameter names, returning the five
 //! feature taps f0..f4 at H/2, H/4, H/8, H/16, H/32.
 
-use tch::{Tensor, nn, nn::ModuleT};
+use tch::{Tensor, nn};
 
 fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
     nn::conv2d(p, i, o, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
@@ -93,11 +93,5 @@ impl ResNetEncoder {
             feats.push(h.shallow_clone());
         }
         feats
-    }
-}
-
-impl ModuleT for ResNetEncoder {
-    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        ResNetEncoder::forward_t(self, xs, train).pop().unwrap_or_else(|| xs.shallow_clone())
     }
 }

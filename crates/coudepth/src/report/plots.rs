@@ -40,6 +40,21 @@ fn pe<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> Error + '_ {
     move |e| Error::Data { path: path.to_path_buf(), message: format!("plot: {e}") }
 }
 
+/// The legend box every plot uses (upper right, translucent white).
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    path: &Path,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(pe(path))
+}
+
 /// A line series: name and (x, y) points.
 pub type Series = (String, Vec<(f64, f64)>);
 
@@ -95,14 +110,7 @@ pub fn lines(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
             .label(name.as_str())
             .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(pe(path))?;
+    legend(&mut chart, path)?;
     root.present().map_err(pe(path))
 }
 
@@ -146,13 +154,6 @@ pub fn bars(path: &Path, title: &str, y_label: &str, categories: &[String], seri
             .label(name.as_str())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(pe(path))?;
+    legend(&mut chart, path)?;
     root.present().map_err(pe(path))
 }

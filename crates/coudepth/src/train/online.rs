@@ -186,20 +186,21 @@ pub fn run_online(
                     .ok_or_else(|| Error::config("online", "replay needs a non-empty pre-training set")),
             }
         };
-        let (batch, replay_step) = if !method.replays() {
-            (vec![online.clone()], false)
-        } else if cfg.online.mixing == "batch" {
-            let mut b = vec![online.clone()];
-            for _ in 0..cfg.online.replay_k {
-                b.push(draw(&mut state.rng)?);
+        let mut replayed: Vec<Sample> = Vec::new();
+        let mut replay_step = false;
+        if method.replays() {
+            if cfg.online.mixing == "batch" {
+                for _ in 0..cfg.online.replay_k {
+                    replayed.push(draw(&mut state.rng)?);
+                }
+            } else if state.rng.chance(cfg.online.replay_probability) {
+                replayed.push(draw(&mut state.rng)?);
+                replay_step = true;
             }
-            (b, false)
-        } else if state.rng.chance(cfg.online.replay_probability) {
-            (vec![draw(&mut state.rng)?], true)
-        } else {
-            (vec![online.clone()], false)
-        };
-        let refs: Vec<&Sample> = batch.iter().collect();
+        }
+        // The online frame trains unless a coin-flip replay step replaced it.
+        let mut refs: Vec<&Sample> = if replay_step { Vec::new() } else { vec![online] };
+        refs.extend(replayed.iter());
         opt.zero_grad();
         let (loss, _terms) = learner.loss(&refs, cfg.loss.sfm_smooth_online)?;
         let l_t = loss.double_value(&[]);
