@@ -66,7 +66,7 @@ pub fn data(cfg: &Config) -> Result<(Vec<coudepth::data::Sample>, Vec<coudepth::
 pub fn run_with_bar(
     p: Prepared,
     stream: &[coudepth::data::Sample],
-    pre: &[coudepth::data::Sample],
+    pre: &dyn coudepth::train::online::SampleSet,
     out: &Path,
 ) -> Result<(Learner, coudepth::train::online::OnlineState)> {
     let pb = bar(stream.len() as u64, &p.cfg.online.method);

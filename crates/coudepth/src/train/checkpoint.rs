@@ -1,13 +1,17 @@
-//! Checkpoints: a folder holding the model (`model.safetensors`), the optimiser moments
-//! (`optim.safetensors`) and the rest of the learner's state (`state.json`). Files are written
-//! under temporary names and renamed, `state.json` last, so a checkpoint is either the old one or
-//! the new one, never half of each.
+//! Checkpoints: a folder holding the model (`model.safetensors`), named tensor groups (e.g. the
+//! optimiser moments `optim.safetensors`) and the rest of the learner's state (a JSON file).
+//!
+//! A checkpoint is replaced as a whole: the new one is written into `<dir>.new/`, then the old
+//! folder is renamed to `<dir>.old/`, the new one to `<dir>/`, and `<dir>.old/` is removed. A
+//! process killed at any moment (even `kill -9`) leaves either `<dir>/` or `<dir>.old/` complete;
+//! [`current`] picks the one to load, so a checkpoint is always the old one or the new one, never
+//! half of each.
 
 use super::adam::Adam;
 use crate::error::{Error, Result};
 use crate::rng::SeededRng;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use tch::{Tensor, nn};
 
 /// The non-tensor state of a learner.
@@ -31,43 +35,38 @@ pub struct State {
     pub loss_var: f64,
 }
 
-/// `dir/name.ext` → `dir/name.tmp.ext` (the extension is kept: libtorch picks the format by it).
-fn tmp(p: &Path) -> std::path::PathBuf {
-    let stem = p.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
-    let ext = p.extension().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
-    p.with_file_name(format!("{stem}.tmp.{ext}"))
+fn sibling(dir: &Path, suffix: &str) -> PathBuf {
+    let name = dir.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "checkpoint".into());
+    dir.with_file_name(format!("{name}{suffix}"))
 }
 
-fn rename(from: &Path, to: &Path) -> Result<()> {
-    std::fs::rename(from, to).map_err(|e| Error::io(to, e))
+/// The folder to load the checkpoint `dir` from: `dir` itself, or `<dir>.old` when a save was
+/// interrupted between its two renames. `dir` when neither exists (loading then names it).
+pub fn current(dir: &Path) -> PathBuf {
+    let old = sibling(dir, ".old");
+    if !dir.exists() && old.exists() { old } else { dir.to_path_buf() }
+}
+
+/// Whether a complete checkpoint with the state file `state_name` exists at `dir`.
+pub fn exists(dir: &Path, state_name: &str) -> bool {
+    current(dir).join(state_name).exists()
 }
 
 /// Writes a checkpoint into `dir`.
 pub fn save(dir: &Path, vs: &nn::VarStore, opt: &Adam, state: &State) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mp = dir.join("model.safetensors");
-    vs.save(tmp(&mp)).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })?;
-    let op = dir.join("optim.safetensors");
-    let st = opt.state_tensors();
-    Tensor::write_safetensors(&st, tmp(&op)).map_err(|e| Error::Data { path: op.clone(), message: e.to_string() })?;
-    let sp = dir.join("state.json");
-    let text = serde_json::to_string_pretty(state).map_err(|e| Error::data(&sp, e.to_string()))?;
-    std::fs::write(tmp(&sp), text).map_err(|e| Error::io(&sp, e))?;
-    rename(&tmp(&mp), &mp)?;
-    rename(&tmp(&op), &op)?;
-    rename(&tmp(&sp), &sp)
+    save_parts(dir, vs, &[("optim", opt.state_tensors())], "state.json", state)
 }
 
 /// Reads `state.json` of a checkpoint.
 pub fn load_state(dir: &Path) -> Result<State> {
-    let sp = dir.join("state.json");
+    let sp = current(dir).join("state.json");
     let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
     serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))
 }
 
 /// Loads the model weights of a checkpoint into `vs` (names and shapes must match).
 pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
-    let mp = dir.join("model.safetensors");
+    let mp = current(dir).join("model.safetensors");
     if !mp.exists() {
         return Err(Error::data(&mp, "checkpoint has no model.safetensors"));
     }
@@ -78,15 +77,13 @@ pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
 pub fn load(dir: &Path, vs: &mut nn::VarStore, opt: &mut Adam) -> Result<State> {
     let state = load_state(dir)?;
     load_model(dir, vs)?;
-    let op = dir.join("optim.safetensors");
-    let t = Tensor::read_safetensors(&op).map_err(|e| Error::Data { path: op.clone(), message: e.to_string() })?;
-    opt.load_state(t, state.step)?;
+    opt.load_state(load_group(dir, "optim")?, state.step)?;
     Ok(state)
 }
 
 /// Writes a checkpoint of any learner: the model, named tensor groups (`<name>.safetensors`, e.g.
-/// the optimiser moments and the regulariser anchor) and a JSON state file `state_name`, all
-/// atomically, the state last.
+/// the optimiser moments and the regulariser anchor) and a JSON state file `state_name`, replacing
+/// the previous checkpoint as a whole (see the module documentation).
 pub fn save_parts<S: Serialize>(
     dir: &Path,
     vs: &nn::VarStore,
@@ -94,27 +91,36 @@ pub fn save_parts<S: Serialize>(
     state_name: &str,
     state: &S,
 ) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mp = dir.join("model.safetensors");
-    vs.save(tmp(&mp)).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })?;
-    let mut done = vec![(tmp(&mp), mp)];
-    for (name, tensors) in groups {
-        let p = dir.join(format!("{name}.safetensors"));
-        Tensor::write_safetensors(tensors, tmp(&p)).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })?;
-        done.push((tmp(&p), p));
+    let new = sibling(dir, ".new");
+    let old = sibling(dir, ".old");
+    if new.exists() {
+        std::fs::remove_dir_all(&new).map_err(|e| Error::io(&new, e))?;
     }
-    let sp = dir.join(state_name);
+    std::fs::create_dir_all(&new).map_err(|e| Error::io(&new, e))?;
+    let mp = new.join("model.safetensors");
+    vs.save(&mp).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })?;
+    for (name, tensors) in groups {
+        let p = new.join(format!("{name}.safetensors"));
+        Tensor::write_safetensors(tensors, &p).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })?;
+    }
+    let sp = new.join(state_name);
     let text = serde_json::to_string_pretty(state).map_err(|e| Error::data(&sp, e.to_string()))?;
-    std::fs::write(tmp(&sp), text).map_err(|e| Error::io(&sp, e))?;
-    done.push((tmp(&sp), sp));
-    for (from, to) in done {
-        rename(&from, &to)?;
+    std::fs::write(&sp, text).map_err(|e| Error::io(&sp, e))?;
+    if dir.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        }
+        std::fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
+    }
+    std::fs::rename(&new, dir).map_err(|e| Error::io(dir, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
     }
     Ok(())
 }
 
 /// Reads a named tensor group written by [`save_parts`].
 pub fn load_group(dir: &Path, name: &str) -> Result<Vec<(String, Tensor)>> {
-    let p = dir.join(format!("{name}.safetensors"));
+    let p = current(dir).join(format!("{name}.safetensors"));
     Tensor::read_safetensors(&p).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })
 }

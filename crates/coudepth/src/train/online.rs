@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::rng::SeededRng;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Everything of an online run that is not a tensor.
@@ -39,6 +39,10 @@ pub struct OnlineState {
     pub skipped: usize,
     /// Whether the stream was consumed.
     pub finished: bool,
+    /// State of the program driving the session (e.g. `coudepth stream`'s counters), saved in the
+    /// same checkpoint.
+    #[serde(default)]
+    pub extra: serde_json::Value,
 }
 
 /// One step, as logged.
@@ -66,6 +70,8 @@ pub struct StepRecord {
     pub memory_frames: usize,
     /// Step wall time, ms.
     pub step_ms: f64,
+    /// Whether the update was applied.
+    pub update: Update,
 }
 
 /// Inputs of an online run.
@@ -73,162 +79,293 @@ pub struct OnlineInputs<'a> {
     /// The ordered stream.
     pub stream: &'a [Sample],
     /// The pre-training set (replay source).
-    pub pretrain_set: &'a [Sample],
+    pub pretrain_set: &'a dyn SampleSet,
     /// Initial tracker statistics (μ, σ²): the end of pre-training.
     pub tracker_init: (f64, f64),
     /// Stop (with a checkpoint) after this many steps in this call, to test resuming.
     pub stop_after: Option<usize>,
 }
 
+/// An indexable set of samples that replay draws from (the pre-training set): held in memory
+/// (`Vec<Sample>`) or rendered on demand ([`crate::data::splits::SyntheticSet`]).
+pub trait SampleSet {
+    /// Number of samples.
+    fn count(&self) -> usize;
+    /// Sample `i` (`i < count()`).
+    fn sample(&self, i: usize) -> Result<Sample>;
+}
+
+impl SampleSet for Vec<Sample> {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn sample(&self, i: usize) -> Result<Sample> {
+        self.get(i).cloned().ok_or_else(|| Error::config("online", format!("replay index {i} out of range ({})", self.len())))
+    }
+}
+
+/// When an online step's update is refused (deployment guard, `coudepth stream`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Guard {
+    /// Refuse a loss above μ + k·σ of the tracker…
+    pub sigma_k: f64,
+    /// …that is also above this absolute value.
+    pub abs_cap: f64,
+}
+
+/// What happened to a step's update.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Update {
+    /// Backward, continual step and optimiser step were applied.
+    Applied,
+    /// The loss was NaN or infinite: nothing was applied.
+    NonFinite,
+    /// The loss exceeded the guard: nothing was applied.
+    Diverged,
+}
+
+impl Update {
+    /// Lower-case name, for CSVs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Update::Applied => "ok",
+            Update::NonFinite => "nonfinite",
+            Update::Diverged => "diverged",
+        }
+    }
+}
+
 fn codec(cfg: &Config) -> Codec {
     if cfg.online.codec == "jpeg" { Codec::Jpeg(cfg.online.jpeg_quality) } else { Codec::Png }
 }
 
-/// Runs (or resumes) online learning of `learner` over `inputs.stream`, in `run_dir`
-/// (`online.csv`, `checkpoint/`, `replay/`, `domains/NN-<domain>/model.safetensors` after each
-/// domain). Returns the learner and the final state.
-pub fn run_online(
-    cfg: &Config,
-    mut learner: Learner,
-    inputs: &OnlineInputs,
-    run_dir: &Path,
-    on_step: &mut dyn FnMut(&StepRecord),
-) -> Result<(Learner, OnlineState)> {
-    let method = Method::parse(&cfg.online.method)?;
-    let o = &cfg.online;
-    std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
-    cfg.save(&run_dir.join("config.toml"))?;
-    let mut opt = Adam::new(learner.vs(), o.lr, o.beta1, o.beta2);
-    let mut reg = Regularizer::new(learner.vs(), o.gamma);
-    let mut store = ReplayStore::open(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
-    let ck = run_dir.join("checkpoint");
-    let resuming = ck.join("online_state.json").exists();
-    let mut state = if resuming {
-        let text = std::fs::read_to_string(ck.join("online_state.json")).map_err(|e| Error::io(ck.join("online_state.json"), e))?;
-        let st: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(ck.join("online_state.json"), e.to_string()))?;
-        if st.method != method.name() {
-            return Err(Error::config(
-                "online.method",
-                format!("{} holds a '{}' run, the config asks for '{}'", run_dir.display(), st.method, method.name()),
-            ));
-        }
-        checkpoint::load_model(&ck, learner.vs_mut())?;
-        opt.load_state(checkpoint::load_group(&ck, "optim")?, st.step)?;
-        reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
-        store.restore(st.replay.clone())?;
-        store.collect_garbage()?;
-        st
-    } else {
-        let _ = store.collect_garbage();
-        OnlineState {
-            method: method.name().into(),
-            step: 0,
-            position: 0,
-            tracker: LossTracker::new(inputs.tracker_init.0, inputs.tracker_init.1, o.tracker_alpha, o.tracker_old_mean),
-            rng: SeededRng::derive(cfg.online.seed, 0x0A11_4E),
-            replay: Index::default(),
-            boundaries: Vec::new(),
-            skipped: 0,
-            finished: false,
-        }
-    };
-    let csv_path = run_dir.join("online.csv");
-    if resuming && csv_path.exists() {
-        // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
-        let text = std::fs::read_to_string(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
-        let keep: Vec<&str> = text.lines().take(state.step as usize + 1).collect();
-        std::fs::write(&csv_path, keep.join("\n") + "\n").map_err(|e| Error::io(&csv_path, e))?;
-    }
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(resuming)
-        .write(true)
-        .truncate(!resuming)
-        .open(&csv_path)
-        .map_err(|e| Error::io(&csv_path, e))?;
-    if !resuming {
-        writeln!(csv, "step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms")
-            .map_err(|e| Error::io(&csv_path, e))?;
-    }
-    let save = |state: &mut OnlineState, learner: &Learner, opt: &Adam, reg: &Regularizer, store: &ReplayStore| -> Result<()> {
-        state.replay = store.index.clone();
-        checkpoint::save_parts(
-            &ck,
-            learner.vs(),
-            &[("optim", opt.state_tensors()), ("anchor", reg.state_tensors())],
-            "online_state.json",
-            state,
-        )?;
-        store.collect_garbage()?;
-        Ok(())
-    };
-    let n = inputs.stream.len();
-    let mut done_here = 0usize;
-    while state.position < n {
-        if inputs.stop_after.is_some_and(|k| done_here >= k) {
-            save(&mut state, &learner, &opt, &reg, &store)?;
-            return Ok((learner, state));
-        }
-        let t0 = Instant::now();
-        let pos = state.position;
-        let online = &inputs.stream[pos];
-        if pos > 0 && inputs.stream[pos - 1].domain() != online.domain() && !state.boundaries.contains(&pos) {
-            state.boundaries.push(pos);
-        }
-        // Which data this step trains on.
-        let draw = |rng: &mut SeededRng| -> Result<Sample> {
-            match replay_source(method, store.len(), rng) {
-                Source::Stored => store.get(rng.below(store.len())),
-                Source::Pretrain => inputs
-                    .pretrain_set
-                    .get(rng.below(inputs.pretrain_set.len()))
-                    .cloned()
-                    .ok_or_else(|| Error::config("online", "replay needs a non-empty pre-training set")),
+const CSV_HEADER: &str = "step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms,update";
+
+/// The online learner as a value: the networks, Adam, the regulariser's anchor, the replay store,
+/// the tracker and the run's generator, stepped one online sample at a time and checkpointed
+/// into its run folder (`online.csv`, `checkpoint/`, `replay/`). Opening a folder that holds a
+/// checkpoint resumes it exactly.
+pub struct OnlineSession<'a> {
+    cfg: Config,
+    method: Method,
+    /// The networks.
+    pub learner: Learner,
+    opt: Adam,
+    reg: Regularizer,
+    /// The replay memory.
+    pub store: ReplayStore,
+    /// Counters, tracker, generator, replay index.
+    pub state: OnlineState,
+    pretrain_set: &'a dyn SampleSet,
+    run_dir: PathBuf,
+    csv: std::fs::File,
+    csv_path: PathBuf,
+}
+
+impl<'a> OnlineSession<'a> {
+    /// Opens (or resumes) an online run of `learner` in `run_dir`. `tracker_init` is (μ, σ²) at the
+    /// end of pre-training; it is ignored when resuming.
+    pub fn open(
+        cfg: &Config,
+        mut learner: Learner,
+        pretrain_set: &'a dyn SampleSet,
+        tracker_init: (f64, f64),
+        run_dir: &Path,
+    ) -> Result<Self> {
+        let method = Method::parse(&cfg.online.method)?;
+        let o = &cfg.online;
+        std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+        cfg.save(&run_dir.join("config.toml"))?;
+        let mut opt = Adam::new(learner.vs(), o.lr, o.beta1, o.beta2);
+        let mut reg = Regularizer::new(learner.vs(), o.gamma);
+        let mut store = ReplayStore::open(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
+        let ck = run_dir.join("checkpoint");
+        let resuming = checkpoint::exists(&ck, STATE_FILE);
+        let state = if resuming {
+            let sp = checkpoint::current(&ck).join(STATE_FILE);
+            let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+            let st: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))?;
+            if st.method != method.name() {
+                return Err(Error::config(
+                    "online.method",
+                    format!("{} holds a '{}' run, the config asks for '{}'", run_dir.display(), st.method, method.name()),
+                ));
+            }
+            checkpoint::load_model(&ck, learner.vs_mut())?;
+            opt.load_state(checkpoint::load_group(&ck, "optim")?, st.step)?;
+            reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
+            store.restore(st.replay.clone())?;
+            store.collect_garbage()?;
+            st
+        } else {
+            let _ = store.collect_garbage();
+            OnlineState {
+                method: method.name().into(),
+                step: 0,
+                position: 0,
+                tracker: LossTracker::new(tracker_init.0, tracker_init.1, o.tracker_alpha, o.tracker_old_mean),
+                rng: SeededRng::derive(cfg.online.seed, 0x0A11_4E),
+                replay: Index::default(),
+                boundaries: Vec::new(),
+                skipped: 0,
+                finished: false,
+                extra: serde_json::Value::Null,
             }
         };
+        let csv_path = run_dir.join("online.csv");
+        if resuming && csv_path.exists() {
+            // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
+            let text = std::fs::read_to_string(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
+            let keep: Vec<&str> = text.lines().take(state.step as usize + 1).collect();
+            std::fs::write(&csv_path, keep.join("\n") + "\n").map_err(|e| Error::io(&csv_path, e))?;
+        }
+        let fresh = !resuming || !csv_path.exists();
+        let mut csv = std::fs::OpenOptions::new()
+            .create(true)
+            .append(!fresh)
+            .write(true)
+            .truncate(fresh)
+            .open(&csv_path)
+            .map_err(|e| Error::io(&csv_path, e))?;
+        if fresh {
+            writeln!(csv, "{CSV_HEADER}").map_err(|e| Error::io(&csv_path, e))?;
+        }
+        Ok(OnlineSession {
+            cfg: cfg.clone(),
+            method,
+            learner,
+            opt,
+            reg,
+            store,
+            state,
+            pretrain_set,
+            run_dir: run_dir.to_path_buf(),
+            csv,
+            csv_path,
+        })
+    }
+
+    /// Whether the folder was resumed from a checkpoint (steps were already taken).
+    pub fn resumed(&self) -> bool {
+        self.state.step > 0
+    }
+
+    /// The run folder.
+    pub fn run_dir(&self) -> &Path {
+        &self.run_dir
+    }
+
+    /// Writes the whole learner state to `checkpoint/` (replacing the previous checkpoint as a
+    /// whole), then deletes replay files no index names any more.
+    pub fn save(&mut self) -> Result<()> {
+        self.state.replay = self.store.index.clone();
+        self.csv.flush().map_err(|e| Error::io(&self.csv_path, e))?;
+        checkpoint::save_parts(
+            &self.run_dir.join("checkpoint"),
+            self.learner.vs(),
+            &[("optim", self.opt.state_tensors()), ("anchor", self.reg.state_tensors())],
+            STATE_FILE,
+            &self.state,
+        )?;
+        self.store.collect_garbage()?;
+        Ok(())
+    }
+
+    /// Rolls the networks, the optimiser moments and the anchor back to the last checkpoint (the
+    /// last good state); the tracker is restored too. The replay store, the counters and the
+    /// generator keep their current values, so stored samples are not lost.
+    pub fn rollback(&mut self) -> Result<()> {
+        let ck = self.run_dir.join("checkpoint");
+        let sp = checkpoint::current(&ck).join(STATE_FILE);
+        let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+        let saved: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))?;
+        checkpoint::load_model(&ck, self.learner.vs_mut())?;
+        self.opt.load_state(checkpoint::load_group(&ck, "optim")?, saved.step)?;
+        self.reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
+        self.state.tracker = saved.tracker;
+        Ok(())
+    }
+
+    fn draw(&mut self) -> Result<Option<Sample>> {
+        let stored = self.store.len();
+        match replay_source(self.method, stored, &mut self.state.rng) {
+            Source::Stored => Ok(Some(self.store.get(self.state.rng.below(stored))?)),
+            Source::Pretrain => {
+                let n = self.pretrain_set.count();
+                if n == 0 {
+                    if stored == 0 {
+                        return Ok(None);
+                    }
+                    return Ok(Some(self.store.get(self.state.rng.below(stored))?));
+                }
+                Ok(Some(self.pretrain_set.sample(self.state.rng.below(n))?))
+            }
+        }
+    }
+
+    /// One online step on `online` (its stream position is `state.position`): the strategy picks
+    /// the training data, the loss gives L_t and D_t, then — unless the loss is non-finite or
+    /// `guard` refuses it — backward, the continual step and Adam; the tracker update and the
+    /// replay admission (D_t > 1). Logs a CSV row and advances the position.
+    pub fn step(&mut self, online: &Sample, guard: Option<&Guard>) -> Result<StepRecord> {
+        let t0 = Instant::now();
+        let cfg = &self.cfg;
+        let pos = self.state.position;
         let mut replayed: Vec<Sample> = Vec::new();
         let mut replay_step = false;
-        if method.replays() {
+        if self.method.replays() {
             if cfg.online.mixing == "batch" {
                 for _ in 0..cfg.online.replay_k {
-                    replayed.push(draw(&mut state.rng)?);
+                    if let Some(s) = self.draw()? {
+                        replayed.push(s);
+                    }
                 }
-            } else if state.rng.chance(cfg.online.replay_probability) {
-                replayed.push(draw(&mut state.rng)?);
-                replay_step = true;
+            } else if self.state.rng.chance(cfg.online.replay_probability) {
+                if let Some(s) = self.draw()? {
+                    replayed.push(s);
+                    replay_step = true;
+                }
             }
         }
         // The online frame trains unless a coin-flip replay step replaced it.
         let mut refs: Vec<&Sample> = if replay_step { Vec::new() } else { vec![online] };
         refs.extend(replayed.iter());
-        opt.zero_grad();
-        let (loss, _terms) = learner.loss(&refs, cfg.loss.sfm_smooth_online)?;
+        self.opt.zero_grad();
+        let (loss, _terms) = self.learner.loss(&refs, self.cfg.loss.sfm_smooth_online)?;
         let l_t = loss.double_value(&[]);
-        let d_t = state.tracker.distance(l_t);
+        let d_t = self.state.tracker.distance(l_t);
         let mut l_reg = 0.0;
         let mut stored = false;
-        if l_t.is_finite() {
+        let tr = &self.state.tracker;
+        let update = if !l_t.is_finite() {
+            Update::NonFinite
+        } else if guard.is_some_and(|g| l_t > tr.mean + g.sigma_k * tr.var.max(0.0).sqrt() && l_t > g.abs_cap) {
+            Update::Diverged
+        } else {
+            Update::Applied
+        };
+        if update == Update::Applied {
             loss.backward();
-            if method.regularises() {
+            if self.method.regularises() {
                 // γ·D_t·L_reg: its gradient is added to the loss's, and the anchor moves to θ_t.
-                l_reg = reg.apply(reg.gamma * d_t);
+                l_reg = self.reg.apply(self.reg.gamma * d_t);
             }
-            opt.step();
-            if !replay_step || cfg.online.tracker_on_replay {
-                state.tracker.update(l_t);
+            self.opt.step();
+            if !replay_step || self.cfg.online.tracker_on_replay {
+                self.state.tracker.update(l_t);
             }
-            if !replay_step && method.stores() && d_t > 1.0 {
-                stored = store.admit(online, &mut state.rng)?.stored;
+            if !replay_step && self.method.stores() && d_t > 1.0 {
+                stored = self.store.admit(online, &mut self.state.rng)?.stored;
             }
         } else {
-            state.skipped += 1;
-            tracing::warn!("non-finite loss at stream position {pos} ({}): update skipped", online.id());
+            self.state.skipped += 1;
+            tracing::warn!("{} loss {l_t:.4} at stream position {pos} ({}): update skipped", update.name(), online.id());
         }
-        state.step += 1;
-        state.position += 1;
-        done_here += 1;
+        self.state.step += 1;
+        self.state.position += 1;
         let rec = StepRecord {
-            step: state.step,
+            step: self.state.step,
             position: pos,
             domain: online.domain().to_string(),
             loss: l_t,
@@ -236,13 +373,14 @@ pub fn run_online(
             l_reg,
             replay: replay_step,
             stored,
-            memory_bytes: store.bytes(),
-            memory_frames: store.len(),
+            memory_bytes: self.store.bytes(),
+            memory_frames: self.store.len(),
             step_ms: t0.elapsed().as_secs_f64() * 1e3,
+            update,
         };
         writeln!(
-            csv,
-            "{},{},{},{:.6},{:.6},{:.6},{},{},{},{},{:.2}",
+            self.csv,
+            "{},{},{},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{}",
             rec.step,
             rec.position,
             rec.domain,
@@ -253,24 +391,68 @@ pub fn run_online(
             rec.stored as u8,
             rec.memory_bytes,
             rec.memory_frames,
-            rec.step_ms
+            rec.step_ms,
+            rec.update.name()
         )
-        .map_err(|e| Error::io(&csv_path, e))?;
-        on_step(&rec);
-        let domain_ends = state.position == n || inputs.stream[state.position].domain() != online.domain();
-        if domain_ends {
-            let k = state.boundaries.len();
-            let snap = run_dir.join("domains").join(format!("{k:02}-{}", online.domain()));
-            std::fs::create_dir_all(&snap).map_err(|e| Error::io(&snap, e))?;
-            learner.vs().save(snap.join("model.safetensors")).map_err(|e| Error::Data { path: snap.clone(), message: e.to_string() })?;
+        .map_err(|e| Error::io(&self.csv_path, e))?;
+        Ok(rec)
+    }
+
+    /// Saves the model as `domains/NN-<domain>/model.safetensors` (NN = boundaries so far).
+    pub fn snapshot_domain(&self, domain: &str) -> Result<()> {
+        let k = self.state.boundaries.len();
+        let snap = self.run_dir.join("domains").join(format!("{k:02}-{domain}"));
+        std::fs::create_dir_all(&snap).map_err(|e| Error::io(&snap, e))?;
+        self.learner.vs().save(snap.join("model.safetensors")).map_err(|e| Error::Data { path: snap.clone(), message: e.to_string() })
+    }
+
+    /// The learner and the state, closing the session.
+    pub fn into_parts(self) -> (Learner, OnlineState) {
+        (self.learner, self.state)
+    }
+}
+
+const STATE_FILE: &str = "online_state.json";
+
+/// Runs (or resumes) online learning of `learner` over `inputs.stream`, in `run_dir`
+/// (`online.csv`, `checkpoint/`, `replay/`, `domains/NN-<domain>/model.safetensors` after each
+/// domain). Returns the learner and the final state.
+pub fn run_online(
+    cfg: &Config,
+    learner: Learner,
+    inputs: &OnlineInputs,
+    run_dir: &Path,
+    on_step: &mut dyn FnMut(&StepRecord),
+) -> Result<(Learner, OnlineState)> {
+    let mut session = OnlineSession::open(cfg, learner, inputs.pretrain_set, inputs.tracker_init, run_dir)?;
+    let stream = inputs.stream;
+    let n = stream.len();
+    let mut done_here = 0usize;
+    while session.state.position < n {
+        if inputs.stop_after.is_some_and(|k| done_here >= k) {
+            session.save()?;
+            return Ok(session.into_parts());
         }
-        if domain_ends || (cfg.online.checkpoint_every > 0 && state.step as usize % cfg.online.checkpoint_every == 0) {
-            state.finished = state.position == n;
-            save(&mut state, &learner, &opt, &reg, &store)?;
+        let pos = session.state.position;
+        let online = &stream[pos];
+        if pos > 0 && stream[pos - 1].domain() != online.domain() && !session.state.boundaries.contains(&pos) {
+            session.state.boundaries.push(pos);
+        }
+        let rec = session.step(online, None)?;
+        done_here += 1;
+        on_step(&rec);
+        let p = session.state.position;
+        let domain_ends = p == n || stream[p].domain() != online.domain();
+        if domain_ends {
+            session.snapshot_domain(online.domain())?;
+        }
+        if domain_ends || (cfg.online.checkpoint_every > 0 && session.state.step as usize % cfg.online.checkpoint_every == 0) {
+            session.state.finished = p == n;
+            session.save()?;
         }
     }
-    state.finished = true;
-    Ok((learner, state))
+    session.state.finished = true;
+    Ok(session.into_parts())
 }
 
 /// D_t around each true domain boundary of a run: for a boundary at stream position p, the

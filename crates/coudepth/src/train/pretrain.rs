@@ -93,7 +93,7 @@ pub fn pretrain(
     let mut learner = Learner::new(cfg, device)?;
     let mut opt = Adam::new(learner.vs(), cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
     let ck = run_dir.join("checkpoint");
-    let mut state = if ck.join("state.json").exists() {
+    let mut state = if checkpoint::exists(&ck, "state.json") {
         let mut s = checkpoint::load(&ck, learner.vs_mut(), &mut opt)?;
         if s.mode != cfg.mode {
             return Err(Error::config(
@@ -188,7 +188,7 @@ pub fn pretrain(
         state.finished = state.epoch >= cfg.pretrain.epochs;
         checkpoint::save(&ck, learner.vs(), &opt, &state)?;
     }
-    if !ck.join("state.json").exists() {
+    if !checkpoint::exists(&ck, "state.json") {
         // Zero epochs: the initial network is the checkpoint.
         state.finished = true;
         checkpoint::save(&ck, learner.vs(), &opt, &state)?;
