@@ -53,6 +53,27 @@ impl ConfigArgs {
     }
 }
 
+/// The config of a run folder (`FROM/config.toml`) with the command line's overrides, or the
+/// `--config`/preset resolution when a config file is given explicitly.
+pub fn config_of_run(from: &std::path::Path, a: &ConfigArgs) -> Result<Config> {
+    if a.config.is_some() {
+        return a.resolve();
+    }
+    let mut c = Config::load(&from.join("config.toml")).with_context(|| format!("reading {}/config.toml", from.display()))?;
+    for s in &a.overrides {
+        c.set(s)?;
+    }
+    if let Some(d) = &a.device {
+        c.runtime.device = d.clone();
+    }
+    if let Some(t) = a.threads {
+        c.runtime.threads = t;
+    }
+    c.validate()?;
+    coudepth::device::set_threads(c.runtime.threads);
+    Ok(c)
+}
+
 /// A progress bar with a uniform style (hidden when stderr is not a terminal).
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);

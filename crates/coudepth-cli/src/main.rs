@@ -34,6 +34,9 @@ enum Command {
     Run(commands::run::Args),
     /// Print a run directory's metrics as tables.
     Report(commands::report::Args),
+    /// Learn while deployed: depth for every frame of a folder, synthetic sequence or raw stdin
+    /// stream, online learning under a real-time policy, persistent state (--state).
+    Stream(commands::stream::Args),
     /// Benchmarks: renderer, training step, inference, FT vs Prop. online step, peak RSS.
     Bench(commands::bench::Args),
 }
@@ -51,6 +54,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => commands::eval::run(a),
         Command::Run(a) => commands::run::run(a),
         Command::Report(a) => commands::report::run(a),
+        Command::Stream(a) => commands::stream::run(a),
         Command::Bench(a) => commands::bench::run(a),
     };
     match result {

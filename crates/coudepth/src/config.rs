@@ -39,6 +39,46 @@ pub struct Config {
     pub eval: EvalConfig,
     /// Device and threads.
     pub runtime: RuntimeConfig,
+    /// Deployment (`coudepth stream`).
+    #[serde(default)]
+    pub stream: StreamConfig,
+}
+
+/// Deployment: learning while deployed on a live or recorded stream (`coudepth stream`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StreamConfig {
+    /// `every` (learn on every frame; the input waits), `latest` (infer every frame, learn on the
+    /// newest one, drop the rest) or `infer-only`.
+    pub policy: String,
+    /// Decoded frames buffered between the reader thread and the learner.
+    pub queue: usize,
+    /// Pace a recorded source at this many frames per second like a camera (0 = as fast as the
+    /// policy lets it run).
+    pub fps: f64,
+    /// Save the whole learner state every this many learning steps (and on SIGINT/SIGTERM and
+    /// at the end).
+    pub save_every: usize,
+    /// Refuse an update whose loss is above μ + k·σ of the loss tracker…
+    pub guard_sigma: f64,
+    /// …and above this absolute loss.
+    pub guard_cap: f64,
+    /// After this many refused updates in a row, roll back to the last saved state.
+    pub rollback_after: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        StreamConfig {
+            policy: "every".into(),
+            queue: 8,
+            fps: 0.0,
+            save_every: 50,
+            guard_sigma: 6.0,
+            guard_cap: 1.0,
+            rollback_after: 5,
+        }
+    }
 }
 
 /// Data source, resolution and split sizes.
@@ -275,6 +315,7 @@ impl Config {
                 stereo_left_gt: false,
             },
             runtime: RuntimeConfig { device: "cpu".into(), threads: 0 },
+            stream: StreamConfig::default(),
         }
     }
 
@@ -389,6 +430,15 @@ impl Config {
             if !(0.0..1.0).contains(&b) {
                 return Err(Error::config(k, "must be in [0, 1)"));
             }
+        }
+        if !["every", "latest", "infer-only"].contains(&self.stream.policy.as_str()) {
+            return Err(Error::config("stream.policy", format!("'{}' is not one of every, latest, infer-only", self.stream.policy)));
+        }
+        if self.stream.queue == 0 {
+            return Err(Error::config("stream.queue", "must be at least 1"));
+        }
+        if !(self.stream.fps >= 0.0) || !self.stream.fps.is_finite() {
+            return Err(Error::config("stream.fps", "must be a finite number ≥ 0"));
         }
         if !["garg", "none"].contains(&self.eval.crop.as_str()) {
             return Err(Error::config("eval.crop", format!("'{}' is not one of garg, none", self.eval.crop)));

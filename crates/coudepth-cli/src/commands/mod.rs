@@ -7,4 +7,5 @@ pub mod online;
 pub mod pretrain;
 pub mod report;
 pub mod run;
+pub mod stream;
 pub mod synth;

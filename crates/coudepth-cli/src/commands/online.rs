@@ -81,20 +81,7 @@ pub fn run_with_bar(
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    let mut cfg = match &a.cfg.config {
-        Some(_) => a.cfg.resolve()?,
-        None => {
-            let mut c = Config::load(&a.from.join("config.toml")).with_context(|| format!("reading {}/config.toml", a.from.display()))?;
-            for s in &a.cfg.overrides {
-                c.set(s)?;
-            }
-            if let Some(d) = &a.cfg.device {
-                c.runtime.device = d.clone();
-            }
-            coudepth::device::set_threads(a.cfg.threads.unwrap_or(c.runtime.threads));
-            c
-        }
-    };
+    let mut cfg = crate::common::config_of_run(&a.from, &a.cfg)?;
     if let Some(m) = &a.mode {
         cfg.set(&format!("mode={m}"))?;
     }

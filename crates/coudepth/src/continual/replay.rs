@@ -195,6 +195,23 @@ pub fn decode_sample(bytes: &[u8], path: &Path) -> Result<Sample> {
     })
 }
 
+/// Checks that every entry of `index` (e.g. a checkpoint's snapshot) is a file in `dir` with its
+/// recorded size and checksum that decodes as a sample; returns the number of samples verified.
+pub fn verify_index(dir: &Path, index: &Index) -> Result<usize> {
+    for e in &index.entries {
+        let p = dir.join(&e.file);
+        let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
+        if b.len() as u64 != e.bytes {
+            return Err(Error::data(&p, format!("{} bytes, the index says {}", b.len(), e.bytes)));
+        }
+        if fnv1a(&b) != e.checksum {
+            return Err(Error::data(&p, "checksum mismatch"));
+        }
+        decode_sample(&b, &p)?;
+    }
+    Ok(index.entries.len())
+}
+
 impl ReplayStore {
     /// Opens (or creates) the store in `dir`. An existing `index.json` is loaded and checked: every
     /// entry's file must exist with its recorded size.
@@ -226,14 +243,7 @@ impl ReplayStore {
 
     /// Checks every file's checksum too; returns the number of samples verified.
     pub fn verify_checksums(&self) -> Result<usize> {
-        for e in &self.index.entries {
-            let p = self.dir.join(&e.file);
-            let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
-            if fnv1a(&b) != e.checksum {
-                return Err(Error::data(&p, "checksum mismatch"));
-            }
-        }
-        Ok(self.index.entries.len())
+        verify_index(&self.dir, &self.index)
     }
 
     /// Number of stored samples.

@@ -4,6 +4,7 @@ pub mod folder;
 pub mod io;
 pub mod sample;
 pub mod splits;
+pub mod stream;
 pub mod synthetic;
 pub mod tensor;
 

@@ -3,6 +3,7 @@
 
 pub mod adam;
 pub mod checkpoint;
+pub mod deploy;
 pub mod learner;
 pub mod online;
 pub mod pretrain;

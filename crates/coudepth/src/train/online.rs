@@ -15,6 +15,7 @@ use crate::error::{Error, Result};
 use crate::rng::SeededRng;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
+use tch::Tensor;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -332,6 +333,13 @@ impl<'a> OnlineSession<'a> {
         let mut refs: Vec<&Sample> = if replay_step { Vec::new() } else { vec![online] };
         refs.extend(replayed.iter());
         self.opt.zero_grad();
+        // With a guard, the BN running statistics are kept so that a refused step leaves the
+        // whole model as it was (the training forward updates them).
+        let buffers: Vec<(Tensor, Tensor)> = if guard.is_some() {
+            self.learner.vs().variables().into_values().filter(|t| !t.requires_grad()).map(|t| (t.copy(), t)).collect()
+        } else {
+            Vec::new()
+        };
         let (loss, _terms) = self.learner.loss(&refs, self.cfg.loss.sfm_smooth_online)?;
         let l_t = loss.double_value(&[]);
         let d_t = self.state.tracker.distance(l_t);
@@ -359,6 +367,11 @@ impl<'a> OnlineSession<'a> {
                 stored = self.store.admit(online, &mut self.state.rng)?.stored;
             }
         } else {
+            tch::no_grad(|| {
+                for (saved, mut live) in buffers {
+                    live.copy_(&saved);
+                }
+            });
             self.state.skipped += 1;
             tracing::warn!("{} loss {l_t:.4} at stream position {pos} ({}): update skipped", update.name(), online.id());
         }

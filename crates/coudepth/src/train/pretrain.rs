@@ -48,6 +48,46 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
         .collect()
 }
 
+/// The pre-training split of one or more groups as a replay set rendered on demand (a drawn
+/// sample is rendered when drawn, so a deployed stream starts without rendering the whole set).
+pub struct SyntheticSet {
+    refs: Vec<splits::FrameRef>,
+    mode: Mode,
+    width: u32,
+    height: u32,
+    world: std::sync::Mutex<World>,
+}
+
+impl SyntheticSet {
+    /// The `split` frames of `groups` under `cfg` (mode, resolution, seed).
+    pub fn new(cfg: &Config, groups: &[Group], split: Split) -> Self {
+        let mut refs = Vec::new();
+        for g in groups {
+            let mut r = splits::frames(&cfg.data, cfg.seed, *g, split);
+            if cfg.mode == Mode::Sfm {
+                r.retain(|f| f.frame + f.gap < f.frames);
+            }
+            refs.extend(r);
+        }
+        SyntheticSet { refs, mode: cfg.mode, width: cfg.data.width, height: cfg.data.height, world: Default::default() }
+    }
+}
+
+impl super::online::SampleSet for SyntheticSet {
+    fn count(&self) -> usize {
+        self.refs.len()
+    }
+    fn sample(&self, i: usize) -> Result<Sample> {
+        let f = self.refs.get(i).ok_or_else(|| Error::config("online", format!("replay index {i} out of range ({})", self.refs.len())))?;
+        let mut world = self.world.lock().map_err(|_| Error::Training("the synthetic replay set's cache was poisoned".into()))?;
+        let seq = world.sequence(f);
+        Ok(match self.mode {
+            Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, self.width, self.height)),
+            Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, self.width, self.height)),
+        })
+    }
+}
+
 /// The 50/50 interleaving of two shuffled index lists: a0 b0 a1 b1 …; the shorter list is
 /// reshuffled and cycled so that both groups contribute equally. Elements are (group, index).
 pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize)> {

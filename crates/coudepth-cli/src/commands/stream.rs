@@ -1,0 +1,192 @@
+//! `coudepth stream`: learn while deployed, from a folder of frames, a synthetic-world sequence
+//! or raw frames on standard input; depth out for every frame; the learner's state persists in
+//! `--state DIR` (saved periodically, on SIGINT/SIGTERM and at the end; a restart continues).
+
+use crate::commands::online::prepare;
+use crate::common::{ConfigArgs, config_of_run};
+use anyhow::{Context, Result, bail};
+use coudepth::data::splits::{Group, Split};
+use coudepth::data::stream::{RawFormat, open_source};
+use coudepth::train::deploy::{Outputs, check_state, run_stream};
+use coudepth::train::online::{OnlineSession, SampleSet};
+use coudepth::train::pretrain::SyntheticSet;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+/// Arguments of `coudepth stream`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The run to start from (a pre-training or online run folder: its config.toml and checkpoint/).
+    #[arg(long)]
+    from: PathBuf,
+    /// The learner's persistent state folder (created, or continued).
+    #[arg(long)]
+    state: PathBuf,
+    /// SOURCE: a folder of images (`left/` + `right/` for stereo), `synthetic:DOMAIN[:SEED[:FRAMES]]`,
+    /// or `-` for raw frames on standard input (see --raw-size).
+    #[arg(long, required_unless_present = "check")]
+    input: Option<String>,
+    /// stereo or sfm (must match the run in --from).
+    #[arg(long)]
+    mode: Option<String>,
+    /// ft, comoda, reg, rep or prop (overrides online.method).
+    #[arg(long)]
+    method: Option<String>,
+    /// every, latest or infer-only (overrides stream.policy).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Pace the source at this many frames per second (overrides stream.fps; 0 = unpaced).
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Save the learner every this many learning steps (overrides stream.save_every).
+    #[arg(long)]
+    save_every: Option<usize>,
+    /// Folder for depth outputs (`depth/NNNNNN.png` 16-bit, value = depth·256; `color/NNNNNN.png`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Which outputs to write into --out: png16, color or both.
+    #[arg(long, default_value = "both")]
+    format: String,
+    /// Also write raw depth to standard output: per frame H·W little-endian f32 (network size).
+    #[arg(long)]
+    stdout: bool,
+    /// Frame size of raw input on standard input, WxH.
+    #[arg(long)]
+    raw_size: Option<String>,
+    /// Pixel format of raw input: rgb24 or rgbf32 (f32 in [0, 1]).
+    #[arg(long, default_value = "rgb24")]
+    raw_format: String,
+    /// Intrinsics file: `fx fy cx cy [baseline]` or a 3×3 K [+ baseline], at the source's size.
+    #[arg(long)]
+    intrinsics: Option<PathBuf>,
+    /// Stop after reading this many items in this run.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Replay source besides the stored hard samples: `synthetic` (the pre-training split of the
+    /// --from run, rendered on demand) or `none`.
+    #[arg(long, default_value = "synthetic")]
+    replay_set: String,
+    /// Only verify the state folder (checkpoint, tensors, replay checksums) and print it.
+    #[arg(long)]
+    check: bool,
+    #[command(flatten)]
+    cfg: ConfigArgs,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--raw-size '{s}': expected WxH"))?;
+    Ok((w.trim().parse().with_context(|| format!("--raw-size '{s}': width"))?, h.trim().parse().with_context(|| format!("--raw-size '{s}': height"))?))
+}
+
+/// Runs the command.
+pub fn run(a: Args) -> Result<()> {
+    if a.check {
+        let r = check_state(&a.state).with_context(|| format!("checking {}", a.state.display()))?;
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    let mut cfg = config_of_run(&a.from, &a.cfg)?;
+    if let Some(m) = &a.mode {
+        let have = if cfg.mode == coudepth::Mode::Stereo { "stereo" } else { "sfm" };
+        if m != have {
+            bail!("--mode {m}, but {} is a {:?} run", a.from.display(), cfg.mode);
+        }
+    }
+    for (key, v) in [
+        ("online.method", a.method.clone()),
+        ("stream.policy", a.policy.clone()),
+        ("stream.fps", a.fps.map(|x| x.to_string())),
+        ("stream.save_every", a.save_every.map(|x| x.to_string())),
+    ] {
+        if let Some(v) = v {
+            cfg.set(&format!("{key}={v}"))?;
+        }
+    }
+    let stereo = cfg.mode == coudepth::Mode::Stereo;
+    let raw = match &a.raw_size {
+        Some(s) => {
+            let (w, h) = parse_size(s)?;
+            Some((w, h, RawFormat::parse(&a.raw_format)?))
+        }
+        None => None,
+    };
+    let input = a.input.clone().unwrap_or_default();
+    let source = open_source(&input, stereo, cfg.data.width, cfg.data.height, raw, a.intrinsics.as_deref())
+        .with_context(|| format!("opening --input {input}"))?;
+    let p = prepare(cfg.clone(), &a.from)?;
+    let replay: Box<dyn SampleSet> = match a.replay_set.as_str() {
+        "synthetic" => {
+            let mut groups = vec![Group::parse(&cfg.data.online_group)?];
+            let other = Group::parse(&cfg.data.other_group)?;
+            if !groups.contains(&other) {
+                groups.push(other);
+            }
+            Box::new(SyntheticSet::new(&cfg, &groups, Split::Pretrain))
+        }
+        "none" => Box::new(Vec::new()),
+        s => bail!("--replay-set '{s}': expected synthetic or none"),
+    };
+    let mut session = OnlineSession::open(&cfg, p.learner, replay.as_ref(), p.tracker_init, &a.state)?;
+    if session.resumed() {
+        eprintln!("continuing the state in {} (step {})", a.state.display(), session.state.step);
+    }
+    let (png16, color) = match a.format.as_str() {
+        "both" => (true, true),
+        "png16" => (true, false),
+        "color" => (false, true),
+        f => bail!("--format '{f}': expected png16, color or both"),
+    };
+    let mut outputs = Outputs {
+        dir: a.out.clone(),
+        png16,
+        color,
+        raw: if a.stdout { Some(Box::new(std::io::BufWriter::new(std::io::stdout()))) } else { None },
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // A second signal while saving ends the process at once.
+        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
+        signal_hook::flag::register(sig, stop.clone())?;
+    }
+    let tty = std::io::stderr().is_terminal();
+    let summary = run_stream(&cfg, &mut session, source, &mut outputs, &stop, a.frames, &mut |live| {
+        if tty {
+            eprint!("\r{}   ", live.line());
+        } else {
+            eprintln!("{}", live.line());
+        }
+    })?;
+    if tty {
+        eprintln!();
+    }
+    let c = &summary.counters;
+    let text = format!(
+        "stream ({}, {}): {} {} in {:.1} s — input {:.2} fps, inference {:.2} fps (median {:.1} ms), learning {:.2} fps (median {:.1} ms); \
+         totals: {} handled, {} inferred, {} learning steps, {} not learned, {} dropped, {} skipped, {} refused, {} rollbacks; \
+         replay {} frames; state in {}",
+        cfg.online.method,
+        cfg.stream.policy,
+        if summary.interrupted { "interrupted (state saved)" } else { "finished" },
+        input,
+        summary.wall_s,
+        summary.input_fps,
+        summary.infer_fps,
+        summary.infer_ms,
+        summary.learn_fps,
+        summary.learn_ms,
+        c.handled,
+        c.inferred,
+        c.learned,
+        c.not_learned,
+        c.dropped,
+        c.skipped_frames,
+        c.refused_updates,
+        c.rollbacks,
+        session.store.len(),
+        a.state.display()
+    );
+    if a.stdout { eprintln!("{text}") } else { println!("{text}") }
+    Ok(())
+}
