@@ -69,15 +69,7 @@ pub struct StreamConfig {
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig {
-            policy: "every".into(),
-            queue: 8,
-            fps: 0.0,
-            save_every: 50,
-            guard_sigma: 6.0,
-            guard_cap: 1.0,
-            rollback_after: 5,
-        }
+        StreamConfig { policy: "every".into(), queue: 8, fps: 0.0, save_every: 50, guard_sigma: 6.0, guard_cap: 1.0, rollback_after: 5 }
     }
 }
 

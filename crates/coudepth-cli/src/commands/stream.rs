@@ -77,7 +77,10 @@ pub struct Args {
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--raw-size '{s}': expected WxH"))?;
-    Ok((w.trim().parse().with_context(|| format!("--raw-size '{s}': width"))?, h.trim().parse().with_context(|| format!("--raw-size '{s}': height"))?))
+    Ok((
+        w.trim().parse().with_context(|| format!("--raw-size '{s}': width"))?,
+        h.trim().parse().with_context(|| format!("--raw-size '{s}': height"))?,
+    ))
 }
 
 /// Runs the command.
@@ -187,6 +190,10 @@ pub fn run(a: Args) -> Result<()> {
         session.store.len(),
         a.state.display()
     );
-    if a.stdout { eprintln!("{text}") } else { println!("{text}") }
+    if a.stdout {
+        eprintln!("{text}")
+    } else {
+        println!("{text}")
+    }
     Ok(())
 }

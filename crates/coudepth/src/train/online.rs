@@ -15,9 +15,9 @@ use crate::error::{Error, Result};
 use crate::rng::SeededRng;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
-use tch::Tensor;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tch::Tensor;
 
 /// Everything of an online run that is not a tensor.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

@@ -1,0 +1,302 @@
+//! `coudepth stream` end to end: killed with SIGKILL at random moments and restarted, stopped
+//! with SIGTERM, fed corrupt frames from a folder and from standard input.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_coudepth"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+fn ok(args: &[&str]) -> (String, String) {
+    let o = bin().args(args).output().expect("run coudepth");
+    let (out, err) = (String::from_utf8_lossy(&o.stdout).to_string(), String::from_utf8_lossy(&o.stderr).to_string());
+    assert!(o.status.success(), "coudepth {args:?} failed:\n{out}\n{err}");
+    (out, err)
+}
+
+/// A quickly pre-trained tiny stereo run (a realistic loss tracker start).
+fn pretrained(dir: &Path) -> PathBuf {
+    let pre = dir.join("pre");
+    ok(&[
+        "pretrain",
+        "--out",
+        pre.to_str().unwrap(),
+        "--set",
+        "pretrain.epochs=2",
+        "--set",
+        "data.frames_per_sequence=6",
+        "--set",
+        "data.pretrain_sequences=1",
+        "--threads",
+        "1",
+    ]);
+    pre
+}
+
+fn check(state: &Path, from: &Path) -> serde_json::Value {
+    let (out, _) = ok(&["stream", "--from", from.to_str().unwrap(), "--state", state.to_str().unwrap(), "--check"]);
+    serde_json::from_str(&out).expect("--check prints JSON")
+}
+
+/// The rows of `stream.csv`: (index, status).
+fn rows(state: &Path) -> Vec<(u64, String)> {
+    let text = std::fs::read_to_string(state.join("stream.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[2].to_string())
+        })
+        .collect()
+}
+
+/// A small deterministic generator for the kill times (the test must not depend on the clock for
+/// what it checks, only for when it kills).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[test]
+fn sigkill_at_random_moments_never_breaks_the_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    let n_frames = 200u64;
+    let input = format!("synthetic:rooms:2:{n_frames}");
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "stream",
+            "--from",
+            pre.to_str().unwrap(),
+            "--state",
+            state.to_str().unwrap(),
+            "--input",
+            &input,
+            "--method",
+            "prop",
+            "--save-every",
+            "3",
+            "--set",
+            "online.memory_frames=5",
+            "--threads",
+            "1",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let mut rng = Lcg(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1) | 1);
+    let mut last_steps = 0i64;
+    let mut kills = 0;
+    for round in 0..5 {
+        let mut child = bin().args(args(&[])).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let wait = Duration::from_secs_f64(0.4 + 1.6 * rng.next());
+        let t0 = Instant::now();
+        let mut exited = false;
+        while t0.elapsed() < wait {
+            if child.try_wait().unwrap().is_some() {
+                exited = true;
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if exited {
+            break;
+        }
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        kills += 1;
+        let saved = state.join("checkpoint").exists() || state.join("checkpoint.old").exists();
+        if !saved {
+            assert_eq!(round, 0, "a state existed before and is gone after a kill");
+            continue;
+        }
+        // The state loads, its replay samples are all intact (size, checksum, decodable).
+        let r = check(&state, &pre);
+        let steps = r["steps"].as_i64().unwrap();
+        assert!(steps >= last_steps, "round {round}: saved steps went back from {last_steps} to {steps}");
+        assert!(r["replay_samples"].as_u64().unwrap() <= 5);
+        last_steps = steps;
+    }
+    assert!(kills >= 2, "the stream finished before it could be killed twice; the test proves little");
+    assert!(last_steps > 0, "no kill came after a saved state; the test proves little");
+    // Run to the end.
+    let (out, _) = ok(&args(&[]).iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(out.contains("finished"), "{out}");
+    let r = check(&state, &pre);
+    assert_eq!(r["counters"]["next_index"].as_u64().unwrap(), n_frames);
+    // Every frame was handled exactly once in the log (rows after a saved state are redone, not
+    // duplicated), and every one of them learned: the policy `every` drops nothing.
+    let rows = rows(&state);
+    let idx: Vec<u64> = rows.iter().map(|r| r.0).collect();
+    assert_eq!(idx, (0..n_frames).collect::<Vec<_>>());
+    assert!(rows.iter().all(|r| r.1 == "learned"));
+    assert_eq!(r["steps"].as_u64().unwrap(), n_frames);
+    assert_eq!(r["counters"]["csv_rows"].as_u64().unwrap(), n_frames);
+    // The replay store's own index agrees with the saved one.
+    let index: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(state.join("replay/index.json")).unwrap()).unwrap();
+    assert_eq!(index["entries"].as_array().unwrap().len() as u64, r["replay_samples"].as_u64().unwrap());
+    assert!(r["replay_samples"].as_u64().unwrap() > 0, "nothing was stored: the replay check proves little");
+}
+
+#[test]
+fn sigterm_saves_the_state_and_a_restart_continues() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    let a = [
+        "stream",
+        "--from",
+        pre.to_str().unwrap(),
+        "--state",
+        state.to_str().unwrap(),
+        "--input",
+        "synthetic:city:4:400",
+        "--fps",
+        "15",
+        "--save-every",
+        "1000",
+        "--threads",
+        "1",
+    ];
+    let child = bin().args(a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    let st = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(st.success());
+    let o = child.wait_with_output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("interrupted (state saved)"), "{out}");
+    // No periodic save happened: everything done was saved by the signal handler.
+    let r = check(&state, &pre);
+    let handled = r["counters"]["handled"].as_u64().unwrap();
+    assert!(handled > 0 && handled < 400);
+    assert_eq!(r["steps"].as_u64().unwrap(), rows(&state).len() as u64);
+    // A restart continues from there.
+    let (out, err) = ok(&[&a[..], &["--frames", "5"]].concat());
+    assert!(err.contains("continuing"), "{err}");
+    assert!(out.contains("finished"));
+    let r2 = check(&state, &pre);
+    assert_eq!(r2["counters"]["next_index"].as_u64().unwrap(), handled + 5);
+}
+
+#[test]
+fn corrupt_frames_are_skipped_and_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    // A recorded stereo sequence in the synth layout, then damaged.
+    let seq = dir.path().join("seq");
+    ok(&["synth", "--domain", "city", "--frames", "10", "--out", seq.to_str().unwrap(), "--width", "96", "--height", "64"]);
+    let l = |i: usize| seq.join(format!("left/{i:06}.png"));
+    let r = |i: usize| seq.join(format!("right/{i:06}.png"));
+    let bytes = std::fs::read(l(2)).unwrap();
+    std::fs::write(l(2), &bytes[..bytes.len() / 3]).unwrap(); // truncated PNG
+    let mut junk = Vec::new();
+    let mut g = Lcg(42);
+    for _ in 0..3000 {
+        junk.push((g.next() * 256.0) as u8);
+    }
+    std::fs::write(r(4), &junk).unwrap(); // random bytes
+    image::RgbImage::new(80, 50).save(l(6)).unwrap(); // wrong size
+    image::RgbImage::new(80, 50).save(r(6)).unwrap();
+    image::GrayImage::new(96, 64).save(l(8)).unwrap(); // wrong channel count
+    let state = dir.path().join("state");
+    let out_dir = dir.path().join("out");
+    let (out, err) = ok(&[
+        "stream",
+        "--from",
+        pre.to_str().unwrap(),
+        "--state",
+        state.to_str().unwrap(),
+        "--input",
+        seq.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.contains("finished") && out.contains("4 skipped"), "{out}");
+    for bad in ["left/000002.png", "right/000004.png", "000006.png", "left/000008.png"] {
+        assert!(err.contains(bad), "the warning does not name {bad}:\n{err}");
+    }
+    let rows = rows(&state);
+    assert_eq!(rows.len(), 10);
+    for (i, s) in &rows {
+        let bad = [2, 4, 6, 8].contains(i);
+        assert_eq!(s == "skipped", bad, "frame {i}: {s}");
+        assert_eq!(out_dir.join(format!("depth/{i:06}.png")).exists(), !bad, "frame {i}");
+    }
+    // Metric depth from the sequence's calibration: the outputs are 16-bit, metres · 256.
+    let d = image::open(out_dir.join("depth/000000.png")).unwrap();
+    assert_eq!(d.color(), image::ColorType::L16);
+    assert!(out_dir.join("color/000000.png").exists());
+}
+
+#[test]
+fn raw_frames_on_stdin_with_bad_values_and_a_truncated_tail() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    let (w, h) = (48u32, 32u32);
+    let mut child = bin()
+        .args([
+            "stream",
+            "--from",
+            pre.to_str().unwrap(),
+            "--state",
+            state.to_str().unwrap(),
+            "--input",
+            "-",
+            "--raw-size",
+            &format!("{w}x{h}"),
+            "--raw-format",
+            "rgbf32",
+            "--stdout",
+            "--replay-set",
+            "none",
+            "--method",
+            "ft",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let frame = |bad: bool| -> Vec<u8> {
+        let mut v = Vec::new();
+        for p in 0..(w * h * 3) {
+            let x = if bad && p == 100 { f32::INFINITY } else { (p % 97) as f32 / 97.0 };
+            v.extend(x.to_le_bytes());
+        }
+        v
+    };
+    // Items: good, good, bad (inf in the left view), good, then half a frame.
+    for bad in [false, false, true, false] {
+        stdin.write_all(&frame(bad)).unwrap();
+        stdin.write_all(&frame(false)).unwrap();
+    }
+    stdin.write_all(&frame(false)[..1000]).unwrap();
+    drop(stdin);
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("stdin#2") && err.contains("NaN or infinite"), "{err}");
+    assert!(err.contains("truncated"), "{err}");
+    assert!(err.contains("2 skipped"), "{err}");
+    // Raw depth out: 3 frames of 96×64 f32 (the tiny network's size), all finite and positive.
+    assert_eq!(o.stdout.len(), 3 * 96 * 64 * 4);
+    assert!(o.stdout.chunks_exact(4).all(|c| {
+        let d = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        d.is_finite() && d > 0.0
+    }));
+}
