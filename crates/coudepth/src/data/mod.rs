@@ -2,6 +2,7 @@
 
 pub mod folder;
 pub mod io;
+pub mod kitti;
 pub mod sample;
 pub mod splits;
 pub mod stream;
