@@ -77,7 +77,8 @@ impl Default for StreamConfig {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
-    /// `synthetic` (embedded) or `folder`.
+    /// `synthetic` (the embedded world) or `real` (the groups read KITTI / NYU / virtual KITTI 2
+    /// from `kitti_root`, `nyu_root`, `vkitti_root`).
     pub dataset: String,
     /// Network input height, pixels (multiple of 32).
     pub height: u32,
@@ -102,6 +103,32 @@ pub struct DataConfig {
     pub online_group: String,
     /// The other pre-training group (NDP is measured on it).
     pub other_group: String,
+    /// With `dataset = "real"`: KITTI raw root (the `outdoor` group).
+    #[serde(default)]
+    pub kitti_root: String,
+    /// The Eigen test split file (monodepth2's `splits/eigen/test_files.txt`): its frames are the
+    /// KITTI test set and are excluded from training.
+    #[serde(default)]
+    pub kitti_eigen_list: String,
+    /// Precomputed KITTI ground truth (`<dir>/<drive>/<frame>.npy|.png`) instead of projecting
+    /// the velodyne scans.
+    #[serde(default)]
+    pub kitti_gt: String,
+    /// SC-SfMLearner dump of KITTI (`<drive>_02/*.jpg` + `cam.txt`) for SfM training frames.
+    #[serde(default)]
+    pub kitti_sfm_root: String,
+    /// A category list in the shipped format (empty = the shipped list).
+    #[serde(default)]
+    pub kitti_categories: String,
+    /// Virtual KITTI 2 root (the `weather` group).
+    #[serde(default)]
+    pub vkitti_root: String,
+    /// Rectified NYU v2 root (the `indoor` group): `train/<scene>/` folders and `test/`.
+    #[serde(default)]
+    pub nyu_root: String,
+    /// Use at most this many frames per drive / sequence of a real dataset (0 = all).
+    #[serde(default)]
+    pub max_frames_per_sequence: usize,
 }
 
 /// Network shapes.
@@ -257,6 +284,14 @@ impl Config {
                 frame_gap_indoor: 1,
                 online_group: "outdoor".into(),
                 other_group: "indoor".into(),
+                kitti_root: String::new(),
+                kitti_eigen_list: String::new(),
+                kitti_gt: String::new(),
+                kitti_sfm_root: String::new(),
+                kitti_categories: String::new(),
+                vkitti_root: String::new(),
+                nyu_root: String::new(),
+                max_frames_per_sequence: 0,
             },
             model: ModelConfig {
                 network: "resnet18".into(),
@@ -422,6 +457,9 @@ impl Config {
             if !(0.0..1.0).contains(&b) {
                 return Err(Error::config(k, "must be in [0, 1)"));
             }
+        }
+        if !["synthetic", "real"].contains(&self.data.dataset.as_str()) {
+            return Err(Error::config("data.dataset", format!("'{}' is not one of synthetic, real", self.data.dataset)));
         }
         if !["every", "latest", "infer-only"].contains(&self.stream.policy.as_str()) {
             return Err(Error::config("stream.policy", format!("'{}' is not one of every, latest, infer-only", self.stream.policy)));

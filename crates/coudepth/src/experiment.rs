@@ -13,7 +13,8 @@ use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
 use crate::train::Learner;
 use crate::train::online::{OnlineInputs, StepRecord, run_online};
-use crate::train::pretrain::{Progress, pretrain, render_split};
+use crate::data::sets::split_samples;
+use crate::train::pretrain::{Progress, pretrain};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -124,7 +125,7 @@ fn load_learner(cfg: &Config, model: &Path) -> Result<Learner> {
 
 /// The two test sets of an experiment: (TDP, NDP).
 pub fn test_sets(cfg: &Config) -> Result<[TestSet; 2]> {
-    Ok([TestSet::render(cfg, Group::parse(&cfg.data.online_group)?), TestSet::render(cfg, Group::parse(&cfg.data.other_group)?)])
+    Ok([TestSet::load(cfg, Group::parse(&cfg.data.online_group)?)?, TestSet::load(cfg, Group::parse(&cfg.data.other_group)?)?])
 }
 
 fn eval_pair(cfg: &Config, l: &Learner, sets: &[TestSet; 2]) -> Result<(EvalResult, EvalResult)> {
@@ -162,9 +163,9 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
                 continue;
             }
             if data.is_none() {
-                let stream = render_split(&cfg, online_group, Split::Online, &mut || {});
-                let mut pre = render_split(&cfg, online_group, Split::Pretrain, &mut || {});
-                pre.extend(render_split(&cfg, Group::parse(&cfg.data.other_group)?, Split::Pretrain, &mut || {}));
+                let stream = split_samples(&cfg, online_group, Split::Online)?;
+                let mut pre = split_samples(&cfg, online_group, Split::Pretrain)?;
+                pre.extend(split_samples(&cfg, Group::parse(&cfg.data.other_group)?, Split::Pretrain)?);
                 data = Some((stream, pre));
             }
             let Some((stream, pre)) = data.as_ref() else { continue };

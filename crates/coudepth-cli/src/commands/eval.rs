@@ -60,7 +60,7 @@ pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, Learner)> {
 /// qualitative.png}`; returns the markdown.
 pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Group], baselines: bool, out: &Path) -> Result<String> {
     mkdir(out)?;
-    let sets: Vec<TestSet> = groups.iter().map(|g| TestSet::render(cfg, *g)).collect();
+    let sets: Vec<TestSet> = groups.iter().map(|g| TestSet::load(cfg, *g)).collect::<coudepth::Result<_>>()?;
     let result = suite(cfg, learners, &sets, baselines)?;
     let title = match cfg.mode {
         Mode::Stereo => "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)",

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use coudepth::Config;
 use coudepth::data::splits::{Group, Split};
 use coudepth::train::online::{OnlineInputs, boundary_spikes, run_online};
-use coudepth::train::pretrain::render_split;
+use coudepth::data::sets::{available, split_samples};
 use coudepth::train::{Learner, checkpoint};
 use std::path::{Path, PathBuf};
 
@@ -56,9 +56,13 @@ pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
 pub fn data(cfg: &Config) -> Result<(Vec<coudepth::data::Sample>, Vec<coudepth::data::Sample>)> {
     let online = Group::parse(&cfg.data.online_group)?;
     let other = Group::parse(&cfg.data.other_group)?;
-    let stream = render_split(cfg, online, Split::Online, &mut || {});
-    let mut pre = render_split(cfg, online, Split::Pretrain, &mut || {});
-    pre.extend(render_split(cfg, other, Split::Pretrain, &mut || {}));
+    let stream = split_samples(cfg, online, Split::Online)?;
+    let mut pre = split_samples(cfg, online, Split::Pretrain)?;
+    if available(cfg, other) {
+        pre.extend(split_samples(cfg, other, Split::Pretrain)?);
+    } else {
+        tracing::warn!("the {} group has no dataset root: replay uses the {} pre-training set only", other.name(), online.name());
+    }
     Ok((stream, pre))
 }
 

@@ -434,6 +434,96 @@ pub fn split_categories(cats: &[(String, String)]) -> (Vec<(String, String)>, Ve
     (pick(&["road", "residential_1"]), pick(&["residential_2", "city", "campus"]))
 }
 
+/// Writes a small KITTI raw tree in the exact on-disk layout and text formats (calibration files,
+/// `image_02/03/data/*.png`, `velodyne_points/data/*.bin`) from the synthetic world, plus an
+/// Eigen-style split file: for tests and for trying the loaders without the dataset. The camera
+/// is the synthetic rig (so the velodyne points — a sparse sampling of the exact depth — give
+/// exact ground truth); frames are `width` × `height`.
+pub mod fixture {
+    use super::super::io;
+    use super::super::synthetic::{Domain, Sequence};
+    use crate::error::{Error, Result};
+    use std::path::{Path, PathBuf};
+
+    /// The drives written: (date, drive, synthetic domain) — one per category of the paper's
+    /// splits; `2011_09_26_drive_0002_sync` is also an Eigen test drive.
+    pub const DRIVES: [(&str, &str, &str); 5] = [
+        ("2011_09_26", "2011_09_26_drive_0015_sync", "highway"),
+        ("2011_09_26", "2011_09_26_drive_0019_sync", "residential"),
+        ("2011_09_30", "2011_09_30_drive_0033_sync", "residential"),
+        ("2011_09_26", "2011_09_26_drive_0002_sync", "city"),
+        ("2011_09_28", "2011_09_28_drive_0016_sync", "campus"),
+    ];
+
+    fn mat(v: &[f64]) -> String {
+        v.iter().map(|x| format!("{x:.6e}")).collect::<Vec<_>>().join(" ")
+    }
+
+    /// Writes the tree under `root`; returns the path of its split file (frames 0 and 2 of
+    /// drive 0002 as the test set).
+    pub fn write(root: &Path, width: u32, height: u32, frames: usize) -> Result<PathBuf> {
+        // Velodyne axes (x forward, y left, z up) → camera (x right, y down, z forward).
+        let r_velo = [0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0];
+        for (k, (date, drive, dom)) in DRIVES.iter().enumerate() {
+            let seq = Sequence::new(Domain::parse(dom)?, 50 + k as u64, frames.max(2));
+            let dd = root.join(date);
+            let s0 = seq.stereo(0, 32, 32);
+            let kk = seq.rig.intrinsics(width, height);
+            let b = s0.baseline;
+            let p2 = [kk.fx, 0.0, kk.cx, 0.0, 0.0, kk.fy, kk.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+            let p3 = [kk.fx, 0.0, kk.cx, -kk.fx * b, 0.0, kk.fy, kk.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+            let eye = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+            std::fs::create_dir_all(&dd).map_err(|e| Error::io(&dd, e))?;
+            let cam = format!(
+                "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\nS_rect_00: {w:.6e} {h:.6e}\nR_rect_00: {r}\nP_rect_00: {p0}\nS_rect_02: {w:.6e} {h:.6e}\nR_rect_02: {r}\nP_rect_02: {p2}\nS_rect_03: {w:.6e} {h:.6e}\nR_rect_03: {r}\nP_rect_03: {p3}\n",
+                w = width as f64,
+                h = height as f64,
+                r = mat(&eye),
+                p0 = mat(&p2),
+                p2 = mat(&p2),
+                p3 = mat(&p3)
+            );
+            let velo = format!("calib_time: 15-Mar-2012 11:37:16\nR: {}\nT: {}\ndelta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n", mat(&r_velo), mat(&[0.0, 0.0, 0.0]));
+            std::fs::write(dd.join("calib_cam_to_cam.txt"), cam).map_err(|e| Error::io(dd.join("calib_cam_to_cam.txt"), e))?;
+            std::fs::write(dd.join("calib_velo_to_cam.txt"), velo).map_err(|e| Error::io(dd.join("calib_velo_to_cam.txt"), e))?;
+            let dir = dd.join(drive);
+            for sub in ["image_02/data", "image_03/data", "velodyne_points/data"] {
+                std::fs::create_dir_all(dir.join(sub)).map_err(|e| Error::io(dir.join(sub), e))?;
+            }
+            for i in 0..frames {
+                let s = seq.stereo(i, width, height);
+                let name = format!("{i:010}");
+                io::save_rgb(&s.left, &dir.join(format!("image_02/data/{name}.png")))?;
+                io::save_rgb(&s.right, &dir.join(format!("image_03/data/{name}.png")))?;
+                // A sparse scan: every 3rd pixel of every 4th row, back-projected with its depth.
+                let mut bytes = Vec::new();
+                if let Some(d) = &s.depth_left {
+                    for v in (0..height).step_by(4) {
+                        for u in (0..width).step_by(3) {
+                            let z = d.get(u, v) as f64;
+                            if !(z > 0.0 && z < 1000.0) {
+                                continue;
+                            }
+                            let c = kk.backproject(u as f64, v as f64, z);
+                            // X_velo = R_veloᵀ · X_cam.
+                            let x = [c[2], -c[0], -c[1]];
+                            for q in [x[0] as f32, x[1] as f32, x[2] as f32, 0.5] {
+                                bytes.extend(q.to_le_bytes());
+                            }
+                        }
+                    }
+                }
+                let vp = dir.join(format!("velodyne_points/data/{name}.bin"));
+                std::fs::write(&vp, bytes).map_err(|e| Error::io(&vp, e))?;
+            }
+        }
+        let split = root.join("eigen_test_files.txt");
+        let text = "2011_09_26/2011_09_26_drive_0002_sync 0000000000 l\n2011_09_26/2011_09_26_drive_0002_sync 0000000002 l\n";
+        std::fs::write(&split, text).map_err(|e| Error::io(&split, e))?;
+        Ok(split)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

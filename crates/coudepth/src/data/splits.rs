@@ -11,7 +11,8 @@
 //! trained on (as the paper's test splits).
 
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
-use crate::config::DataConfig;
+use crate::config::{Config, DataConfig, Mode};
+use super::sample::Sample;
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 
@@ -181,6 +182,28 @@ impl World {
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
         self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames))
     }
+}
+
+/// Renders the samples of `split` of `group` for `cfg.mode` (stereo pairs or video pairs) at the
+/// config's resolution.
+pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
+    let mut refs = frames(&cfg.data, cfg.seed, group, split);
+    if cfg.mode == Mode::Sfm {
+        refs.retain(|f| f.frame + f.gap < f.frames);
+    }
+    let mut world = World::new();
+    let (w, h) = (cfg.data.width, cfg.data.height);
+    refs.iter()
+        .map(|f| {
+            let seq = world.sequence(f);
+            let s = match cfg.mode {
+                Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
+                Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
+            };
+            on_frame();
+            s
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -83,7 +83,7 @@ pub fn predicted_error(l: &SfmLearner, target: &Frame, reference: &Frame, width:
         domain: String::new(),
         id: String::new(),
     };
-    let depth = l.predict_depth(&v)?;
+    let depth = l.predict_depth(&v, None)?;
     let a = crate::data::tensor::batch(&[&t], l.device)?;
     let b = crate::data::tensor::batch(&[&r], l.device)?;
     let (t1_from_t, _, k) = tch::no_grad(|| l.poses(&a, &b, false));

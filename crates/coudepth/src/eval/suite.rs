@@ -8,7 +8,7 @@ use crate::data::sample::{DepthMap, Sample};
 use crate::data::splits::{Group, Split};
 use crate::error::Result;
 use crate::train::Learner;
-use crate::train::pretrain::render_split;
+use crate::data::sets::split_samples;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -21,9 +21,9 @@ pub struct TestSet {
 }
 
 impl TestSet {
-    /// Renders the test split of `group`.
-    pub fn render(cfg: &Config, group: Group) -> TestSet {
-        TestSet { group, samples: render_split(cfg, group, Split::Test, &mut || {}) }
+    /// The test split of `group` (rendered, or read from disk for real datasets).
+    pub fn load(cfg: &Config, group: Group) -> Result<TestSet> {
+        Ok(TestSet { group, samples: split_samples(cfg, group, Split::Test)? })
     }
 }
 

@@ -51,9 +51,11 @@ pub fn qualitative(rows: &[(Frame, DepthMap, Vec<DepthMap>)]) -> Frame {
         v.sort_by(|a, b| a.total_cmp(b));
         let (lo, hi) = if v.is_empty() { (0.5, 80.0) } else { (v[v.len() * 2 / 100].max(1e-3), v[(v.len() * 98 / 100).min(v.len() - 1)]) };
         tiles.push(img.clone());
-        tiles.push(io::colorize_depth(gt, lo, hi.max(lo * 1.01)));
+        // Depth maps may be at another resolution than the image (KITTI's raw-size GT).
+        let (w, h) = (img.width, img.height);
+        tiles.push(io::colorize_depth(gt, lo, hi.max(lo * 1.01)).resized(w, h));
         for p in preds {
-            tiles.push(io::colorize_depth(p, lo, hi.max(lo * 1.01)));
+            tiles.push(io::colorize_depth(p, lo, hi.max(lo * 1.01)).resized(w, h));
         }
         cols = 2 + preds.len();
     }

@@ -61,13 +61,16 @@ impl StereoLearner {
         stereo_loss(left, right, &disp, &self.loss_cfg)
     }
 
-    /// Metric depth (metres) of the right camera, `fx·B / (disp·W)`, at the sample's resolution.
+    /// Metric depth (metres) of the right camera, `fx·B / (disp·W)`, at `size` (W, H) (the
+    /// sample's resolution when `None`; the disparity, a width fraction, is resized bilinearly).
     /// With `left_grid`, the left camera's depth through [`Self::disparity_left`].
-    pub fn predict_depth(&self, s: &StereoSample, left_grid: bool) -> Result<DepthMap> {
+    pub fn predict_depth(&self, s: &StereoSample, left_grid: bool, size: Option<(u32, u32)>) -> Result<DepthMap> {
         let l = tensor::batch(&[&s.left], self.device)?;
         let r = tensor::batch(&[&s.right], self.device)?;
         let disp = tch::no_grad(|| if left_grid { self.disparity_left(&l, &r, false) } else { self.disparity(&l, &r, false) });
-        disparity_to_depth(&disp, s.k.fx, s.baseline, s.left.width, s.left.height)
+        let (w, h) = size.unwrap_or((s.left.width, s.left.height));
+        // fx at the output width: the depth fx·B/(disp·W) does not depend on the resolution.
+        disparity_to_depth(&disp, s.k.fx * w as f64 / s.left.width as f64, s.baseline, w, h)
     }
 }
 
@@ -148,12 +151,16 @@ impl SfmLearner {
         Ok(SfmForward { loss, k })
     }
 
-    /// Depth of frame t (1/disparity, unscaled) at the sample's resolution.
-    pub fn predict_depth(&self, v: &VideoSample) -> Result<DepthMap> {
+    /// Depth of frame t (1/disparity, unscaled) at `size` (W, H) (the sample's resolution when
+    /// `None`; the disparity is resized bilinearly, then inverted).
+    pub fn predict_depth(&self, v: &VideoSample, size: Option<(u32, u32)>) -> Result<DepthMap> {
         let x = tensor::batch(&[&v.t], self.device)?;
-        let disp = tch::no_grad(|| self.disparity(&x, false));
+        let mut disp = tch::no_grad(|| self.disparity(&x, false));
+        let (w, h) = size.unwrap_or((v.t.width, v.t.height));
+        if (w, h) != (v.t.width, v.t.height) {
+            disp = disp.upsample_bilinear2d([h as i64, w as i64], false, None, None);
+        }
         let d = disp.reciprocal();
-        let (w, h) = (v.t.width, v.t.height);
         let data = Vec::<f32>::try_from(d.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?;
         Ok(DepthMap { width: w, height: h, data })
     }
@@ -244,11 +251,13 @@ impl Learner {
     }
 
     /// Depth prediction for evaluation: metric depth of the stereo camera whose GT is used
-    /// (`stereo_left`), or frame t's unscaled SfM depth.
+    /// (`stereo_left`), or frame t's unscaled SfM depth — at the ground truth's resolution when
+    /// the sample has one (KITTI's is the raw image size), else at the sample's.
     pub fn predict_depth(&self, s: &Sample, stereo_left: bool) -> Result<DepthMap> {
+        let size = s.gt(stereo_left).map(|g| (g.width, g.height));
         match (self, s) {
-            (Learner::Stereo(l), Sample::Stereo(x)) => l.predict_depth(x, stereo_left),
-            (Learner::Sfm(l), Sample::Video(v)) => l.predict_depth(v),
+            (Learner::Stereo(l), Sample::Stereo(x)) => l.predict_depth(x, stereo_left, size),
+            (Learner::Sfm(l), Sample::Video(v)) => l.predict_depth(v, size),
             _ => Err(Error::data(s.id(), "sample does not match the learner's mode")),
         }
     }

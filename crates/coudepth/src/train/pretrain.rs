@@ -26,27 +26,7 @@ pub struct Progress {
     pub loss: f64,
 }
 
-/// Renders the samples of `split` of `group` for `cfg.mode` (stereo pairs or video pairs) at the
-/// config's resolution.
-pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
-    let mut refs = splits::frames(&cfg.data, cfg.seed, group, split);
-    if cfg.mode == Mode::Sfm {
-        refs.retain(|f| f.frame + f.gap < f.frames);
-    }
-    let mut world = World::new();
-    let (w, h) = (cfg.data.width, cfg.data.height);
-    refs.iter()
-        .map(|f| {
-            let seq = world.sequence(f);
-            let s = match cfg.mode {
-                Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
-                Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
-            };
-            on_frame();
-            s
-        })
-        .collect()
-}
+pub use crate::data::splits::render_split;
 
 /// The pre-training split of one or more groups as a replay set rendered on demand (a drawn
 /// sample is rendered when drawn, so a deployed stream starts without rendering the whole set).
@@ -165,7 +145,7 @@ pub fn pretrain(
         None => {
             let ga = Group::parse(&cfg.data.online_group)?;
             let gb = Group::parse(&cfg.data.other_group)?;
-            (render_split(cfg, ga, Split::Pretrain, &mut || {}), render_split(cfg, gb, Split::Pretrain, &mut || {}))
+            (crate::data::sets::split_samples(cfg, ga, Split::Pretrain)?, crate::data::sets::split_samples(cfg, gb, Split::Pretrain)?)
         }
     };
     if a.is_empty() || b.is_empty() {

@@ -1,0 +1,119 @@
+//! Rectified NYU v2 (Bian et al. 2020): the layout, scene categories and the paper's splits
+//! (METHOD.md §6).
+//!
+//! ```text
+//! ROOT/train/<scene>/NNNN.jpg … + cam.txt   consecutive frames of one scene (e.g. living_room_0010)
+//! ROOT/test/color/NNNN.png|jpg               the 654 test images
+//! ROOT/test/depth/NNNN.npy|png               their depth (.npy float metres, or PNG16 millimetres)
+//! ROOT/test/cam.txt                          (optional; else NYU's published Kinect intrinsics)
+//! ```
+//! A scene's category is its name up to the first part that starts with a digit
+//! (`living_room_0010` → `living_room`). Categories sorted by name: up to `home_storage` they
+//! are pre-training (basement … home_storage), after it online (indoor_balcony … study_room).
+
+use super::io;
+use super::sample::{Sample, VideoSample};
+use super::splits::Split;
+use super::stream::{list_images, parse_intrinsics};
+use crate::config::{Config, Mode};
+use crate::error::{Error, Result};
+use crate::geometry::Intrinsics;
+use std::path::Path;
+
+/// The last pre-training category.
+pub const LAST_PRETRAIN: &str = "home_storage";
+
+/// The category of a scene folder name.
+pub fn category(scene: &str) -> String {
+    let parts: Vec<&str> = scene.split('_').take_while(|p| !p.starts_with(|c: char| c.is_ascii_digit())).collect();
+    if parts.is_empty() { scene.to_string() } else { parts.join("_") }
+}
+
+/// NYU v2's Kinect colour intrinsics at 640×480 (Silberman et al.).
+pub fn default_intrinsics() -> Intrinsics {
+    Intrinsics { fx: 518.857901, fy: 519.469611, cx: 325.582449, cy: 253.736166, width: 640, height: 480 }
+}
+
+/// The paper's split of NYU under `cfg.data.nyu_root`. Only SfM uses NYU (a stereo config asks
+/// for a stereo dataset).
+pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
+    if cfg.data.nyu_root.is_empty() {
+        return Err(Error::config("data.nyu_root", "is empty: set it to the rectified NYU v2 root"));
+    }
+    if cfg.mode != Mode::Sfm {
+        return Err(Error::config("data.other_group", "NYU v2 is monocular: the indoor group is for --mode sfm"));
+    }
+    let root = Path::new(&cfg.data.nyu_root);
+    let (w, h) = (cfg.data.width, cfg.data.height);
+    if split == Split::Test {
+        return test_set(&root.join("test"), w, h);
+    }
+    let tr = root.join("train");
+    let mut scenes: Vec<String> = std::fs::read_dir(&tr)
+        .map_err(|e| Error::io(&tr, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    scenes.sort_by(|a, b| (category(a), a.clone()).cmp(&(category(b), b.clone())));
+    let online = split == Split::Online;
+    let gap = cfg.data.frame_gap_indoor.max(1);
+    let mut out = Vec::new();
+    for s in scenes.iter().filter(|s| (category(s).as_str() > LAST_PRETRAIN) == online) {
+        let mut v = super::sets::dump_pairs(&tr.join(s), gap, w, h, &category(s), cfg)?;
+        out.extend(v.drain(..).map(Sample::Video));
+    }
+    Ok(out)
+}
+
+fn test_set(dir: &Path, w: u32, h: u32) -> Result<Vec<Sample>> {
+    let color = dir.join("color");
+    let names = list_images(&color)?;
+    let cam = dir.join("cam.txt");
+    let mut out = Vec::new();
+    for n in names {
+        let p = color.join(&n);
+        let img = io::load_rgb(&p)?;
+        let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(&n);
+        let dn = dir.join("depth").join(format!("{stem}.npy"));
+        let gt = if dn.exists() { io::load_depth_npy(&dn)? } else { io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)? };
+        if (gt.width, gt.height) != (img.width, img.height) {
+            return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
+        }
+        let k = if cam.exists() {
+            parse_intrinsics(&super::kitti::read_bounded(&cam, 1 << 16)?, img.width, img.height, &cam)?.k
+        } else {
+            default_intrinsics().resized(img.width, img.height)
+        };
+        let f = img.resized(w, h);
+        out.push(Sample::Video(VideoSample {
+            t: f.clone(),
+            t1: f,
+            depth_t: Some(gt),
+            depth_t1: None,
+            k: Some(k.resized(w, h)),
+            t_from_t1: None,
+            domain: "nyu".into(),
+            id: p.display().to_string(),
+        }));
+    }
+    if out.is_empty() {
+        return Err(Error::data(&color, "no test images"));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn categories_and_the_pretrain_online_boundary() {
+        assert_eq!(category("living_room_0010"), "living_room");
+        assert_eq!(category("basement_0001a"), "basement");
+        assert_eq!(category("home_storage_0001"), "home_storage");
+        assert!(category("home_storage_0001").as_str() <= LAST_PRETRAIN);
+        assert!(category("indoor_balcony_0001").as_str() > LAST_PRETRAIN);
+        assert!(category("basement_0001").as_str() <= LAST_PRETRAIN && category("study_room_0004").as_str() > LAST_PRETRAIN);
+    }
+}
