@@ -104,3 +104,36 @@ pub struct RunOptions {
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
 }
+
+/// Points `cfg` at a real dataset on disk: `kitti` (KITTI raw; the Eigen split file defaults to
+/// `ROOT/eigen_test_files.txt` or `ROOT/splits/eigen/test_files.txt` when present), `vkitti`
+/// (Virtual KITTI 2) or `nyu` (rectified NYU v2). Returns the group it plays.
+pub fn use_real_dataset(cfg: &mut Config, dataset: &str, root: &std::path::Path) -> Result<coudepth::data::splits::Group> {
+    use coudepth::data::splits::Group;
+    let r = root.display().to_string();
+    let g = match dataset {
+        "kitti" => {
+            cfg.data.kitti_root = r;
+            if cfg.data.kitti_eigen_list.is_empty() {
+                for c in [root.join("eigen_test_files.txt"), root.join("splits/eigen/test_files.txt")] {
+                    if c.exists() {
+                        cfg.data.kitti_eigen_list = c.display().to_string();
+                        break;
+                    }
+                }
+            }
+            Group::Outdoor
+        }
+        "vkitti" => {
+            cfg.data.vkitti_root = r;
+            Group::Weather
+        }
+        "nyu" => {
+            cfg.data.nyu_root = r;
+            Group::Indoor
+        }
+        d => anyhow::bail!("unknown real dataset '{d}' (known: kitti, vkitti, nyu)"),
+    };
+    cfg.data.dataset = "real".into();
+    Ok(g)
+}

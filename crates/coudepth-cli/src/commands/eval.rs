@@ -16,7 +16,9 @@ pub struct Args {
     /// Run directory written by `coudepth pretrain` (its config.toml and checkpoint/ are used).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// `synthetic` (the run's test sets), `middlebury` (the Aloe pair under --root), or the
+    /// `synthetic` (the run's test sets), `kitti` / `vkitti` / `nyu` (the test split of the real
+    /// dataset under --root: KITTI's Eigen frames, vKITTI's last 10 %, NYU's 654 frames),
+    /// `middlebury` (the Aloe pair under --root), or the
     /// real-frame geometry checks `kinect`, `iclnuim` (RGB-D with poses) and `kitti-frames`
     /// (consecutive frames `ch8_00000N.png`, no ground truth).
     #[arg(long, default_value = "synthetic")]
@@ -158,8 +160,16 @@ pub fn run(a: Args) -> Result<()> {
         return real_frames(&a);
     }
     let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
-    let (cfg, learner) = load_run(run, &a.cfg)?;
+    let (mut cfg, learner) = load_run(run, &a.cfg)?;
     match a.dataset.as_str() {
+        "kitti" | "vkitti" | "nyu" => {
+            let Some(root) = &a.root else { bail!("--dataset {} needs --root DATASET_ROOT", a.dataset) };
+            let g = crate::common::use_real_dataset(&mut cfg, &a.dataset, root)?;
+            let out = a.out.clone().unwrap_or_else(|| run.join("eval").join(&a.dataset));
+            let md = evaluate_into(&cfg, &[("pretrained", &learner)], &[g], a.baselines, &out)?;
+            println!("{md}");
+            println!("wrote {}", out.display());
+        }
         "synthetic" => {
             let groups: Vec<Group> = match &a.groups {
                 Some(g) => g.split(',').map(|s| Group::parse(s.trim())).collect::<Result<_, _>>()?,
@@ -191,7 +201,7 @@ pub fn run(a: Args) -> Result<()> {
                 std::fs::write(out.join("middlebury.json"), serde_json::to_string_pretty(&r)?)?;
             }
         }
-        d => bail!("unknown --dataset '{d}' (known: synthetic, middlebury)"),
+        d => bail!("unknown --dataset '{d}' (known: synthetic, kitti, vkitti, nyu, middlebury, kinect, iclnuim, kitti-frames)"),
     }
     Ok(())
 }

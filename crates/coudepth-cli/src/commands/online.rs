@@ -22,6 +22,12 @@ pub struct Args {
     /// ft, comoda, reg, rep or prop (overrides online.method).
     #[arg(long)]
     method: Option<String>,
+    /// Learn online on a real dataset instead: kitti, vkitti or nyu (with --root).
+    #[arg(long)]
+    dataset: Option<String>,
+    /// Root folder of --dataset.
+    #[arg(long)]
+    root: Option<PathBuf>,
     /// Run directory (an existing one is resumed).
     #[arg(long)]
     out: PathBuf,
@@ -91,6 +97,14 @@ pub fn run(a: Args) -> Result<()> {
     }
     if let Some(m) = &a.method {
         cfg.set(&format!("online.method={m}"))?;
+    }
+    if let Some(d) = &a.dataset {
+        let Some(root) = &a.root else { anyhow::bail!("--dataset {d} needs --root DATASET_ROOT") };
+        let g = crate::common::use_real_dataset(&mut cfg, d, root)?;
+        cfg.data.online_group = g.name().into();
+        if cfg.data.other_group == cfg.data.online_group {
+            cfg.data.other_group = if g == Group::Outdoor { "weather".into() } else { "outdoor".into() };
+        }
     }
     let p = prepare(cfg.clone(), &a.from)?;
     let (stream, pre) = data(&cfg)?;

@@ -92,6 +92,11 @@ pub fn load_depth_npy(path: &Path) -> Result<DepthMap> {
     }
     let dtype = npy.dtype();
     let descr = dtype.descr();
+    // The header's shape must be backed by data before anything of that size is allocated.
+    let item = if descr.contains("f8") { 8 } else { 4 };
+    if (bytes.len() as u64) < h * w * item {
+        return Err(Error::data(path, format!("npy shape {h}x{w} needs {} bytes of data, the file has {}", h * w * item, bytes.len())));
+    }
     let data: Vec<f32> = match descr.trim_matches('\'') {
         "<f4" => npy.into_vec::<f32>().map_err(|e| Error::data(path, e.to_string()))?,
         "<f8" => npy.into_vec::<f64>().map_err(|e| Error::data(path, e.to_string()))?.into_iter().map(|v| v as f32).collect(),
