@@ -108,6 +108,48 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_rectified_nyu_tree_gives_the_papers_splits() {
+        let d = tempfile::tempdir().unwrap();
+        let cam = "518.86 0 31.5\n0 519.47 23.5\n0 0 1\n";
+        for (scene, n) in [("basement_0001a", 3), ("home_storage_0001", 4), ("kitchen_0010", 5), ("study_room_0004", 2)] {
+            let s = d.path().join("train").join(scene);
+            std::fs::create_dir_all(&s).unwrap();
+            for i in 0..n {
+                image::RgbImage::from_pixel(64, 48, image::Rgb([i as u8 * 20, 40, 80])).save(s.join(format!("{i:04}.jpg"))).unwrap();
+            }
+            std::fs::write(s.join("cam.txt"), cam).unwrap();
+        }
+        let t = d.path().join("test");
+        std::fs::create_dir_all(t.join("color")).unwrap();
+        std::fs::create_dir_all(t.join("depth")).unwrap();
+        for i in 0..3 {
+            image::RgbImage::from_pixel(64, 48, image::Rgb([200, 40, 80])).save(t.join(format!("color/{i:04}.png"))).unwrap();
+            let dm = crate::data::DepthMap { width: 64, height: 48, data: vec![2.5; 64 * 48] };
+            io::save_depth_npy(&dm, &t.join(format!("depth/{i:04}.npy"))).unwrap();
+        }
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        cfg.data.dataset = "real".into();
+        cfg.data.nyu_root = d.path().display().to_string();
+        cfg.data.frame_gap_indoor = 1;
+        let pre = split(&cfg, Split::Pretrain).unwrap();
+        assert_eq!(pre.len(), 2 + 3);
+        assert_eq!((pre[0].domain(), pre[4].domain()), ("basement", "home_storage"));
+        let online = split(&cfg, Split::Online).unwrap();
+        let doms: Vec<&str> = online.iter().map(|s| s.domain()).collect();
+        assert_eq!(doms, ["kitchen", "kitchen", "kitchen", "kitchen", "study_room"]);
+        let Sample::Video(v) = &online[0] else { panic!("video expected") };
+        let k = v.k.unwrap();
+        assert!((k.fx - 518.86 * cfg.data.width as f64 / 64.0).abs() < 1e-9);
+        let test = split(&cfg, Split::Test).unwrap();
+        assert_eq!(test.len(), 3);
+        assert_eq!(test[0].gt(false).unwrap().get(10, 10), 2.5);
+        // NYU is monocular: a stereo config is told so.
+        cfg.mode = Mode::Stereo;
+        assert!(split(&cfg, Split::Pretrain).unwrap_err().to_string().contains("monocular"));
+    }
+
+    #[test]
     fn categories_and_the_pretrain_online_boundary() {
         assert_eq!(category("living_room_0010"), "living_room");
         assert_eq!(category("basement_0001a"), "basement");

@@ -224,6 +224,76 @@ mod tests {
         }
     }
 
+    /// A two-scene tree in the Virtual KITTI 2 layout: images, uint16 centimetre depth, tables.
+    fn write_tree(root: &Path, frames: u32) {
+        for scene in ["Scene01", "Scene02"] {
+            for var in ["clone", "fog", "rain"] {
+                let d = root.join(scene).join(var);
+                for cam in 0..2 {
+                    std::fs::create_dir_all(d.join(format!("frames/rgb/Camera_{cam}"))).unwrap();
+                    std::fs::create_dir_all(d.join(format!("frames/depth/Camera_{cam}"))).unwrap();
+                    for f in 0..frames {
+                        image::RgbImage::from_pixel(40, 12, image::Rgb([f as u8 * 10, 90, 30])).save(d.join(format!("frames/rgb/Camera_{cam}/rgb_{f:05}.jpg"))).unwrap();
+                        // 1234 cm everywhere, 65535 (sky) in the first row.
+                        let mut dm = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(40, 12, image::Luma([1234]));
+                        for u in 0..40 {
+                            dm.put_pixel(u, 0, image::Luma([65535]));
+                        }
+                        dm.save(d.join(format!("frames/depth/Camera_{cam}/depth_{f:05}.png"))).unwrap();
+                    }
+                }
+                let mut it = String::from("frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]\n");
+                let mut et = String::from("frame cameraID r1,1 r1,2 r1,3 t1 r2,1 r2,2 r2,3 t2 r3,1 r3,2 r3,3 t3 0 0 0 1\n");
+                for f in 0..frames {
+                    for cam in 0..2 {
+                        it.push_str(&format!("{f} {cam} 23.36 23.36 19.5 5.5\n"));
+                        let tx = if cam == 0 { -100.0 } else { -100.532725 };
+                        et.push_str(&format!("{f} {cam} 1 0 0 {tx} 0 1 0 2.0 0 0 1 -3.0 0 0 0 1\n"));
+                    }
+                }
+                std::fs::write(d.join("intrinsic.txt"), it).unwrap();
+                std::fs::write(d.join("extrinsic.txt"), et).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn a_vkitti2_tree_gives_the_papers_splits() {
+        let d = tempfile::tempdir().unwrap();
+        write_tree(d.path(), 10);
+        let mut cfg = Config::tiny();
+        cfg.data.dataset = "real".into();
+        cfg.data.vkitti_root = d.path().display().to_string();
+        // Pre-training: clone and fog (rain is online) of both scenes, first 9 of 10 frames.
+        let pre = split(&cfg, Split::Pretrain).unwrap();
+        assert_eq!(pre.len(), 2 * 2 * 9);
+        assert_eq!(pre[0].domain(), "clone");
+        assert_eq!(pre[18].domain(), "fog");
+        let online = split(&cfg, Split::Online).unwrap();
+        assert_eq!(online.len(), 2 * 9);
+        assert!(online.iter().all(|s| s.domain() == "rain"));
+        // Test: the last frame of every sequence, with depth in metres (sky above any cap).
+        let test = split(&cfg, Split::Test).unwrap();
+        assert_eq!(test.len(), 6);
+        let Sample::Stereo(s) = &test[0] else { panic!("stereo expected") };
+        assert!(s.id.ends_with("00009"));
+        let gt = s.depth_left.as_ref().unwrap();
+        assert_eq!((gt.width, gt.height), (40, 12));
+        assert!((gt.get(5, 5) - 12.34).abs() < 1e-5 && (gt.get(5, 0) - 655.35).abs() < 1e-3);
+        assert!((s.baseline - 0.532725).abs() < 1e-9);
+        assert!((s.k.fx - 23.36 * cfg.data.width as f64 / 40.0).abs() < 1e-9);
+        // SfM pairs stay inside their part: 8 pairs of the 9 training frames.
+        cfg.mode = Mode::Sfm;
+        cfg.data.frame_gap = 1;
+        assert_eq!(split(&cfg, Split::Online).unwrap().len(), 2 * 8);
+        // A depth map of the wrong size is an error naming it.
+        let bad = d.path().join("Scene01/rain/frames/depth/Camera_0/depth_00009.png");
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(8, 8).save(&bad).unwrap();
+        cfg.mode = Mode::Stereo;
+        let e = split(&cfg, Split::Test).unwrap_err().to_string();
+        assert!(e.contains("depth_00009.png"), "{e}");
+    }
+
     #[test]
     fn ninety_ten_parts() {
         let s = VkittiSequence {
