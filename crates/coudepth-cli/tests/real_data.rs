@@ -17,7 +17,17 @@ fn eval_and_online_on_a_kitti_layout_tree() {
     coudepth::data::kitti::fixture::write(&root, 192, 64, 4).unwrap();
     let pre = dir.path().join("pre");
     let (p, r) = (pre.to_str().unwrap(), root.to_str().unwrap());
-    ok(&["pretrain", "--out", p, "--set", "pretrain.epochs=1", "--set", "data.frames_per_sequence=4", "--set", "data.pretrain_sequences=1"]);
+    ok(&[
+        "pretrain",
+        "--out",
+        p,
+        "--set",
+        "pretrain.epochs=1",
+        "--set",
+        "data.frames_per_sequence=4",
+        "--set",
+        "data.pretrain_sequences=1",
+    ]);
     // Evaluation on the Eigen frames of the tree (the split file is found under the root).
     let out = ok(&["eval", "--run", p, "--dataset", "kitti", "--root", r, "--baselines"]);
     assert!(out.contains("| pretrained |") && out.contains("| constant |"), "{out}");

@@ -7,13 +7,13 @@
 use crate::config::Config;
 use crate::continual::Method;
 use crate::data::sample::Sample;
+use crate::data::sets::split_samples;
 use crate::data::splits::{Group, Split};
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
 use crate::train::Learner;
 use crate::train::online::{OnlineInputs, StepRecord, run_online};
-use crate::data::sets::split_samples;
 use crate::train::pretrain::{Progress, pretrain};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -295,6 +295,26 @@ pub fn per_domain(o: &Outcome, ndp: bool) -> (Vec<String>, Vec<(String, Vec<f64>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_experiment_file_resolves_to_a_valid_config() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+        let mut n = 0;
+        for dir in [root.clone(), root.join("real")] {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    let c = Spec::load(&p).unwrap().config().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                    if dir.ends_with("real") {
+                        assert_eq!(c.data.dataset, "real", "{}", p.display());
+                        assert!(!c.data.kitti_root.is_empty(), "{}", p.display());
+                    }
+                    n += 1;
+                }
+            }
+        }
+        assert!(n >= 12, "{n} experiment files");
+    }
 
     #[test]
     fn population_std_by_hand() {

@@ -4,9 +4,9 @@
 use crate::common::{ConfigArgs, bar};
 use anyhow::{Context, Result};
 use coudepth::Config;
+use coudepth::data::sets::{available, split_samples};
 use coudepth::data::splits::{Group, Split};
 use coudepth::train::online::{OnlineInputs, boundary_spikes, run_online};
-use coudepth::data::sets::{available, split_samples};
 use coudepth::train::{Learner, checkpoint};
 use std::path::{Path, PathBuf};
 

@@ -334,16 +334,22 @@ impl KittiRaw {
 
     /// The stereo pair at frame index `i` of drive `d`, resized to `width` × `height` (K rescaled),
     /// with velodyne ground truth of both cameras at the raw resolution when `with_gt`.
-    pub fn stereo(&self, d: &Drive, i: usize, width: u32, height: u32, with_gt: bool, gt_dir: Option<&Path>, domain: &str) -> Result<StereoSample> {
+    pub fn stereo(
+        &self,
+        d: &Drive,
+        i: usize,
+        width: u32,
+        height: u32,
+        with_gt: bool,
+        gt_dir: Option<&Path>,
+        domain: &str,
+    ) -> Result<StereoSample> {
         let frame = d.frames.get(i).ok_or_else(|| Error::data(&d.dir, format!("frame {i} out of range ({})", d.frames.len())))?;
         let c = self.calib(d)?;
         let left = self.image(d, "image_02", frame, c.size)?;
         let right = self.image(d, "image_03", frame, c.size)?;
-        let (gl, gr) = if with_gt {
-            (self.ground_truth(d, frame, false, gt_dir)?, self.ground_truth(d, frame, true, gt_dir)?)
-        } else {
-            (None, None)
-        };
+        let (gl, gr) =
+            if with_gt { (self.ground_truth(d, frame, false, gt_dir)?, self.ground_truth(d, frame, true, gt_dir)?) } else { (None, None) };
         Ok(StereoSample {
             left: left.resized(width, height),
             right: right.resized(width, height),
@@ -359,7 +365,17 @@ impl KittiRaw {
     /// The monocular pair (i, i + gap) of camera 2, resized, with frame i's ground truth when
     /// `with_gt`.
     #[allow(clippy::too_many_arguments)]
-    pub fn video(&self, d: &Drive, i: usize, gap: usize, width: u32, height: u32, with_gt: bool, gt_dir: Option<&Path>, domain: &str) -> Result<VideoSample> {
+    pub fn video(
+        &self,
+        d: &Drive,
+        i: usize,
+        gap: usize,
+        width: u32,
+        height: u32,
+        with_gt: bool,
+        gt_dir: Option<&Path>,
+        domain: &str,
+    ) -> Result<VideoSample> {
         let n = d.frames.len();
         if i + gap >= n {
             return Err(Error::data(&d.dir, format!("pair ({i}, {}) out of range ({n} frames)", i + gap)));
@@ -483,7 +499,11 @@ pub mod fixture {
                 p2 = mat(&p2),
                 p3 = mat(&p3)
             );
-            let velo = format!("calib_time: 15-Mar-2012 11:37:16\nR: {}\nT: {}\ndelta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n", mat(&r_velo), mat(&[0.0, 0.0, 0.0]));
+            let velo = format!(
+                "calib_time: 15-Mar-2012 11:37:16\nR: {}\nT: {}\ndelta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n",
+                mat(&r_velo),
+                mat(&[0.0, 0.0, 0.0])
+            );
             std::fs::write(dd.join("calib_cam_to_cam.txt"), cam).map_err(|e| Error::io(dd.join("calib_cam_to_cam.txt"), e))?;
             std::fs::write(dd.join("calib_velo_to_cam.txt"), velo).map_err(|e| Error::io(dd.join("calib_velo_to_cam.txt"), e))?;
             let dir = dd.join(drive);
@@ -569,9 +589,12 @@ delta_c: 0.000000e+00 0.000000e+00
         assert!((c.baseline() - 0.5327).abs() < 1e-3);
         // Missing keys and wrong counts name the file and the key.
         let short = CAM_TO_CAM.replace("P_rect_03: 7.215377e+02 ", "P_rect_03: ");
-        let e = KittiCalib::from_files(&parse_calib(&short, Path::new("c.txt")).unwrap(), &parse_calib(VELO_TO_CAM, Path::new("v.txt")).unwrap())
-            .unwrap_err()
-            .to_string();
+        let e = KittiCalib::from_files(
+            &parse_calib(&short, Path::new("c.txt")).unwrap(),
+            &parse_calib(VELO_TO_CAM, Path::new("v.txt")).unwrap(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("c.txt") && e.contains("P_rect_03") && e.contains("11 numbers"), "{e}");
         assert!(parse_calib("no colon here", Path::new("x.txt")).unwrap_err().to_string().contains("line 1"));
     }
@@ -652,8 +675,11 @@ delta_c: 0.000000e+00 0.000000e+00
 
     #[test]
     fn split_files_in_monodepth2_format() {
-        let t = parse_split_file("2011_09_26/2011_09_26_drive_0002_sync 0000000069 l\n2011_09_26/2011_09_26_drive_0002_sync 54 l\n", Path::new("s.txt"))
-            .unwrap();
+        let t = parse_split_file(
+            "2011_09_26/2011_09_26_drive_0002_sync 0000000069 l\n2011_09_26/2011_09_26_drive_0002_sync 54 l\n",
+            Path::new("s.txt"),
+        )
+        .unwrap();
         assert_eq!(t[0], TestFrame { drive: "2011_09_26_drive_0002_sync".into(), frame: "0000000069".into() });
         assert_eq!(t[1].frame, "0000000054");
         assert!(parse_split_file("a b\n", Path::new("s.txt")).unwrap_err().to_string().contains("line 1"));

@@ -76,7 +76,11 @@ fn test_set(dir: &Path, w: u32, h: u32) -> Result<Vec<Sample>> {
         let img = io::load_rgb(&p)?;
         let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(&n);
         let dn = dir.join("depth").join(format!("{stem}.npy"));
-        let gt = if dn.exists() { io::load_depth_npy(&dn)? } else { io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)? };
+        let gt = if dn.exists() {
+            io::load_depth_npy(&dn)?
+        } else {
+            io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)?
+        };
         if (gt.width, gt.height) != (img.width, img.height) {
             return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
         }

@@ -221,6 +221,21 @@ mod tests {
         assert!((t.baseline - seq.rig.baseline).abs() < 1e-9);
         // The right camera's GT comes from P_rect_03 and is populated too.
         assert!(t.depth_right.as_ref().unwrap().data.iter().filter(|x| **x > 0.0).count() > 100);
+        // Precomputed ground truth (.npy metres, or KITTI PNG16 = metres · 256) replaces the scans.
+        let g = d.path().join("gt");
+        std::fs::create_dir_all(g.join("2011_09_26_drive_0002_sync")).unwrap();
+        let seven = crate::data::DepthMap { width: w, height: h, data: vec![7.0; (w * h) as usize] };
+        crate::data::io::save_depth_npy(&seven, &g.join("2011_09_26_drive_0002_sync/0000000000.npy")).unwrap();
+        crate::data::io::save_depth_png16(&seven, 256.0, &g.join("2011_09_26_drive_0002_sync/0000000002.png")).unwrap();
+        cfg.data.kitti_gt = g.display().to_string();
+        let test = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap();
+        for s in &test {
+            assert_eq!(s.gt(true).unwrap().get(3, 3), 7.0);
+        }
+        std::fs::write(g.join("2011_09_26_drive_0002_sync/0000000000.npy"), b"junk").unwrap();
+        let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();
+        assert!(e.contains("0000000000.npy"), "{e}");
+        cfg.data.kitti_gt.clear();
         // SfM: pairs (i, i + gap) per drive.
         cfg.mode = Mode::Sfm;
         cfg.data.frame_gap = 1;
@@ -228,6 +243,21 @@ mod tests {
         assert_eq!(pre.len(), 6);
         let Sample::Video(v) = &pre[0] else { panic!("video expected") };
         assert!(v.k.is_some());
+        // The SC-SfMLearner dump layout replaces a drive's raw frames when present.
+        let dump = d.path().join("dump");
+        let dd = dump.join("2011_09_26_drive_0015_sync_02");
+        std::fs::create_dir_all(&dd).unwrap();
+        for i in 0..6 {
+            image::RgbImage::from_pixel(104, 32, image::Rgb([i * 30, 10, 10])).save(dd.join(format!("{i:010}.jpg"))).unwrap();
+        }
+        std::fs::write(dd.join("cam.txt"), "60.0 0 51.5\n0 60.0 15.5\n0 0 1\n").unwrap();
+        cfg.data.kitti_sfm_root = dump.display().to_string();
+        let pre = split_samples(&cfg, Group::Outdoor, Split::Pretrain).unwrap();
+        assert_eq!(pre.len(), 5 + 3);
+        let Sample::Video(v) = &pre[0] else { panic!("video expected") };
+        assert!(v.id.contains("drive_0015_sync_02"));
+        assert!((v.k.unwrap().fx - 60.0 * cfg.data.width as f64 / 104.0).abs() < 1e-9);
+        cfg.data.kitti_sfm_root.clear();
         // Without the Eigen list there is no test set, and the error says which key to set.
         cfg.data.kitti_eigen_list.clear();
         let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();

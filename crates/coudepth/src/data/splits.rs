@@ -10,9 +10,9 @@
 //! Pre-training, online and test frames come from disjoint scene seeds, so test scenes are never
 //! trained on (as the paper's test splits).
 
+use super::sample::Sample;
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
 use crate::config::{Config, DataConfig, Mode};
-use super::sample::Sample;
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 

@@ -217,7 +217,12 @@ mod tests {
     #[test]
     fn tables_in_the_vkitti2_format() {
         let p = Path::new("intrinsic.txt");
-        let t = parse_table("frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]\n0 0 725.0087 725.0087 620.5 187\n0 1 725.0087 725.0087 620.5 187\n", 6, p).unwrap();
+        let t = parse_table(
+            "frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]\n0 0 725.0087 725.0087 620.5 187\n0 1 725.0087 725.0087 620.5 187\n",
+            6,
+            p,
+        )
+        .unwrap();
         assert_eq!(t[1], vec![0.0, 1.0, 725.0087, 725.0087, 620.5, 187.0]);
         for bad in ["header only\n", "h\n0 0 1 2 3\n", "h\n0 0 1 2 3 x\n", "h\n0 0 1 2 3 4 5\n", "h\n0 0 1 2 3 inf\n"] {
             assert!(parse_table(bad, 6, p).unwrap_err().to_string().contains("intrinsic.txt"), "{bad:?}");
@@ -233,7 +238,9 @@ mod tests {
                     std::fs::create_dir_all(d.join(format!("frames/rgb/Camera_{cam}"))).unwrap();
                     std::fs::create_dir_all(d.join(format!("frames/depth/Camera_{cam}"))).unwrap();
                     for f in 0..frames {
-                        image::RgbImage::from_pixel(40, 12, image::Rgb([f as u8 * 10, 90, 30])).save(d.join(format!("frames/rgb/Camera_{cam}/rgb_{f:05}.jpg"))).unwrap();
+                        image::RgbImage::from_pixel(40, 12, image::Rgb([f as u8 * 10, 90, 30]))
+                            .save(d.join(format!("frames/rgb/Camera_{cam}/rgb_{f:05}.jpg")))
+                            .unwrap();
                         // 1234 cm everywhere, 65535 (sky) in the first row.
                         let mut dm = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(40, 12, image::Luma([1234]));
                         for u in 0..40 {

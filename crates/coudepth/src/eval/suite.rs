@@ -5,10 +5,10 @@
 use super::{EvalResult, evaluate, median_gt_depth, protocol_for};
 use crate::config::{Config, Mode};
 use crate::data::sample::{DepthMap, Sample};
+use crate::data::sets::split_samples;
 use crate::data::splits::{Group, Split};
 use crate::error::Result;
 use crate::train::Learner;
-use crate::data::sets::split_samples;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
