@@ -300,3 +300,36 @@ fn raw_frames_on_stdin_with_bad_values_and_a_truncated_tail() {
         d.is_finite() && d > 0.0
     }));
 }
+
+#[test]
+fn a_monocular_folder_streams_through_sfm_pairs() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = dir.path().join("pre");
+    ok(&["pretrain", "--mode", "sfm", "--out", pre.to_str().unwrap(), "--set", "pretrain.epochs=0"]);
+    // A plain folder of images (no sequence.toml: intrinsics are learned), as a camera would record.
+    let seq = dir.path().join("cam");
+    std::fs::create_dir_all(&seq).unwrap();
+    let s = coudepth::data::synthetic::Sequence::new(coudepth::data::synthetic::Domain::parse("rooms").unwrap(), 1, 6);
+    for i in 0..6 {
+        coudepth::data::io::save_rgb(&s.stereo(i, 128, 96).left, &seq.join(format!("frame_{i:03}.jpg"))).unwrap();
+    }
+    let state = dir.path().join("state");
+    let out_dir = dir.path().join("out");
+    let (out, _) = ok(&[
+        "stream",
+        "--from",
+        pre.to_str().unwrap(),
+        "--state",
+        state.to_str().unwrap(),
+        "--input",
+        seq.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--format",
+        "png16",
+    ]);
+    // Six frames inferred; five (t, t+1) pairs learned (the first frame has no predecessor).
+    assert!(out.contains("6 inferred, 5 learning steps"), "{out}");
+    assert_eq!(std::fs::read_dir(out_dir.join("depth")).unwrap().count(), 6);
+    assert!(!out_dir.join("color").exists());
+}
