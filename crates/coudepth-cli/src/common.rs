@@ -35,6 +35,15 @@ impl ConfigArgs {
             Some(p) => Config::load(p)?,
             None => Config::preset(&self.preset)?,
         };
+        if let Some(s) = self.seed {
+            c.seed = s;
+        }
+        self.apply(c)
+    }
+
+    /// `--set` overrides, `--device` and `--threads` on top of `c`; validates and sets libtorch's
+    /// thread count.
+    pub fn apply(&self, mut c: Config) -> Result<Config> {
         for s in &self.overrides {
             c.set(s)?;
         }
@@ -43,9 +52,6 @@ impl ConfigArgs {
         }
         if let Some(t) = self.threads {
             c.runtime.threads = t;
-        }
-        if let Some(s) = self.seed {
-            c.seed = s;
         }
         c.validate()?;
         coudepth::device::set_threads(c.runtime.threads);
@@ -59,19 +65,8 @@ pub fn config_of_run(from: &std::path::Path, a: &ConfigArgs) -> Result<Config> {
     if a.config.is_some() {
         return a.resolve();
     }
-    let mut c = Config::load(&from.join("config.toml")).with_context(|| format!("reading {}/config.toml", from.display()))?;
-    for s in &a.overrides {
-        c.set(s)?;
-    }
-    if let Some(d) = &a.device {
-        c.runtime.device = d.clone();
-    }
-    if let Some(t) = a.threads {
-        c.runtime.threads = t;
-    }
-    c.validate()?;
-    coudepth::device::set_threads(c.runtime.threads);
-    Ok(c)
+    let c = Config::load(&from.join("config.toml")).with_context(|| format!("reading {}/config.toml", from.display()))?;
+    a.apply(c)
 }
 
 /// A progress bar with a uniform style (hidden when stderr is not a terminal).

@@ -222,16 +222,7 @@ impl<'a> OnlineSession<'a> {
             std::fs::write(&csv_path, keep.join("\n") + "\n").map_err(|e| Error::io(&csv_path, e))?;
         }
         let fresh = !resuming || !csv_path.exists();
-        let mut csv = std::fs::OpenOptions::new()
-            .create(true)
-            .append(!fresh)
-            .write(true)
-            .truncate(fresh)
-            .open(&csv_path)
-            .map_err(|e| Error::io(&csv_path, e))?;
-        if fresh {
-            writeln!(csv, "{CSV_HEADER}").map_err(|e| Error::io(&csv_path, e))?;
-        }
+        let csv = super::open_csv(&csv_path, fresh, CSV_HEADER)?;
         Ok(OnlineSession {
             cfg: cfg.clone(),
             method,

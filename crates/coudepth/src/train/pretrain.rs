@@ -156,16 +156,7 @@ pub fn pretrain(
     let total = per_epoch * cfg.pretrain.epochs;
     let csv_path = run_dir.join("pretrain.csv");
     let fresh = !csv_path.exists() || state.step == 0;
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(!fresh)
-        .write(true)
-        .truncate(fresh)
-        .open(&csv_path)
-        .map_err(|e| Error::io(&csv_path, e))?;
-    if fresh {
-        writeln!(csv, "step,epoch,loss,photometric,smoothness,step_ms").map_err(|e| Error::io(&csv_path, e))?;
-    }
+    let mut csv = super::open_csv(&csv_path, fresh, "step,epoch,loss,photometric,smoothness,step_ms")?;
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
         let mut rng = state.rng_epoch_start.clone();
