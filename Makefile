@@ -9,7 +9,9 @@ TORCH_VARIANT ?= cpu
 STAMP := $(VENV)/.torch-2.13.0-$(TORCH_VARIANT)
 CARGO ?= cargo
 
-.PHONY: demo test build venv clean-venv
+REF_VENV := bench/reference/.venv
+
+.PHONY: demo test build venv clean-venv bench-reference
 
 venv: $(STAMP)
 
@@ -32,6 +34,15 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(CARGO) test --release --workspace
+
+# The PyTorch reference of the training step, timed against coudepth in the same run. PyPI's
+# torch wheel needs its CUDA libraries even to import on a CPU: a separate venv of several GB.
+$(REF_VENV)/bin/python:
+	$(PYTHON) -m venv $(REF_VENV)
+	$(REF_VENV)/bin/pip install --disable-pip-version-check -r bench/reference/requirements.txt
+
+bench-reference: build $(REF_VENV)/bin/python
+	./target/release/coudepth bench --against-reference $(ARGS)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -131,6 +131,21 @@ pub struct DataConfig {
     pub max_frames_per_sequence: usize,
 }
 
+fn default_precision() -> String {
+    "fp32".into()
+}
+
+impl ModelConfig {
+    /// Whether convolutions run in bf16 (`precision`); an unknown value is an error naming the key.
+    pub fn bf16(&self) -> Result<bool> {
+        match self.precision.as_str() {
+            "fp32" => Ok(false),
+            "bf16" => Ok(true),
+            p => Err(Error::config("model.precision", format!("'{p}' is not one of fp32, bf16"))),
+        }
+    }
+}
+
 /// Network shapes.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -145,6 +160,10 @@ pub struct ModelConfig {
     pub decoder_channels: Vec<i64>,
     /// Also build the unused scale 1–3 heads (the authors' decoder has them; for the parameter count).
     pub unused_heads: bool,
+    /// `fp32`, or `bf16`: convolutions in bfloat16 with fp32 master weights (autocast-style;
+    /// fast on CPUs with AMX / AVX512-BF16 and on GPUs).
+    #[serde(default = "default_precision")]
+    pub precision: String,
     /// Maximum stereo disparity as a fraction of the width (paper: 0.3).
     pub stereo_max_disp: f64,
     /// Optional ImageNet ResNet18 weights (`.safetensors`, torchvision names); empty = none.
@@ -299,6 +318,7 @@ impl Config {
                 encoder_blocks: vec![2, 2, 2, 2],
                 decoder_channels: vec![16, 32, 64, 128, 256],
                 unused_heads: false,
+                precision: "fp32".into(),
                 stereo_max_disp: 0.3,
                 imagenet_weights: String::new(),
                 pose_head_channels: 256,
@@ -458,6 +478,7 @@ impl Config {
                 return Err(Error::config(k, "must be in [0, 1)"));
             }
         }
+        self.model.bf16()?;
         if !["synthetic", "real"].contains(&self.data.dataset.as_str()) {
             return Err(Error::config("data.dataset", format!("'{}' is not one of synthetic, real", self.data.dataset)));
         }

@@ -17,6 +17,12 @@ pub struct Args {
     /// Presets to time (comma-separated).
     #[arg(long, default_value = "tiny,paper")]
     presets: String,
+    /// Convolution precisions to time (comma-separated: fp32, bf16).
+    #[arg(long, default_value = "fp32")]
+    precisions: String,
+    /// Skip the renderer timings.
+    #[arg(long)]
+    no_render: bool,
     /// Timed repeats per measurement (after 2 warm-up runs).
     #[arg(long, default_value_t = 10)]
     reps: usize,
@@ -29,6 +35,158 @@ pub struct Args {
     /// Write the results as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Compare the Prop. stereo online step (paper preset) with the PyTorch reference
+    /// (bench/reference/reference.py) in this run: same weights and input, same loss checked,
+    /// fp32 and bf16, runs alternated, each side in its own process (step time, peak RSS).
+    #[arg(long)]
+    against_reference: bool,
+    /// Python with torch for the reference (`make bench-reference` creates it).
+    #[arg(long, default_value = "bench/reference/.venv/bin/python")]
+    python: PathBuf,
+    /// The reference script.
+    #[arg(long, default_value = "bench/reference/reference.py")]
+    reference: PathBuf,
+    /// Alternating rounds of the comparison.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Internal: time the coudepth side of the comparison in this process.
+    #[arg(long, hide = true)]
+    worker: Option<PathBuf>,
+}
+
+/// The coudepth side of `--against-reference`: the Prop. online step on the paper preset from
+/// the weights and input in `dir`; prints one JSON line (loss of the first forward, step times,
+/// peak RSS of this process).
+fn worker(dir: &std::path::Path, precision: &str, steps: usize) -> Result<()> {
+    let mut cfg = Config::paper();
+    cfg.model.precision = precision.into();
+    cfg.validate()?;
+    let mut learner = StereoLearner::new(&cfg, tch::Device::Cpu)?;
+    learner.vs.load(dir.join("weights.safetensors"))?;
+    let inp = tch::Tensor::read_safetensors(dir.join("inputs.safetensors"))?;
+    let get =
+        |n: &str| inp.iter().find(|(k, _)| k == n).map(|(_, t)| t.shallow_clone()).ok_or_else(|| anyhow::anyhow!("input {n} missing"));
+    let (l, r) = (get("left")?, get("right")?);
+    let mut opt = Adam::new(&learner.vs, 1e-4, 0.9, 0.99);
+    let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
+    let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
+    let mut times = Vec::new();
+    let mut first = None;
+    for i in 0..steps + 2 {
+        let t = Instant::now();
+        opt.zero_grad();
+        let loss = learner.loss(&l, &r).total;
+        let lv = loss.double_value(&[]);
+        loss.backward();
+        reg.apply(reg.gamma * tracker.distance(lv));
+        tracker.update(lv);
+        opt.step();
+        first.get_or_insert(lv);
+        if i >= 2 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    println!(
+        "{}",
+        json!({"loss0": first, "median_ms": times[times.len() / 2], "min_ms": times[0], "max_ms": times[times.len() - 1], "peak_rss_mib": peak_rss_mb()})
+    );
+    Ok(())
+}
+
+fn child_json(cmd: &mut std::process::Command) -> Result<serde_json::Value> {
+    let o = cmd.output()?;
+    if !o.status.success() {
+        anyhow::bail!("{:?} failed:\n{}", cmd, String::from_utf8_lossy(&o.stderr));
+    }
+    let text = String::from_utf8_lossy(&o.stdout);
+    let line = text.lines().last().unwrap_or("");
+    Ok(serde_json::from_str(line)?)
+}
+
+fn against_reference(a: &Args) -> Result<()> {
+    if !a.python.exists() {
+        anyhow::bail!("{} not found: run `make bench-reference` (a venv with torch==2.13.0 for the reference)", a.python.display());
+    }
+    let dir = tempfile::tempdir()?;
+    let cfg = Config::paper();
+    let (h, w) = (cfg.data.height, cfg.data.width);
+    coudepth::rng::seed_torch(0);
+    let learner = StereoLearner::new(&cfg, tch::Device::Cpu)?;
+    learner.vs.save(dir.path().join("weights.safetensors"))?;
+    let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);
+    let l = tensor::batch(&[&s.left], tch::Device::Cpu)?;
+    let r = tensor::batch(&[&s.right], tch::Device::Cpu)?;
+    tch::Tensor::write_safetensors(&[("left", &l), ("right", &r)], dir.path().join("inputs.safetensors"))?;
+    let exe = std::env::current_exe()?;
+    let steps = a.reps.max(3).to_string();
+    let threads = if a.threads == 0 { "2".to_string() } else { a.threads.to_string() };
+    let mut rows: std::collections::BTreeMap<String, Vec<serde_json::Value>> = Default::default();
+    for round in 0..a.rounds.max(1) {
+        for bf16 in [false, true] {
+            let mut py = std::process::Command::new(&a.python);
+            py.arg(&a.reference)
+                .args(["--weights", &dir.path().join("weights.safetensors").display().to_string()])
+                .args(["--inputs", &dir.path().join("inputs.safetensors").display().to_string()])
+                .args(["--steps", &steps, "--threads", &threads]);
+            if bf16 {
+                py.arg("--bf16");
+            }
+            let p = child_json(&mut py)?;
+            let prec = if bf16 { "bf16" } else { "fp32" };
+            let mut me = std::process::Command::new(&exe);
+            me.args([
+                "bench",
+                "--worker",
+                &dir.path().display().to_string(),
+                "--precisions",
+                prec,
+                "--reps",
+                &steps,
+                "--threads",
+                &threads,
+            ]);
+            let c = child_json(&mut me)?;
+            eprintln!(
+                "round {round} {prec}: reference {:.1} ms, coudepth {:.1} ms",
+                p["median_ms"].as_f64().unwrap_or(f64::NAN),
+                c["median_ms"].as_f64().unwrap_or(f64::NAN)
+            );
+            rows.entry(format!("reference {prec}")).or_default().push(p);
+            rows.entry(format!("coudepth {prec}")).or_default().push(c);
+        }
+    }
+    let med = |k: &str, f: &str| -> f64 {
+        let mut v: Vec<f64> = rows.get(k).map(|r| r.iter().filter_map(|x| x[f].as_f64()).collect()).unwrap_or_default();
+        v.sort_by(|a, b| a.total_cmp(b));
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let loss_ref = med("reference fp32", "loss0");
+    let loss_me = med("coudepth fp32", "loss0");
+    println!(
+        "Stereo online step, paper preset ({h}x{w}), batch 1, {threads} threads, CPU; medians over {} alternated rounds",
+        a.rounds.max(1)
+    );
+    println!(
+        "(coudepth: the Prop. step — loss, backward, regulariser, Adam, tracker; reference: plain PyTorch fp32 / bf16-autocast step with Adam)\n"
+    );
+    println!("| | step ms | peak RSS MiB | first loss |");
+    println!("|---|---:|---:|---:|");
+    for k in ["reference fp32", "reference bf16", "coudepth fp32", "coudepth bf16"] {
+        println!("| {k} | {:.1} | {:.0} | {:.6} |", med(k, "median_ms"), med(k, "peak_rss_mib"), med(k, "loss0"));
+    }
+    let rel = (loss_ref - loss_me).abs() / loss_ref.abs().max(1e-12);
+    println!("\nsame graph: first-step loss reference {loss_ref:.6} vs coudepth {loss_me:.6} (relative difference {rel:.1e})");
+    for (mine, theirs) in [("coudepth fp32", "reference fp32"), ("coudepth bf16", "reference fp32"), ("coudepth bf16", "reference bf16")] {
+        println!("speed-up {mine} over {theirs}: {:.2}x", med(theirs, "median_ms") / med(mine, "median_ms"));
+    }
+    if rel > 1e-3 {
+        anyhow::bail!("the reference computes a different loss ({loss_ref} vs {loss_me}): the graphs differ");
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&rows)?)?;
+    }
+    Ok(())
 }
 
 fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
@@ -57,6 +215,12 @@ fn peak_rss_mb() -> f64 {
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads);
+    if let Some(dir) = &a.worker {
+        return worker(dir, a.precisions.split(',').next().unwrap_or("fp32"), a.reps.max(1));
+    }
+    if a.against_reference {
+        return against_reference(&a);
+    }
     let device = coudepth::device::parse_device(&a.device)?;
     let mut results: Vec<serde_json::Value> = Vec::new();
     println!("| what | preset | median ms | min ms | max ms | per second |");
@@ -66,7 +230,8 @@ pub fn run(a: Args) -> Result<()> {
         results.push(json!({"what": what, "preset": preset, "median_ms": med, "min_ms": lo, "max_ms": hi, "per_s": 1e3 / med}));
     };
     // Renderer: one 320×256 view with depth, single thread, per scene family.
-    for k in [SceneKind::City, SceneKind::Highway, SceneKind::Rooms, SceneKind::Office] {
+    let kinds = if a.no_render { Vec::new() } else { vec![SceneKind::City, SceneKind::Highway, SceneKind::Rooms, SceneKind::Office] };
+    for k in kinds {
         let seq = Sequence::new(Domain { kind: k, look: coudepth::data::synthetic::Look::Clear }, 1, 50);
         let mut i = 0;
         let t = time(a.reps, || {
@@ -75,9 +240,15 @@ pub fn run(a: Args) -> Result<()> {
         });
         report(&mut results, &format!("render 320x256 view+depth ({})", k.name()), "-", t);
     }
-    for p in a.presets.split(',') {
-        let mut cfg = Config::preset(p.trim())?;
+    let combos: Vec<(String, String)> =
+        a.presets.split(',').flat_map(|p| a.precisions.split(',').map(move |q| (p.trim().to_string(), q.trim().to_string()))).collect();
+    for (preset, precision) in &combos {
+        let mut cfg = Config::preset(preset)?;
         cfg.runtime.device = a.device.clone();
+        cfg.model.precision = precision.clone();
+        cfg.validate()?;
+        let label = format!("{preset} {precision}");
+        let p = label.as_str();
         let (h, w) = (cfg.data.height, cfg.data.width);
         let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);
         let l = tensor::batch(&[&s.left], device)?;

@@ -1,22 +1,23 @@
 //! The monodepth2-style disparity decoder: 3×3 reflection-padded convolutions with ELU, nearest
 //! 2× upsampling, skip connections, and a sigmoid disparity head at full resolution.
 
+use super::conv::Conv;
 use tch::{Tensor, nn};
 
 /// 3×3 convolution with reflection padding 1 and bias.
 #[derive(Debug)]
 pub struct Conv3x3 {
-    conv: nn::Conv2D,
+    conv: Conv,
 }
 
 impl Conv3x3 {
     /// A `i` → `o` channel 3×3 convolution under `p` (parameters `p.conv.weight/bias`).
-    pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
-        Conv3x3 { conv: nn::conv2d(p / "conv", i, o, 3, Default::default()) }
+    pub fn new(p: &nn::Path, i: i64, o: i64, bf16: bool) -> Self {
+        Conv3x3 { conv: Conv::new(p / "conv", i, o, 3, 1, 0, true, bf16) }
     }
     /// N×i×H×W → N×o×H×W.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.reflection_pad2d([1, 1, 1, 1]).apply(&self.conv)
+        self.conv.forward(&x.reflection_pad2d([1, 1, 1, 1]))
     }
 }
 
@@ -28,8 +29,8 @@ pub struct ConvBlock {
 
 impl ConvBlock {
     /// A ConvBlock `i` → `o`.
-    pub fn new(p: &nn::Path, i: i64, o: i64) -> Self {
-        ConvBlock { conv: Conv3x3::new(p, i, o) }
+    pub fn new(p: &nn::Path, i: i64, o: i64, bf16: bool) -> Self {
+        ConvBlock { conv: Conv3x3::new(p, i, o, bf16) }
     }
     /// N×i×H×W → N×o×H×W.
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -50,18 +51,18 @@ impl DispDecoder {
     /// `enc` = encoder tap channels (5), `dec` = decoder channels per scale 0..4 (paper:
     /// 16, 32, 64, 128, 256). `unused_heads` builds the scale 1–3 heads of the authors' decoder
     /// (never used in the loss; only for parameter parity).
-    pub fn new(p: &nn::Path, enc: &[i64], dec: &[i64], unused_heads: bool) -> Self {
+    pub fn new(p: &nn::Path, enc: &[i64], dec: &[i64], unused_heads: bool, bf16: bool) -> Self {
         let mut up0 = Vec::new();
         let mut up1 = Vec::new();
         for i in (0..5).rev() {
             let cin = if i == 4 { enc[4] } else { dec[i + 1] };
-            up0.push(ConvBlock::new(&(p / format!("upconv_{i}_0")), cin, dec[i]));
+            up0.push(ConvBlock::new(&(p / format!("upconv_{i}_0")), cin, dec[i], bf16));
             let skip = if i > 0 { enc[i - 1] } else { 0 };
-            up1.push(ConvBlock::new(&(p / format!("upconv_{i}_1")), dec[i] + skip, dec[i]));
+            up1.push(ConvBlock::new(&(p / format!("upconv_{i}_1")), dec[i] + skip, dec[i], bf16));
         }
-        let head = Conv3x3::new(&(p / "dispconv_0"), dec[0], 1);
+        let head = Conv3x3::new(&(p / "dispconv_0"), dec[0], 1, bf16);
         let unused =
-            if unused_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1)).collect() } else { Vec::new() };
+            if unused_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1, bf16)).collect() } else { Vec::new() };
         DispDecoder { up0, up1, head, _unused_heads: unused }
     }
 

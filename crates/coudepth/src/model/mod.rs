@@ -1,6 +1,7 @@
 //! Networks: the ResNet18 encoder, the monodepth2-style disparity decoder, and the disparity
 //! generator that joins them (METHOD.md §1.1).
 
+pub mod conv;
 pub mod decoder;
 pub mod pose;
 pub mod resnet;
@@ -22,8 +23,9 @@ impl DispNet {
         if cfg.network != "resnet18" {
             return Err(Error::config("model.network", format!("'{}' is not available (known: resnet18)", cfg.network)));
         }
-        let encoder = resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks);
-        let decoder = decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads);
+        let bf16 = cfg.bf16()?;
+        let encoder = resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, bf16);
+        let decoder = decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads, bf16);
         Ok(DispNet { encoder, decoder })
     }
 
@@ -31,7 +33,8 @@ impl DispNet {
     /// N×C×H×W (H, W multiples of 32). `train` selects batch-norm's training mode.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
         let f = self.encoder.forward_t(x, train);
-        self.decoder.forward(&f)
+        // bf16 convolutions leave bf16 activations: the output is fp32 again.
+        self.decoder.forward(&f).to_kind(tch::Kind::Float)
     }
 
     /// The encoder.
@@ -68,12 +71,12 @@ mod tests {
         // ResNet18 without fc: 11,176,512 (3-channel) and 11,185,920 (6-channel input).
         for (inc, want) in [(3, 11_176_512), (6, 11_185_920)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks);
+            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks, false);
             assert_eq!(parameter_count(&vs), want, "{inc}-channel encoder");
         }
         // The monodepth2 decoder with all four heads: 3,152,724.
         let vs = nn::VarStore::new(Device::Cpu);
-        let _dec = decoder::DispDecoder::new(&vs.root(), &cfg.encoder_channels, &cfg.decoder_channels, true);
+        let _dec = decoder::DispDecoder::new(&vs.root(), &cfg.encoder_channels, &cfg.decoder_channels, true, false);
         assert_eq!(parameter_count(&vs), 3_152_724);
     }
 

@@ -27,8 +27,8 @@ pub struct PoseOutput {
 
 impl PoseNet {
     /// Encoder channels / blocks as the depth network's; `head` = width of the head (paper 256).
-    pub fn new(p: &nn::Path, channels: &[i64], blocks: &[usize], head: i64) -> Self {
-        let encoder = ResNetEncoder::new(&(p / "encoder"), 6, channels, blocks);
+    pub fn new(p: &nn::Path, channels: &[i64], blocks: &[usize], head: i64, bf16: bool) -> Self {
+        let encoder = ResNetEncoder::new(&(p / "encoder"), 6, channels, blocks, bf16);
         let c = |name: &str, i: i64, o: i64, k: i64| nn::conv2d(p / name, i, o, k, nn::ConvConfig { padding: k / 2, ..Default::default() });
         PoseNet {
             c1: c("squeeze", channels[4], head, 1),
@@ -42,7 +42,7 @@ impl PoseNet {
     /// The 10 raw numbers for normalised frames `a`, `b` (N×3×H×W each): N×10.
     pub fn raw(&self, a: &Tensor, b: &Tensor, train: bool) -> Tensor {
         let f = self.encoder.forward_t(&Tensor::cat(&[a, b], 1), train);
-        let x = f[4].apply(&self.c1).relu().apply(&self.c2).relu().apply(&self.c3).relu().apply(&self.c4);
+        let x = f[4].to_kind(Kind::Float).apply(&self.c1).relu().apply(&self.c2).relu().apply(&self.c3).relu().apply(&self.c4);
         x.mean_dim(&[2i64, 3][..], false, Kind::Float)
     }
 
@@ -105,7 +105,7 @@ mod tests {
     #[test]
     fn head_outputs_have_their_documented_ranges() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32);
+        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false);
         let a = Tensor::randn([2, 3, 64, 96], (Kind::Float, Device::Cpu));
         let o = net.forward_t(&a, &a, false);
         assert_eq!(o.b_from_a.size(), vec![2, 3, 4]);
@@ -119,7 +119,7 @@ mod tests {
         // ResNet18 with a 6-channel stem (11,185,920) + head: 512·256+256, 2·(256·256·9+256),
         // 256·10+10.
         let vs = nn::VarStore::new(Device::Cpu);
-        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256);
+        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256, false);
         let head = 512 * 256 + 256 + 2 * (256 * 256 * 9 + 256) + 256 * 10 + 10;
         assert_eq!(crate::model::parameter_count(&vs), 11_185_920 + head);
     }

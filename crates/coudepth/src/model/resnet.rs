@@ -1,41 +1,45 @@
 //! ResNet encoder (ResNet18 by default) with torchvision parameter names, returning the five
 //! feature taps f0..f4 at H/2, H/4, H/8, H/16, H/32.
 
+use super::conv::Conv;
 use tch::{Tensor, nn};
 
-fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
-    nn::conv2d(p, i, o, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
+fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64, bf16: bool) -> Conv {
+    Conv::new(p.clone(), i, o, k, stride, padding, false, bf16)
 }
 
 #[derive(Debug)]
 struct BasicBlock {
-    conv1: nn::Conv2D,
+    conv1: Conv,
     bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
+    conv2: Conv,
     bn2: nn::BatchNorm,
-    down: Option<(nn::Conv2D, nn::BatchNorm)>,
+    down: Option<(Conv, nn::BatchNorm)>,
 }
 
 impl BasicBlock {
-    fn new(p: &nn::Path, i: i64, o: i64, stride: i64) -> Self {
+    fn new(p: &nn::Path, i: i64, o: i64, stride: i64, bf16: bool) -> Self {
         let down = if stride != 1 || i != o {
-            Some((conv(&(p / "downsample" / "0"), i, o, 1, stride, 0), nn::batch_norm2d(p / "downsample" / "1", o, Default::default())))
+            Some((
+                conv(&(p / "downsample" / "0"), i, o, 1, stride, 0, bf16),
+                nn::batch_norm2d(p / "downsample" / "1", o, Default::default()),
+            ))
         } else {
             None
         };
         BasicBlock {
-            conv1: conv(&(p / "conv1"), i, o, 3, stride, 1),
+            conv1: conv(&(p / "conv1"), i, o, 3, stride, 1, bf16),
             bn1: nn::batch_norm2d(p / "bn1", o, Default::default()),
-            conv2: conv(&(p / "conv2"), o, o, 3, 1, 1),
+            conv2: conv(&(p / "conv2"), o, o, 3, 1, 1, bf16),
             bn2: nn::batch_norm2d(p / "bn2", o, Default::default()),
             down,
         }
     }
 
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = x.apply(&self.conv1).apply_t(&self.bn1, train).relu().apply(&self.conv2).apply_t(&self.bn2, train);
+        let y = self.conv2.forward(&self.conv1.forward(x).apply_t(&self.bn1, train).relu()).apply_t(&self.bn2, train);
         let s = match &self.down {
-            Some((c, b)) => x.apply(c).apply_t(b, train),
+            Some((c, b)) => c.forward(x).apply_t(b, train),
             None => x.shallow_clone(),
         };
         (y + s).relu()
@@ -46,7 +50,7 @@ impl BasicBlock {
 /// `[f0 (c0 @ H/2), f1 (c1 @ H/4), f2 (c2 @ H/8), f3 (c3 @ H/16), f4 (c4 @ H/32)]`.
 #[derive(Debug)]
 pub struct ResNetEncoder {
-    conv1: nn::Conv2D,
+    conv1: Conv,
     bn1: nn::BatchNorm,
     layers: Vec<Vec<BasicBlock>>,
     /// Channels of the five taps.
@@ -56,14 +60,8 @@ pub struct ResNetEncoder {
 impl ResNetEncoder {
     /// `channels` = [stem, stage1..4] (ResNet18: 64, 64, 128, 256, 512); `blocks` per stage
     /// (ResNet18: 2, 2, 2, 2).
-    pub fn new(p: &nn::Path, in_channels: i64, channels: &[i64], blocks: &[usize]) -> Self {
-        let conv1 = nn::conv2d(
-            p / "conv1",
-            in_channels,
-            channels[0],
-            7,
-            nn::ConvConfig { stride: 2, padding: 3, bias: false, ..Default::default() },
-        );
+    pub fn new(p: &nn::Path, in_channels: i64, channels: &[i64], blocks: &[usize], bf16: bool) -> Self {
+        let conv1 = conv(&(p / "conv1"), in_channels, channels[0], 7, 2, 3, bf16);
         let bn1 = nn::batch_norm2d(p / "bn1", channels[0], Default::default());
         let mut layers = Vec::new();
         let mut c_in = channels[0];
@@ -73,7 +71,13 @@ impl ResNetEncoder {
             let lp = p / format!("layer{}", s + 1);
             let mut v = Vec::new();
             for b in 0..blocks[s] {
-                v.push(BasicBlock::new(&(&lp / b.to_string()), if b == 0 { c_in } else { c_out }, c_out, if b == 0 { stride } else { 1 }));
+                v.push(BasicBlock::new(
+                    &(&lp / b.to_string()),
+                    if b == 0 { c_in } else { c_out },
+                    c_out,
+                    if b == 0 { stride } else { 1 },
+                    bf16,
+                ));
             }
             c_in = c_out;
             layers.push(v);
@@ -83,7 +87,7 @@ impl ResNetEncoder {
 
     /// The five feature taps (see the type's docs).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
-        let f0 = x.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        let f0 = self.conv1.forward(x).apply_t(&self.bn1, train).relu();
         let mut feats = vec![f0.shallow_clone()];
         let mut h = f0.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         for layer in &self.layers {

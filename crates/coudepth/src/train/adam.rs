@@ -56,19 +56,23 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powi(self.step as i32);
         let bc2 = 1.0 - self.beta2.powi(self.step as i32);
         let step_size = self.lr / bc1;
+        // θ −= step·m / (√v/√bc2 + ε), written as θ += m / (√v·c1 + c2) with
+        // c1 = −1/(step·√bc2), c2 = −ε/step: two temporaries (g², √v) and in-place passes only.
+        let c1 = -1.0 / (step_size * bc2.sqrt());
+        let c2 = -self.eps / step_size;
         tch::no_grad(|| {
             for i in 0..self.params.len() {
                 let g = self.params[i].grad();
                 if !g.defined() {
                     continue;
                 }
-                let _ = self.m[i].g_mul_scalar_(self.beta1);
-                let _ = self.m[i].g_add_(&(&g * (1.0 - self.beta1)));
-                let _ = self.v[i].g_mul_scalar_(self.beta2);
-                let _ = self.v[i].g_add_(&(&g * &g * (1.0 - self.beta2)));
-                let denom = self.v[i].sqrt() / bc2.sqrt() + self.eps;
-                let upd = &self.m[i] / denom * step_size;
-                let _ = self.params[i].g_sub_(&upd);
+                // m ← β1·m + (1 − β1)·g; v ← β2·v + (1 − β2)·g².
+                let _ = self.m[i].lerp_(&g, 1.0 - self.beta1);
+                let _ = self.v[i].lerp_(&g.square(), 1.0 - self.beta2);
+                let mut d = self.v[i].sqrt();
+                let _ = d.g_mul_scalar_(c1);
+                let _ = d.g_add_scalar_(c2);
+                let _ = self.params[i].addcdiv_(&self.m[i], &d);
             }
         });
     }

@@ -105,7 +105,7 @@ impl SfmLearner {
         let vs = nn::VarStore::new(device);
         let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
         let m = &cfg.model;
-        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels);
+        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, m.bf16()?);
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
 
@@ -326,6 +326,47 @@ mod tests {
         assert!(with_grad > 10);
         let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
         assert!(l.loss(&[&stereo], 0.001).is_err());
+    }
+
+    /// bf16 convolutions (fp32 master weights) give the fp32 loss and gradients to bf16 precision,
+    /// for the stereo network and the SfM networks.
+    #[test]
+    fn bf16_precision_matches_fp32_loss_and_gradients() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 2, 4);
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            let mut cfg = Config::tiny();
+            cfg.mode = mode;
+            let s = match mode {
+                Mode::Stereo => Sample::Stereo(seq.stereo(1, 96, 64)),
+                Mode::Sfm => Sample::Video(seq.video(1, 96, 64)),
+            };
+            tch::manual_seed(5);
+            let a = Learner::new(&cfg, Device::Cpu).unwrap();
+            cfg.model.precision = "bf16".into();
+            let mut b = Learner::new(&cfg, Device::Cpu).unwrap();
+            b.vs_mut().copy(a.vs()).unwrap();
+            let (la, _) = a.loss(&[&s], 0.001).unwrap();
+            let (lb, _) = b.loss(&[&s], 0.001).unwrap();
+            let (va, vb) = (la.double_value(&[]), lb.double_value(&[]));
+            assert!(((va - vb) / va).abs() < 0.01, "{mode:?}: loss {va} vs {vb}");
+            la.backward();
+            lb.backward();
+            let (mut dot, mut na, mut nb) = (0.0, 0.0, 0.0);
+            let vb_vars = b.vs().variables();
+            for (name, t) in a.vs().variables() {
+                let (ga, gb) = (t.grad(), vb_vars[&name].grad());
+                if !ga.defined() {
+                    continue;
+                }
+                assert_eq!(gb.kind(), Kind::Float, "{name}");
+                dot += (&ga * &gb).sum(Kind::Double).double_value(&[]);
+                na += ga.square().sum(Kind::Double).double_value(&[]);
+                nb += gb.square().sum(Kind::Double).double_value(&[]);
+            }
+            let cos = dot / (na.sqrt() * nb.sqrt());
+            eprintln!("{mode:?}: loss {va} vs {vb}, gradient cosine {cos}");
+            assert!(cos > 0.9, "{mode:?}: gradient cosine {cos}");
+        }
     }
 
     #[test]
