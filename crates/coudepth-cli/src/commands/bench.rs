@@ -4,9 +4,10 @@
 
 use anyhow::Result;
 use coudepth::Config;
+use coudepth::data::Sample;
 use coudepth::data::synthetic::{Domain, SceneKind, Sequence};
 use coudepth::data::tensor;
-use coudepth::train::{Adam, StereoLearner};
+use coudepth::train::{Adam, Learner, StereoLearner};
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -212,6 +213,43 @@ fn peak_rss_mb() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// FT and Prop. online steps on one sample, alternated so that both see the same machine state:
+/// (median, min, max) ms of each.
+type Stat = (f64, f64, f64);
+fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch::Device) -> Result<(Stat, Stat)> {
+    let mut opt = Adam::new(learner.vs(), 1e-4, 0.9, 0.99);
+    let mut reg = coudepth::continual::Regularizer::new(learner.vs(), 1e-2);
+    let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
+    let mut ft_v = Vec::new();
+    let mut prop_v = Vec::new();
+    for i in 0..(reps.max(1) * 2 + 4) {
+        for use_reg in [false, true] {
+            let t = Instant::now();
+            opt.zero_grad();
+            let (loss, _) = learner.loss(&[s], beta)?;
+            let lv = loss.double_value(&[]);
+            loss.backward();
+            if use_reg {
+                let d = tracker.distance(lv);
+                reg.apply(reg.gamma * d);
+                tracker.update(lv);
+            }
+            opt.step();
+            if device != tch::Device::Cpu {
+                tch::Cuda::synchronize(0);
+            }
+            if i >= 4 {
+                if use_reg { prop_v.push(t.elapsed().as_secs_f64() * 1e3) } else { ft_v.push(t.elapsed().as_secs_f64() * 1e3) }
+            }
+        }
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        (v[v.len() / 2], v[0], v[v.len() - 1])
+    };
+    Ok((med(&mut ft_v), med(&mut prop_v)))
+}
+
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads);
@@ -268,39 +306,10 @@ pub fn run(a: Args) -> Result<()> {
         report(&mut results, &format!("stereo train step {h}x{w} batch 1 (fwd+bwd+Adam)"), p, step);
         // The continual step's overhead: FT = loss + backward + Adam; Prop. adds the tracker and
         // the fused regulariser step (gradient of γ·D_t·Σ|θ|·|θ − anchor|, in-place anchor copy).
-        let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
-        let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
-        let (ft, prop) = {
-            let mut ft_v = Vec::new();
-            let mut prop_v = Vec::new();
-            for i in 0..(a.reps.max(1) * 2 + 4) {
-                // Alternate so that both see the same machine state.
-                for use_reg in [false, true] {
-                    let t = Instant::now();
-                    opt.zero_grad();
-                    let loss = learner.loss(&l, &r).total;
-                    let lv = loss.double_value(&[]);
-                    loss.backward();
-                    if use_reg {
-                        let d = tracker.distance(lv);
-                        reg.apply(reg.gamma * d);
-                        tracker.update(lv);
-                    }
-                    opt.step();
-                    if device != tch::Device::Cpu {
-                        tch::Cuda::synchronize(0);
-                    }
-                    if i >= 4 {
-                        if use_reg { prop_v.push(t.elapsed().as_secs_f64() * 1e3) } else { ft_v.push(t.elapsed().as_secs_f64() * 1e3) }
-                    }
-                }
-            }
-            let med = |v: &mut Vec<f64>| {
-                v.sort_by(|a, b| a.total_cmp(b));
-                (v[v.len() / 2], v[0], v[v.len() - 1])
-            };
-            (med(&mut ft_v), med(&mut prop_v))
-        };
+        let stereo = Learner::Stereo(learner);
+        let sample = Sample::Stereo(s.clone());
+        let (ft, prop) = ft_vs_prop(a.reps, &stereo, &sample, 0.0, device)?;
+        let Learner::Stereo(learner) = stereo else { anyhow::bail!("a stereo learner was built") };
         report(&mut results, &format!("online step FT {h}x{w}"), p, ft);
         report(&mut results, &format!("online step Prop. {h}x{w}"), p, prop);
         println!("| Prop./FT step-time ratio | {p} | {:.3} | | | |", prop.0 / ft.0);
@@ -312,7 +321,44 @@ pub fn run(a: Args) -> Result<()> {
         report(&mut results, &format!("stereo inference {h}x{w}"), p, inf);
         let params = coudepth::model::parameter_count(&learner.vs);
         results.push(json!({"what": "parameters", "preset": p, "count": params}));
+        // SfM: depth network on both frames, pose network both ways, the SC losses.
+        let mut scfg = cfg.clone();
+        scfg.mode = coudepth::Mode::Sfm;
+        coudepth::rng::seed_torch(0);
+        let sfm = Learner::new(&scfg, device)?;
+        let v = Sample::Video(Sequence::new(Domain::parse("city")?, 1, 6).video_pair(1, 3, w, h));
+        let (ft, prop) = ft_vs_prop(a.reps, &sfm, &v, scfg.loss.sfm_smooth_online, device)?;
+        report(&mut results, &format!("SfM online step FT {h}x{w}"), p, ft);
+        report(&mut results, &format!("SfM online step Prop. {h}x{w}"), p, prop);
+        println!("| SfM Prop./FT step-time ratio | {p} | {:.3} | | | |", prop.0 / ft.0);
+        results.push(json!({"what": "sfm_prop_over_ft", "preset": p, "ratio": prop.0 / ft.0}));
     }
+    // Frame decode + resize (a KITTI-size PNG to the paper's 320×256) and the replay store.
+    let dir = tempfile::tempdir()?;
+    let big = Sequence::new(Domain::parse("city")?, 1, 2).stereo(0, 1242, 375);
+    let png = dir.path().join("frame.png");
+    coudepth::data::io::save_rgb(&big.left, &png)?;
+    let t = time(a.reps, || {
+        if let Ok(f) = coudepth::data::io::load_rgb(&png) {
+            let _ = f.resized(320, 256);
+        }
+    });
+    report(&mut results, "decode 1242x375 PNG + resize to 320x256", "-", t);
+    let small = Sample::Stereo(Sequence::new(Domain::parse("city")?, 1, 2).stereo(0, 320, 256));
+    let mut store =
+        coudepth::continual::ReplayStore::open(&dir.path().join("replay"), 1 << 30, 0, coudepth::continual::replay::Codec::Png)?;
+    let mut rng = coudepth::rng::SeededRng::new(0);
+    let t = time(a.reps, || {
+        let _ = store.admit(&small, &mut rng);
+    });
+    report(&mut results, "replay store write (stereo 320x256, PNG, fsync)", "-", t);
+    let n = store.len();
+    let mut i = 0;
+    let t = time(a.reps, || {
+        let _ = store.get(i % n.max(1));
+        i += 1;
+    });
+    report(&mut results, "replay store read (stereo 320x256, PNG)", "-", t);
     let rss = peak_rss_mb();
     println!("\npeak RSS {rss:.0} MiB; threads {}; device {}", tch::get_num_threads(), a.device);
     results.push(json!({"what": "peak_rss_mib", "value": rss, "threads": tch::get_num_threads()}));
