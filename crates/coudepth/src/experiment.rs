@@ -6,9 +6,8 @@
 
 use crate::config::Config;
 use crate::continual::Method;
-use crate::data::sample::Sample;
-use crate::data::sets::split_samples;
-use crate::data::splits::{Group, Split};
+use crate::data::sets::{SampleSet, online_data};
+use crate::data::splits::Group;
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
@@ -146,8 +145,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;
     drop(learner);
-    let online_group = Group::parse(&cfg.data.online_group)?;
-    let mut data: Option<(Vec<Sample>, Vec<Sample>)> = None;
+    let mut data: Option<(Box<dyn SampleSet>, Box<dyn SampleSet>)> = None;
     let mut cells = Vec::new();
     for m in &spec.methods {
         let method = Method::parse(m)?;
@@ -163,19 +161,16 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
                 continue;
             }
             if data.is_none() {
-                let stream = split_samples(&cfg, online_group, Split::Online)?;
-                let mut pre = split_samples(&cfg, online_group, Split::Pretrain)?;
-                pre.extend(split_samples(&cfg, Group::parse(&cfg.data.other_group)?, Split::Pretrain)?);
-                data = Some((stream, pre));
+                data = Some(online_data(&cfg)?);
             }
             let Some((stream, pre)) = data.as_ref() else { continue };
             let mut c = cfg.clone();
             c.online.method = method.name().into();
             c.online.seed = seed;
             let l = load_learner(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
-            on_event(Event::CellStart(method.name(), seed, stream.len()));
+            on_event(Event::CellStart(method.name(), seed, stream.count()));
             let mut ms = Vec::new();
-            let inputs = OnlineInputs { stream, pretrain_set: pre, tracker_init, stop_after: None };
+            let inputs = OnlineInputs { stream: stream.as_ref(), pretrain_set: pre.as_ref(), tracker_init, stop_after: None };
             let (l, st) = run_online(&c, l, &inputs, &dir, &mut |r| {
                 ms.push(r.step_ms);
                 on_event(Event::Online(r));

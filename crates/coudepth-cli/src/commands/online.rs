@@ -4,8 +4,8 @@
 use crate::common::{ConfigArgs, bar};
 use anyhow::{Context, Result};
 use coudepth::Config;
-use coudepth::data::sets::{available, split_samples};
-use coudepth::data::splits::{Group, Split};
+use coudepth::data::sets::{SampleSet, online_data};
+use coudepth::data::splits::Group;
 use coudepth::train::online::{OnlineInputs, boundary_spikes, run_online};
 use coudepth::train::{Learner, checkpoint};
 use std::path::{Path, PathBuf};
@@ -58,28 +58,14 @@ pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
     Ok(Prepared { cfg, learner, tracker_init })
 }
 
-/// Renders the online stream and the pre-training replay set of `cfg`.
-pub fn data(cfg: &Config) -> Result<(Vec<coudepth::data::Sample>, Vec<coudepth::data::Sample>)> {
-    let online = Group::parse(&cfg.data.online_group)?;
-    let other = Group::parse(&cfg.data.other_group)?;
-    let stream = split_samples(cfg, online, Split::Online)?;
-    let mut pre = split_samples(cfg, online, Split::Pretrain)?;
-    if available(cfg, other) {
-        pre.extend(split_samples(cfg, other, Split::Pretrain)?);
-    } else {
-        tracing::warn!("the {} group has no dataset root: replay uses the {} pre-training set only", other.name(), online.name());
-    }
-    Ok((stream, pre))
-}
-
 /// Runs one online run with a progress bar; returns the learner and state.
 pub fn run_with_bar(
     p: Prepared,
-    stream: &[coudepth::data::Sample],
-    pre: &dyn coudepth::train::online::SampleSet,
+    stream: &dyn SampleSet,
+    pre: &dyn SampleSet,
     out: &Path,
 ) -> Result<(Learner, coudepth::train::online::OnlineState)> {
-    let pb = bar(stream.len() as u64, &p.cfg.online.method);
+    let pb = bar(stream.count() as u64, &p.cfg.online.method);
     let inputs = OnlineInputs { stream, pretrain_set: pre, tracker_init: p.tracker_init, stop_after: None };
     let r = run_online(&p.cfg, p.learner, &inputs, out, &mut |r| {
         pb.set_position(r.position as u64 + 1);
@@ -107,13 +93,13 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     let p = prepare(cfg.clone(), &a.from)?;
-    let (stream, pre) = data(&cfg)?;
-    let (_, state) = run_with_bar(p, &stream, &pre, &a.out)?;
+    let (stream, pre) = online_data(&cfg)?;
+    let (_, state) = run_with_bar(p, stream.as_ref(), pre.as_ref(), &a.out)?;
     println!(
         "online ({}): {} steps over {} frames, {} skipped; replay memory {} frames / {} bytes; run in {}",
         cfg.online.method,
         state.step,
-        stream.len(),
+        stream.count(),
         state.skipped,
         state.replay.entries.len(),
         state.replay.bytes(),

@@ -13,6 +13,7 @@
 
 use super::io;
 use super::sample::{Sample, VideoSample};
+use super::sets::LazySet;
 use super::splits::Split;
 use super::stream::{list_images, parse_intrinsics};
 use crate::config::{Config, Mode};
@@ -34,9 +35,9 @@ pub fn default_intrinsics() -> Intrinsics {
     Intrinsics { fx: 518.857901, fy: 519.469611, cx: 325.582449, cy: 253.736166, width: 640, height: 480 }
 }
 
-/// The paper's split of NYU under `cfg.data.nyu_root`. Only SfM uses NYU (a stereo config asks
-/// for a stereo dataset).
-pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
+/// The paper's split of NYU under `cfg.data.nyu_root`, read when asked for. Only SfM uses NYU (a
+/// stereo config asks for a stereo dataset).
+pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
     if cfg.data.nyu_root.is_empty() {
         return Err(Error::config("data.nyu_root", "is empty: set it to the rectified NYU v2 root"));
     }
@@ -58,23 +59,33 @@ pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
     scenes.sort_by(|a, b| (category(a), a.clone()).cmp(&(category(b), b.clone())));
     let online = split == Split::Online;
     let gap = cfg.data.frame_gap_indoor.max(1);
-    let mut out = Vec::new();
+    let mut out = LazySet::default();
     for s in scenes.iter().filter(|s| (category(s).as_str() > LAST_PRETRAIN) == online) {
-        let mut v = super::sets::dump_pairs(&tr.join(s), gap, w, h, &category(s), cfg)?;
-        out.extend(v.drain(..).map(Sample::Video));
+        out.extend(super::sets::dump_pairs(&tr.join(s), gap, w, h, &category(s), cfg)?);
     }
     Ok(out)
 }
 
-fn test_set(dir: &Path, w: u32, h: u32) -> Result<Vec<Sample>> {
+fn test_set(dir: &Path, w: u32, h: u32) -> Result<LazySet> {
     let color = dir.join("color");
     let names = list_images(&color)?;
-    let cam = dir.join("cam.txt");
-    let mut out = Vec::new();
+    if names.is_empty() {
+        return Err(Error::data(&color, "no test images"));
+    }
+    let mut out = LazySet::default();
     for n in names {
-        let p = color.join(&n);
+        let (dir, color) = (dir.to_path_buf(), color.clone());
+        out.push("nyu", move || test_frame(&dir, &color, &n, w, h));
+    }
+    Ok(out)
+}
+
+fn test_frame(dir: &Path, color: &Path, n: &str, w: u32, h: u32) -> Result<Sample> {
+    let cam = dir.join("cam.txt");
+    {
+        let p = color.join(n);
         let img = io::load_rgb(&p)?;
-        let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(&n);
+        let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(n);
         let dn = dir.join("depth").join(format!("{stem}.npy"));
         let gt = if dn.exists() {
             io::load_depth_npy(&dn)?
@@ -90,7 +101,7 @@ fn test_set(dir: &Path, w: u32, h: u32) -> Result<Vec<Sample>> {
             default_intrinsics().resized(img.width, img.height)
         };
         let f = img.resized(w, h);
-        out.push(Sample::Video(VideoSample {
+        Ok(Sample::Video(VideoSample {
             t: f.clone(),
             t1: f,
             depth_t: Some(gt),
@@ -99,17 +110,19 @@ fn test_set(dir: &Path, w: u32, h: u32) -> Result<Vec<Sample>> {
             t_from_t1: None,
             domain: "nyu".into(),
             id: p.display().to_string(),
-        }));
+        }))
     }
-    if out.is_empty() {
-        return Err(Error::data(&color, "no test images"));
-    }
-    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn split(cfg: &Config, s: Split) -> Result<Vec<Sample>> {
+        use crate::data::sets::SampleSet;
+        let set = super::split(cfg, s)?;
+        (0..set.count()).map(|i| set.sample(i)).collect()
+    }
 
     #[test]
     fn a_rectified_nyu_tree_gives_the_papers_splits() {

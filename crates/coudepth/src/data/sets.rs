@@ -1,6 +1,10 @@
 //! The samples of a split of a dataset group: rendered from the synthetic world
 //! (`data.dataset = "synthetic"`), or read from disk (`"real"`: the `outdoor` group is KITTI raw,
 //! `weather` virtual KITTI 2, `indoor` rectified NYU v2), with the paper's splits (METHOD.md §6).
+//!
+//! Real splits are [`LazySet`]s: listing a split reads the folder structure and calibration only,
+//! and each sample is read from disk when it is asked for, so a paper-size split never has to fit
+//! in memory.
 
 use super::kitti::{self, KittiRaw, TestFrame};
 use super::sample::{Sample, VideoSample};
@@ -9,19 +13,141 @@ use super::{nyu, vkitti};
 use crate::config::{Config, Mode};
 use crate::error::{Error, Result};
 use std::collections::HashSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-/// The samples of `split` of `group` under `cfg` (mode, resolution, dataset roots), in order.
-pub fn split_samples(cfg: &Config, group: Group, split: Split) -> Result<Vec<Sample>> {
+/// An ordered, indexable set of samples: a split held in memory (`Vec<Sample>`), read from disk
+/// on demand ([`LazySet`]), or rendered on demand (`train::pretrain::SyntheticSet`).
+pub trait SampleSet {
+    /// Number of samples.
+    fn count(&self) -> usize;
+    /// Sample `i` (`i < count()`); an error names the file at fault.
+    fn sample(&self, i: usize) -> Result<Sample>;
+    /// The domain label of sample `i` (cheap where the set knows it without loading).
+    fn domain(&self, i: usize) -> Result<String> {
+        Ok(self.sample(i)?.domain().to_string())
+    }
+}
+
+fn out_of_range(i: usize, n: usize) -> Error {
+    Error::config("data", format!("sample index {i} out of range ({n} samples)"))
+}
+
+impl SampleSet for Vec<Sample> {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn sample(&self, i: usize) -> Result<Sample> {
+        self.get(i).cloned().ok_or_else(|| out_of_range(i, self.len()))
+    }
+    fn domain(&self, i: usize) -> Result<String> {
+        self.get(i).map(|s| s.domain().to_string()).ok_or_else(|| out_of_range(i, self.len()))
+    }
+}
+
+type Loader = Box<dyn Fn() -> Result<Sample> + Send + Sync>;
+
+/// Samples read from disk when asked for: (domain, loader) per sample.
+#[derive(Default)]
+pub struct LazySet {
+    items: Vec<(String, Loader)>,
+}
+
+impl LazySet {
+    /// Appends a sample of `domain` that `load` reads.
+    pub fn push(&mut self, domain: &str, load: impl Fn() -> Result<Sample> + Send + Sync + 'static) {
+        self.items.push((domain.to_string(), Box::new(load)));
+    }
+    /// Appends all of `other`.
+    pub fn extend(&mut self, other: LazySet) {
+        self.items.extend(other.items);
+    }
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+    /// Whether the set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+}
+
+impl SampleSet for LazySet {
+    fn count(&self) -> usize {
+        self.items.len()
+    }
+    fn sample(&self, i: usize) -> Result<Sample> {
+        (self.items.get(i).ok_or_else(|| out_of_range(i, self.items.len()))?.1)()
+    }
+    fn domain(&self, i: usize) -> Result<String> {
+        self.items.get(i).map(|x| x.0.clone()).ok_or_else(|| out_of_range(i, self.items.len()))
+    }
+}
+
+/// Several sets one after the other.
+pub struct Chain(pub Vec<Box<dyn SampleSet>>);
+
+impl Chain {
+    fn locate(&self, mut i: usize) -> Result<(&dyn SampleSet, usize)> {
+        let n = self.count();
+        for s in &self.0 {
+            if i < s.count() {
+                return Ok((s.as_ref(), i));
+            }
+            i -= s.count();
+        }
+        Err(out_of_range(i, n))
+    }
+}
+
+impl SampleSet for Chain {
+    fn count(&self) -> usize {
+        self.0.iter().map(|s| s.count()).sum()
+    }
+    fn sample(&self, i: usize) -> Result<Sample> {
+        let (s, j) = self.locate(i)?;
+        s.sample(j)
+    }
+    fn domain(&self, i: usize) -> Result<String> {
+        let (s, j) = self.locate(i)?;
+        s.domain(j)
+    }
+}
+
+/// The samples of `split` of `group` under `cfg` (mode, resolution, dataset roots), in order:
+/// rendered into memory for the synthetic world, listed lazily for real datasets.
+pub fn split_set(cfg: &Config, group: Group, split: Split) -> Result<Box<dyn SampleSet>> {
     match cfg.data.dataset.as_str() {
-        "synthetic" => Ok(render_split(cfg, group, split, &mut || {})),
-        "real" => match group {
-            Group::Outdoor => kitti_split(cfg, split),
-            Group::Weather => vkitti::split(cfg, split),
-            Group::Indoor => nyu::split(cfg, split),
-        },
+        "synthetic" => Ok(Box::new(render_split(cfg, group, split, &mut || {}))),
+        "real" => Ok(Box::new(match group {
+            Group::Outdoor => kitti_split(cfg, split)?,
+            Group::Weather => vkitti::split(cfg, split)?,
+            Group::Indoor => nyu::split(cfg, split)?,
+        })),
         d => Err(Error::config("data.dataset", format!("'{d}' is not one of synthetic, real"))),
     }
+}
+
+/// [`split_set`] read into memory (test sets).
+pub fn split_samples(cfg: &Config, group: Group, split: Split) -> Result<Vec<Sample>> {
+    let set = split_set(cfg, group, split)?;
+    (0..set.count()).map(|i| set.sample(i)).collect()
+}
+
+/// What an online run reads: the online group's online split (the stream) and the replay source,
+/// the pre-training splits of the online group and — when its dataset is available — of the other
+/// group.
+pub fn online_data(cfg: &Config) -> Result<(Box<dyn SampleSet>, Box<dyn SampleSet>)> {
+    let online = Group::parse(&cfg.data.online_group)?;
+    let other = Group::parse(&cfg.data.other_group)?;
+    let stream = split_set(cfg, online, Split::Online)?;
+    let mut pre = vec![split_set(cfg, online, Split::Pretrain)?];
+    if available(cfg, other) {
+        pre.push(split_set(cfg, other, Split::Pretrain)?);
+    } else {
+        tracing::warn!("the {} group has no dataset root: replay uses the {} pre-training set only", other.name(), online.name());
+    }
+    Ok((stream, Box::new(Chain(pre))))
 }
 
 /// Whether the dataset of `group` is available under `cfg` (always for the synthetic world; a
@@ -58,9 +184,9 @@ fn cap(n: usize, cfg: &Config) -> usize {
 /// KITTI raw: pre-training = road + residential_1, online = residential_2 → city → campus, test
 /// = the Eigen frames (with velodyne or precomputed ground truth); Eigen frames are never
 /// trained on. Drives of a category that are not on disk are left out (logged).
-pub fn kitti_split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
+pub fn kitti_split(cfg: &Config, split: Split) -> Result<LazySet> {
     let root = required(&cfg.data.kitti_root, "data.kitti_root")?;
-    let raw = KittiRaw::open(root)?;
+    let raw = Arc::new(KittiRaw::open(root)?);
     let cats = if cfg.data.kitti_categories.is_empty() {
         kitti::parse_categories(kitti::CATEGORIES, Path::new("kitti_categories.txt"))?
     } else {
@@ -68,29 +194,35 @@ pub fn kitti_split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
         kitti::parse_categories(&kitti::read_bounded(p, 1 << 20)?, p)?
     };
     let eigen = eigen_frames(cfg)?;
-    let gt_dir = (!cfg.data.kitti_gt.is_empty()).then(|| Path::new(&cfg.data.kitti_gt));
-    let (w, h) = (cfg.data.width, cfg.data.height);
-    let mut out = Vec::new();
+    let gt_dir: Option<PathBuf> = (!cfg.data.kitti_gt.is_empty()).then(|| PathBuf::from(&cfg.data.kitti_gt));
+    let (w, h, mode) = (cfg.data.width, cfg.data.height, cfg.mode);
+    let mut out = LazySet::default();
     if split == Split::Test {
         if eigen.is_empty() {
             return Err(Error::config("data.kitti_eigen_list", "the KITTI test set is the Eigen split: set this to eigen/test_files.txt"));
         }
         let cat_of = |d: &str| cats.iter().find(|c| c.1 == d).map(|c| c.0.clone()).unwrap_or_else(|| "kitti".into());
         for f in &eigen {
-            let Some(d) = raw.drive(&f.drive) else { continue };
+            let Some(di) = raw.drives.iter().position(|d| d.name == f.drive) else { continue };
+            let d = &raw.drives[di];
             let Some(i) = d.frames.iter().position(|x| *x == f.frame) else {
                 return Err(Error::data(&d.dir, format!("Eigen test frame {} is not in image_02/data", f.frame)));
             };
             let domain = cat_of(&d.name);
-            out.push(match cfg.mode {
-                Mode::Stereo => Sample::Stereo(raw.stereo(d, i, w, h, true, gt_dir, &domain)?),
-                Mode::Sfm => {
-                    // The pair partner is the next frame (or the previous one at a drive's end).
-                    let (a, gap) = if i + 1 < d.frames.len() { (i, 1) } else { (i.saturating_sub(1), 1) };
-                    let mut v = raw.video(d, a, gap, w, h, false, gt_dir, &domain)?;
-                    v.depth_t = raw.ground_truth(d, &d.frames[i], false, gt_dir)?;
-                    Sample::Video(v)
-                }
+            let (raw, gt_dir, dom) = (raw.clone(), gt_dir.clone(), domain.clone());
+            out.push(&domain, move || {
+                let d = &raw.drives[di];
+                let g = gt_dir.as_deref();
+                Ok(match mode {
+                    Mode::Stereo => Sample::Stereo(raw.stereo(d, i, w, h, true, g, &dom)?),
+                    Mode::Sfm => {
+                        // The pair partner is the next frame (or the previous one at a drive's end).
+                        let a = if i + 1 < d.frames.len() { i } else { i.saturating_sub(1) };
+                        let mut v = raw.video(d, a, 1, w, h, false, g, &dom)?;
+                        v.depth_t = raw.ground_truth(d, &d.frames[i], false, g)?;
+                        Sample::Video(v)
+                    }
+                })
             });
         }
         return Ok(out);
@@ -105,25 +237,29 @@ pub fn kitti_split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
             let dump = Path::new(&cfg.data.kitti_sfm_root).join(format!("{name}_02"));
             if dump.is_dir() {
                 found += 1;
-                out.extend(dump_pairs(&dump, gap, w, h, cat, cfg)?.into_iter().map(Sample::Video));
+                out.extend(dump_pairs(&dump, gap, w, h, cat, cfg)?);
                 continue;
             }
         }
-        let Some(d) = raw.drive(name) else {
+        let Some(di) = raw.drives.iter().position(|d| d.name == *name) else {
             tracing::debug!("KITTI drive {name} ({cat}) is not under {}", root.display());
             continue;
         };
         found += 1;
+        let d = &raw.drives[di];
         let n = cap(d.frames.len(), cfg);
         for i in 0..n {
-            if excluded.contains(&(d.name.as_str(), d.frames[i].as_str())) {
+            if excluded.contains(&(d.name.as_str(), d.frames[i].as_str())) || (mode == Mode::Sfm && i + gap >= d.frames.len()) {
                 continue;
             }
-            match cfg.mode {
-                Mode::Stereo => out.push(Sample::Stereo(raw.stereo(d, i, w, h, false, None, cat)?)),
-                Mode::Sfm if i + gap < d.frames.len() => out.push(Sample::Video(raw.video(d, i, gap, w, h, false, None, cat)?)),
-                Mode::Sfm => {}
-            }
+            let (raw, cat2) = (raw.clone(), cat.clone());
+            out.push(cat, move || {
+                let d = &raw.drives[di];
+                Ok(match mode {
+                    Mode::Stereo => Sample::Stereo(raw.stereo(d, i, w, h, false, None, &cat2)?),
+                    Mode::Sfm => Sample::Video(raw.video(d, i, gap, w, h, false, None, &cat2)?),
+                })
+            });
         }
     }
     if found == 0 {
@@ -133,45 +269,43 @@ pub fn kitti_split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
 }
 
 /// Monocular pairs (i, i + gap) of an SC-SfMLearner dump folder (`*.jpg` + `cam.txt`, K at the
-/// folder's image size), resized to `width` × `height`.
-pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str, cfg: &Config) -> Result<Vec<VideoSample>> {
+/// folder's image size), resized to `width` × `height`, read when asked for. The folder listing,
+/// `cam.txt` and the first image's size are read now; an image of another size is an error
+/// naming it when it is loaded.
+pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str, cfg: &Config) -> Result<LazySet> {
     let names = super::stream::list_images(dir)?;
+    let mut out = LazySet::default();
+    let Some(first) = names.first() else { return Ok(out) };
+    let fp = dir.join(first);
+    let size = image::image_dimensions(&fp).map_err(|e| Error::Image { path: fp.clone(), message: e.to_string() })?;
     let cam = dir.join("cam.txt");
-    let mut out = Vec::new();
-    let mut first: Option<(u32, u32)> = None;
-    let mut k = None;
+    let k = super::stream::parse_intrinsics(&kitti::read_bounded(&cam, 1 << 16)?, size.0, size.1, &cam)?.k.resized(width, height);
+    let names = Arc::new(names);
     let n = cap(names.len(), cfg);
-    let load = |name: &str, first: &mut Option<(u32, u32)>| -> Result<super::Frame> {
-        let p = dir.join(name);
-        let f = super::io::load_rgb(&p)?;
-        match first {
-            None => *first = Some((f.width, f.height)),
-            Some(s) if *s != (f.width, f.height) => {
-                return Err(Error::data(&p, format!("{}x{} image in a folder of {}x{} images", f.width, f.height, s.0, s.1)));
-            }
-            _ => {}
-        }
-        Ok(f)
-    };
     for i in 0..n {
         if i + gap >= names.len() {
             break;
         }
-        let t = load(&names[i], &mut first)?;
-        let t1 = load(&names[i + gap], &mut first)?;
-        if k.is_none() {
-            let text = kitti::read_bounded(&cam, 1 << 16)?;
-            k = Some(super::stream::parse_intrinsics(&text, t.width, t.height, &cam)?.k);
-        }
-        out.push(VideoSample {
-            t: t.resized(width, height),
-            t1: t1.resized(width, height),
-            depth_t: None,
-            depth_t1: None,
-            k: k.map(|k| k.resized(width, height)),
-            t_from_t1: None,
-            domain: domain.into(),
-            id: format!("{}/{}", dir.display(), names[i]),
+        let (names, dir, dom) = (names.clone(), dir.to_path_buf(), domain.to_string());
+        out.push(domain, move || {
+            let load = |name: &str| -> Result<super::Frame> {
+                let p = dir.join(name);
+                let f = super::io::load_rgb(&p)?;
+                if (f.width, f.height) != size {
+                    return Err(Error::data(&p, format!("{}x{} image in a folder of {}x{} images", f.width, f.height, size.0, size.1)));
+                }
+                Ok(f)
+            };
+            Ok(Sample::Video(VideoSample {
+                t: load(&names[i])?.resized(width, height),
+                t1: load(&names[i + gap])?.resized(width, height),
+                depth_t: None,
+                depth_t1: None,
+                k: Some(k),
+                t_from_t1: None,
+                domain: dom.clone(),
+                id: format!("{}/{}", dir.display(), names[i]),
+            }))
         });
     }
     Ok(out)
@@ -258,6 +392,17 @@ mod tests {
         assert!(v.id.contains("drive_0015_sync_02"));
         assert!((v.k.unwrap().fx - 60.0 * cfg.data.width as f64 / 104.0).abs() < 1e-9);
         cfg.data.kitti_sfm_root.clear();
+        // Splits are read on demand: listing is cheap, and a file removed after listing is an
+        // error naming it when (and only when) its sample is loaded.
+        cfg.mode = Mode::Stereo;
+        let set = split_set(&cfg, Group::Outdoor, Split::Online).unwrap();
+        assert_eq!(set.count(), 10);
+        assert_eq!(set.domain(9).unwrap(), "campus");
+        std::fs::remove_file(d.path().join("2011_09_28/2011_09_28_drive_0016_sync/image_03/data/0000000003.png")).unwrap();
+        assert!(set.sample(8).is_ok());
+        let e = set.sample(9).unwrap_err().to_string();
+        assert!(e.contains("image_03/data/0000000003.png"), "{e}");
+        cfg.mode = Mode::Sfm;
         // Without the Eigen list there is no test set, and the error says which key to set.
         cfg.data.kitti_eigen_list.clear();
         let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();

@@ -176,8 +176,8 @@ pub fn sequences(root: &Path, variations: &[&str]) -> Result<Vec<VkittiSequence>
     Ok(out)
 }
 
-/// The paper's split of virtual KITTI 2 under `cfg.data.vkitti_root`.
-pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
+/// The paper's split of virtual KITTI 2 under `cfg.data.vkitti_root`, read when asked for.
+pub fn split(cfg: &Config, split: Split) -> Result<super::sets::LazySet> {
     if cfg.data.vkitti_root.is_empty() {
         return Err(Error::config("data.vkitti_root", "is empty: set it to the Virtual KITTI 2 root"));
     }
@@ -192,9 +192,11 @@ pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
         return Err(Error::data(root, "no SceneNN/<variation> folder of this split"));
     }
     let gap = cfg.data.frame_gap.max(1);
-    let mut out = Vec::new();
-    for s in &seqs {
-        let r = s.part(split == Split::Test);
+    let seqs = std::sync::Arc::new(seqs);
+    let (mode, w, h, test) = (cfg.mode, cfg.data.width, cfg.data.height, split == Split::Test);
+    let mut out = super::sets::LazySet::default();
+    for (si, s) in seqs.iter().enumerate() {
+        let r = s.part(test);
         let mut n = 0;
         for i in r.clone() {
             if cfg.mode == Mode::Sfm && i + gap >= r.end {
@@ -203,7 +205,8 @@ pub fn split(cfg: &Config, split: Split) -> Result<Vec<Sample>> {
             if cfg.data.max_frames_per_sequence > 0 && n >= cfg.data.max_frames_per_sequence {
                 break;
             }
-            out.push(s.sample(cfg.mode, i, gap, cfg.data.width, cfg.data.height, split == Split::Test)?);
+            let seqs2 = seqs.clone();
+            out.push(&s.variation, move || seqs2[si].sample(mode, i, gap, w, h, test));
             n += 1;
         }
     }
@@ -262,6 +265,12 @@ mod tests {
                 std::fs::write(d.join("extrinsic.txt"), et).unwrap();
             }
         }
+    }
+
+    fn split(cfg: &Config, s: Split) -> Result<Vec<Sample>> {
+        use crate::data::sets::SampleSet;
+        let set = super::split(cfg, s)?;
+        (0..set.count()).map(|i| set.sample(i)).collect()
     }
 
     #[test]

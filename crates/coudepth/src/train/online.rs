@@ -78,7 +78,7 @@ pub struct StepRecord {
 /// Inputs of an online run.
 pub struct OnlineInputs<'a> {
     /// The ordered stream.
-    pub stream: &'a [Sample],
+    pub stream: &'a dyn SampleSet,
     /// The pre-training set (replay source).
     pub pretrain_set: &'a dyn SampleSet,
     /// Initial tracker statistics (μ, σ²): the end of pre-training.
@@ -87,23 +87,7 @@ pub struct OnlineInputs<'a> {
     pub stop_after: Option<usize>,
 }
 
-/// An indexable set of samples that replay draws from (the pre-training set): held in memory
-/// (`Vec<Sample>`) or rendered on demand ([`crate::data::splits::SyntheticSet`]).
-pub trait SampleSet {
-    /// Number of samples.
-    fn count(&self) -> usize;
-    /// Sample `i` (`i < count()`).
-    fn sample(&self, i: usize) -> Result<Sample>;
-}
-
-impl SampleSet for Vec<Sample> {
-    fn count(&self) -> usize {
-        self.len()
-    }
-    fn sample(&self, i: usize) -> Result<Sample> {
-        self.get(i).cloned().ok_or_else(|| Error::config("online", format!("replay index {i} out of range ({})", self.len())))
-    }
-}
+pub use crate::data::sets::SampleSet;
 
 /// When an online step's update is refused (deployment guard, `coudepth stream`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -430,7 +414,7 @@ pub fn run_online(
 ) -> Result<(Learner, OnlineState)> {
     let mut session = OnlineSession::open(cfg, learner, inputs.pretrain_set, inputs.tracker_init, run_dir)?;
     let stream = inputs.stream;
-    let n = stream.len();
+    let n = stream.count();
     let mut done_here = 0usize;
     while session.state.position < n {
         if inputs.stop_after.is_some_and(|k| done_here >= k) {
@@ -438,15 +422,15 @@ pub fn run_online(
             return Ok(session.into_parts());
         }
         let pos = session.state.position;
-        let online = &stream[pos];
-        if pos > 0 && stream[pos - 1].domain() != online.domain() && !session.state.boundaries.contains(&pos) {
+        let online = stream.sample(pos)?;
+        if pos > 0 && stream.domain(pos - 1)? != online.domain() && !session.state.boundaries.contains(&pos) {
             session.state.boundaries.push(pos);
         }
-        let rec = session.step(online, None)?;
+        let rec = session.step(&online, None)?;
         done_here += 1;
         on_step(&rec);
         let p = session.state.position;
-        let domain_ends = p == n || stream[p].domain() != online.domain();
+        let domain_ends = p == n || stream.domain(p)? != online.domain();
         if domain_ends {
             session.snapshot_domain(online.domain())?;
         }

@@ -6,6 +6,7 @@ use super::checkpoint::{self, State};
 use super::learner::Learner;
 use crate::config::{Config, Mode};
 use crate::data::sample::Sample;
+use crate::data::sets::SampleSet;
 use crate::data::splits::{self, Group, Split, World};
 use crate::error::{Error, Result};
 use crate::rng::SeededRng;
@@ -53,7 +54,7 @@ impl SyntheticSet {
     }
 }
 
-impl super::online::SampleSet for SyntheticSet {
+impl SampleSet for SyntheticSet {
     fn count(&self) -> usize {
         self.refs.len()
     }
@@ -103,7 +104,7 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
 pub fn pretrain(
     cfg: &Config,
     run_dir: &Path,
-    data: Option<(Vec<Sample>, Vec<Sample>)>,
+    data: Option<(Box<dyn SampleSet>, Box<dyn SampleSet>)>,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<(Learner, State)> {
     let device = crate::device::parse_device(&cfg.runtime.device)?;
@@ -145,14 +146,14 @@ pub fn pretrain(
         None => {
             let ga = Group::parse(&cfg.data.online_group)?;
             let gb = Group::parse(&cfg.data.other_group)?;
-            (crate::data::sets::split_samples(cfg, ga, Split::Pretrain)?, crate::data::sets::split_samples(cfg, gb, Split::Pretrain)?)
+            (crate::data::sets::split_set(cfg, ga, Split::Pretrain)?, crate::data::sets::split_set(cfg, gb, Split::Pretrain)?)
         }
     };
-    if a.is_empty() || b.is_empty() {
+    if a.count() == 0 || b.count() == 0 {
         return Err(Error::config("data", "a pre-training split is empty"));
     }
     let bs = cfg.pretrain.batch_size;
-    let per_epoch = (2 * a.len().max(b.len())).div_ceil(bs);
+    let per_epoch = (2 * a.count().max(b.count())).div_ceil(bs);
     let total = per_epoch * cfg.pretrain.epochs;
     let csv_path = run_dir.join("pretrain.csv");
     let fresh = !csv_path.exists() || state.step == 0;
@@ -160,11 +161,12 @@ pub fn pretrain(
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
         let mut rng = state.rng_epoch_start.clone();
-        let order = interleave(a.len(), b.len(), &mut rng);
+        let order = interleave(a.count(), b.count(), &mut rng);
         let batches: Vec<&[(u8, usize)]> = order.chunks(bs).collect();
         for (bi, chunk) in batches.iter().enumerate().skip(state.batch_in_epoch) {
             let t0 = Instant::now();
-            let batch: Vec<&Sample> = chunk.iter().map(|&(g, i)| if g == 0 { &a[i] } else { &b[i] }).collect();
+            let owned: Vec<Sample> = chunk.iter().map(|&(g, i)| if g == 0 { a.sample(i) } else { b.sample(i) }).collect::<Result<_>>()?;
+            let batch: Vec<&Sample> = owned.iter().collect();
             opt.zero_grad();
             let (loss, terms) = learner.loss(&batch, cfg.loss.sfm_smooth_pretrain)?;
             let lv = loss.double_value(&[]);
