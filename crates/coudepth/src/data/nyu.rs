@@ -82,36 +82,31 @@ fn test_set(dir: &Path, w: u32, h: u32) -> Result<LazySet> {
 
 fn test_frame(dir: &Path, color: &Path, n: &str, w: u32, h: u32) -> Result<Sample> {
     let cam = dir.join("cam.txt");
-    {
-        let p = color.join(n);
-        let img = io::load_rgb(&p)?;
-        let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(n);
-        let dn = dir.join("depth").join(format!("{stem}.npy"));
-        let gt = if dn.exists() {
-            io::load_depth_npy(&dn)?
-        } else {
-            io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)?
-        };
-        if (gt.width, gt.height) != (img.width, img.height) {
-            return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
-        }
-        let k = if cam.exists() {
-            parse_intrinsics(&super::kitti::read_bounded(&cam, 1 << 16)?, img.width, img.height, &cam)?.k
-        } else {
-            default_intrinsics().resized(img.width, img.height)
-        };
-        let f = img.resized(w, h);
-        Ok(Sample::Video(VideoSample {
-            t: f.clone(),
-            t1: f,
-            depth_t: Some(gt),
-            depth_t1: None,
-            k: Some(k.resized(w, h)),
-            t_from_t1: None,
-            domain: "nyu".into(),
-            id: p.display().to_string(),
-        }))
+    let p = color.join(n);
+    let img = io::load_rgb(&p)?;
+    let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(n);
+    let dn = dir.join("depth").join(format!("{stem}.npy"));
+    let gt =
+        if dn.exists() { io::load_depth_npy(&dn)? } else { io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)? };
+    if (gt.width, gt.height) != (img.width, img.height) {
+        return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
     }
+    let k = if cam.exists() {
+        parse_intrinsics(&super::kitti::read_bounded(&cam, 1 << 16)?, img.width, img.height, &cam)?.k
+    } else {
+        default_intrinsics().resized(img.width, img.height)
+    };
+    let f = img.resized(w, h);
+    Ok(Sample::Video(VideoSample {
+        t: f.clone(),
+        t1: f,
+        depth_t: Some(gt),
+        depth_t1: None,
+        k: Some(k.resized(w, h)),
+        t_from_t1: None,
+        domain: "nyu".into(),
+        id: p.display().to_string(),
+    }))
 }
 
 #[cfg(test)]
