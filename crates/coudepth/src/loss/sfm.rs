@@ -238,4 +238,52 @@ mod world_tests {
             assert!(gt < constant && gt < still, "{name}: GT {gt} constant {constant} still {still}");
         }
     }
+
+    /// Learned intrinsics can only converge if the objective prefers the true ones: with GT depth
+    /// and pose, the photometric term at the true K is below its value at a wrong fx, fy or cx
+    /// (measured: rooms 0.261 at GT vs 0.271–0.685 perturbed; on a city street fy/2 ties).
+    #[test]
+    fn ground_truth_intrinsics_score_best() {
+        let cfg = Config::tiny().loss;
+        for (name, w, h) in [("rooms", 96, 64), ("office", 96, 64), ("city", 192, 128)] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 2, 10);
+            let v = seq.video(4, w, h);
+            let t = batch(&[&v.t], Device::Cpu).unwrap();
+            let t1 = batch(&[&v.t1], Device::Cpu).unwrap();
+            let depth = |d: &crate::data::DepthMap| {
+                let x: Vec<f32> = d.data.iter().map(|&z| if z > 0.0 { z } else { 200.0 }).collect();
+                Tensor::from_slice(&x).view([1, 1, h as i64, w as i64])
+            };
+            let (dt, dt1) = (depth(v.depth_t.as_ref().unwrap()), depth(v.depth_t1.as_ref().unwrap()));
+            let t_from_t1 = v.t_from_t1.unwrap();
+            let (p_f, p_r) = (pose_tensor(&t_from_t1.inverse(), Kind::Float), pose_tensor(&t_from_t1, Kind::Float));
+            let k0 = v.k.unwrap();
+            let f = |k: &crate::geometry::Intrinsics| {
+                let kt = k_tensor(k, Kind::Float).unsqueeze(0);
+                let l = sfm_loss(&t, &t1, &dt.reciprocal(), &dt1.reciprocal(), &kt, &p_f, &p_r, &cfg, 0.0, false);
+                (l.photo.double_value(&[]), l.mask_fraction)
+            };
+            let gt = f(&k0);
+            let mut line = format!("{name}: GT {:.4} (mask {:.2})", gt.0, gt.1);
+            for (label, k) in [
+                ("fy/2", crate::geometry::Intrinsics { fy: k0.fy * 0.5, ..k0 }),
+                ("fy*2", crate::geometry::Intrinsics { fy: k0.fy * 2.0, ..k0 }),
+                ("fx/2", crate::geometry::Intrinsics { fx: k0.fx * 0.5, ..k0 }),
+                ("fx*2", crate::geometry::Intrinsics { fx: k0.fx * 2.0, ..k0 }),
+                ("cx-w/4", crate::geometry::Intrinsics { cx: k0.cx - w as f64 / 4.0, ..k0 }),
+                ("cx+w/4", crate::geometry::Intrinsics { cx: k0.cx + w as f64 / 4.0, ..k0 }),
+            ] {
+                let x = f(&k);
+                line.push_str(&format!(", {label} {:.4} (mask {:.2})", x.0, x.1));
+                // fy is weakly identified when the camera hardly moves vertically (driving):
+                // a tie is allowed there, never a preference for the wrong value.
+                if label.starts_with("fy") {
+                    assert!(gt.0 <= x.0 + 1e-4, "{name}: {label} scores {} below GT {}", x.0, gt.0);
+                } else {
+                    assert!(gt.0 < x.0, "{name}: {label} scores {} not above GT {}", x.0, gt.0);
+                }
+            }
+            eprintln!("{line}");
+        }
+    }
 }
