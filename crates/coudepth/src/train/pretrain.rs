@@ -157,7 +157,12 @@ pub fn pretrain(
     let total = per_epoch * cfg.pretrain.epochs;
     let csv_path = run_dir.join("pretrain.csv");
     let fresh = !csv_path.exists() || state.step == 0;
-    let mut csv = super::open_csv(&csv_path, fresh, "step,epoch,loss,photometric,smoothness,step_ms")?;
+    // The columns of the logged loss terms (Learner::loss) of each mode.
+    let header = match cfg.mode {
+        Mode::Stereo => "step,epoch,loss,photometric,smoothness,step_ms",
+        Mode::Sfm => "step,epoch,loss,photometric,geometry,smoothness,mask,step_ms",
+    };
+    let mut csv = super::open_csv(&csv_path, fresh, header)?;
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
         let mut rng = state.rng_epoch_start.clone();
@@ -212,6 +217,27 @@ pub fn pretrain(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_csv_header_names_every_logged_column_of_both_modes() {
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            let mut cfg = Config::tiny();
+            cfg.mode = mode;
+            cfg.data.frames_per_sequence = 5;
+            cfg.data.pretrain_sequences = 1;
+            cfg.data.frame_gap = 1;
+            cfg.pretrain.epochs = 1;
+            cfg.pretrain.batch_size = 8;
+            let d = tempfile::tempdir().unwrap();
+            pretrain(&cfg, d.path(), None, &mut |_| {}).unwrap();
+            let text = std::fs::read_to_string(d.path().join("pretrain.csv")).unwrap();
+            let mut lines = text.lines();
+            let header = lines.next().unwrap().split(',').count();
+            let rows: Vec<usize> = lines.map(|l| l.split(',').count()).collect();
+            assert!(!rows.is_empty());
+            assert!(rows.iter().all(|&n| n == header), "{mode:?}: header has {header} columns, rows {rows:?}");
+        }
+    }
 
     #[test]
     fn interleaving_alternates_and_covers_both_groups() {
