@@ -53,30 +53,30 @@ pub struct Args {
     /// Internal: time the coudepth side of the comparison in this process.
     #[arg(long, hide = true)]
     worker: Option<PathBuf>,
+    /// Modes compared with the reference (comma-separated: stereo, sfm).
+    #[arg(long, default_value = "stereo,sfm")]
+    modes: String,
 }
 
 /// The coudepth side of `--against-reference`: the Prop. online step on the paper preset from
 /// the weights and input in `dir`; prints one JSON line (loss of the first forward, step times,
 /// peak RSS of this process).
-fn worker(dir: &std::path::Path, precision: &str, steps: usize) -> Result<()> {
+fn worker(dir: &std::path::Path, precision: &str, steps: usize, mode: &str) -> Result<()> {
     let mut cfg = Config::paper();
     cfg.model.precision = precision.into();
-    cfg.validate()?;
-    let mut learner = StereoLearner::new(&cfg, tch::Device::Cpu)?;
-    learner.vs.load(dir.join("weights.safetensors"))?;
-    let inp = tch::Tensor::read_safetensors(dir.join("inputs.safetensors"))?;
-    let get =
-        |n: &str| inp.iter().find(|(k, _)| k == n).map(|(_, t)| t.shallow_clone()).ok_or_else(|| anyhow::anyhow!("input {n} missing"));
-    let (l, r) = (get("left")?, get("right")?);
-    let mut opt = Adam::new(&learner.vs, 1e-4, 0.9, 0.99);
-    let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
+    cfg.set(&format!("mode={mode}"))?;
+    let mut learner = Learner::new(&cfg, tch::Device::Cpu)?;
+    learner.vs_mut().load(dir.join("weights.safetensors"))?;
+    let sample = reference_sample(&cfg)?;
+    let mut opt = Adam::new(learner.vs(), 1e-4, 0.9, 0.99);
+    let mut reg = coudepth::continual::Regularizer::new(learner.vs(), 1e-2);
     let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
     let mut times = Vec::new();
     let mut first = None;
     for i in 0..steps + 2 {
         let t = Instant::now();
         opt.zero_grad();
-        let loss = learner.loss(&l, &r).total;
+        let (loss, _) = learner.loss(&[&sample], cfg.loss.sfm_smooth_online)?;
         let lv = loss.double_value(&[]);
         loss.backward();
         reg.apply(reg.gamma * tracker.distance(lv));
@@ -95,6 +95,17 @@ fn worker(dir: &std::path::Path, precision: &str, steps: usize) -> Result<()> {
     Ok(())
 }
 
+/// The sample both sides of the comparison train on (a stereo pair, or frames (1, 3) of a
+/// video), at the config's resolution.
+fn reference_sample(cfg: &Config) -> Result<Sample> {
+    let (h, w) = (cfg.data.height, cfg.data.width);
+    let seq = Sequence::new(Domain::parse("city")?, 1, 6);
+    Ok(match cfg.mode {
+        coudepth::Mode::Stereo => Sample::Stereo(seq.stereo(1, w, h)),
+        coudepth::Mode::Sfm => Sample::Video(seq.video_pair(1, 3, w, h)),
+    })
+}
+
 fn child_json(cmd: &mut std::process::Command) -> Result<serde_json::Value> {
     let o = cmd.output()?;
     if !o.status.success() {
@@ -109,15 +120,30 @@ fn against_reference(a: &Args) -> Result<()> {
     if !a.python.exists() {
         anyhow::bail!("{} not found: run `make bench-reference` (a venv with torch==2.13.0 for the reference)", a.python.display());
     }
+    let mut all = serde_json::Map::new();
+    for mode in a.modes.split(',').map(str::trim) {
+        all.insert(mode.to_string(), compare_mode(a, mode)?);
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&all)?)?;
+    }
+    Ok(())
+}
+
+fn compare_mode(a: &Args, mode: &str) -> Result<serde_json::Value> {
     let dir = tempfile::tempdir()?;
-    let cfg = Config::paper();
+    let mut cfg = Config::paper();
+    cfg.set(&format!("mode={mode}"))?;
     let (h, w) = (cfg.data.height, cfg.data.width);
     coudepth::rng::seed_torch(0);
-    let learner = StereoLearner::new(&cfg, tch::Device::Cpu)?;
-    learner.vs.save(dir.path().join("weights.safetensors"))?;
-    let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);
-    let l = tensor::batch(&[&s.left], tch::Device::Cpu)?;
-    let r = tensor::batch(&[&s.right], tch::Device::Cpu)?;
+    let learner = Learner::new(&cfg, tch::Device::Cpu)?;
+    learner.vs().save(dir.path().join("weights.safetensors"))?;
+    let (fa, fb) = match reference_sample(&cfg)? {
+        Sample::Stereo(s) => (s.left, s.right),
+        Sample::Video(v) => (v.t, v.t1),
+    };
+    let l = tensor::batch(&[&fa], tch::Device::Cpu)?;
+    let r = tensor::batch(&[&fb], tch::Device::Cpu)?;
     tch::Tensor::write_safetensors(&[("left", &l), ("right", &r)], dir.path().join("inputs.safetensors"))?;
     let exe = std::env::current_exe()?;
     let steps = a.reps.max(3).to_string();
@@ -129,7 +155,7 @@ fn against_reference(a: &Args) -> Result<()> {
             py.arg(&a.reference)
                 .args(["--weights", &dir.path().join("weights.safetensors").display().to_string()])
                 .args(["--inputs", &dir.path().join("inputs.safetensors").display().to_string()])
-                .args(["--steps", &steps, "--threads", &threads]);
+                .args(["--steps", &steps, "--threads", &threads, "--mode", mode]);
             if bf16 {
                 py.arg("--bf16");
             }
@@ -146,10 +172,11 @@ fn against_reference(a: &Args) -> Result<()> {
                 &steps,
                 "--threads",
                 &threads,
-            ]);
+            ])
+            .args(["--modes", mode]);
             let c = child_json(&mut me)?;
             eprintln!(
-                "round {round} {prec}: reference {:.1} ms, coudepth {:.1} ms",
+                "{mode} round {round} {prec}: reference {:.1} ms, coudepth {:.1} ms",
                 p["median_ms"].as_f64().unwrap_or(f64::NAN),
                 c["median_ms"].as_f64().unwrap_or(f64::NAN)
             );
@@ -165,7 +192,7 @@ fn against_reference(a: &Args) -> Result<()> {
     let loss_ref = med("reference fp32", "loss0");
     let loss_me = med("coudepth fp32", "loss0");
     println!(
-        "Stereo online step, paper preset ({h}x{w}), batch 1, {threads} threads, CPU; medians over {} alternated rounds",
+        "\n{mode} online step, paper preset ({h}x{w}), batch 1, {threads} threads, CPU; medians over {} alternated rounds",
         a.rounds.max(1)
     );
     println!(
@@ -182,12 +209,9 @@ fn against_reference(a: &Args) -> Result<()> {
         println!("speed-up {mine} over {theirs}: {:.2}x", med(theirs, "median_ms") / med(mine, "median_ms"));
     }
     if rel > 1e-3 {
-        anyhow::bail!("the reference computes a different loss ({loss_ref} vs {loss_me}): the graphs differ");
+        anyhow::bail!("the {mode} reference computes a different loss ({loss_ref} vs {loss_me}): the graphs differ");
     }
-    if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_string_pretty(&rows)?)?;
-    }
-    Ok(())
+    Ok(serde_json::to_value(&rows)?)
 }
 
 fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
@@ -254,7 +278,7 @@ fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads);
     if let Some(dir) = &a.worker {
-        return worker(dir, a.precisions.split(',').next().unwrap_or("fp32"), a.reps.max(1));
+        return worker(dir, a.precisions.split(',').next().unwrap_or("fp32"), a.reps.max(1), a.modes.split(',').next().unwrap_or("stereo"));
     }
     if a.against_reference {
         return against_reference(&a);
