@@ -18,7 +18,7 @@
 //! process killed at any moment leaves a state folder that loads.
 
 use super::checkpoint;
-use super::online::{Guard, OnlineSession, OnlineState, Update};
+use super::online::{Guard, OnlineSession, STATE_FILE, Update, read_state};
 use crate::config::{Config, Mode};
 use crate::continual::replay::verify_index;
 use crate::data::io;
@@ -163,9 +163,8 @@ pub struct StateReport {
 pub fn check_state(state_dir: &Path) -> Result<StateReport> {
     let ck = state_dir.join("checkpoint");
     let cur = checkpoint::current(&ck);
-    let sp = cur.join("online_state.json");
-    let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
-    let st: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))?;
+    let sp = cur.join(STATE_FILE);
+    let st = read_state(&ck)?;
     for g in ["model", "optim", "anchor"] {
         let p = cur.join(format!("{g}.safetensors"));
         let t = tch::Tensor::read_safetensors(&p).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })?;
@@ -341,22 +340,13 @@ pub fn run_stream(
     }
     // stream.csv: rows after the saved state are redone; drop them.
     let csv_path = session.run_dir().join("stream.csv");
-    let keep = if csv_path.exists() {
-        let text = std::fs::read_to_string(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
-        text.lines().take(c.csv_rows as usize + 1).map(|l| l.to_string()).collect::<Vec<_>>()
-    } else {
-        Vec::new()
-    };
-    let mut body = if keep.is_empty() { CSV_HEADER.to_string() } else { keep.join("\n") };
-    body.push('\n');
-    std::fs::write(&csv_path, body).map_err(|e| Error::io(&csv_path, e))?;
-    let mut csv = std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
+    let mut csv = super::open_csv(&csv_path, CSV_HEADER, Some(c.csv_rows as usize))?;
 
     if !source.seek(c.next_index) {
         tracing::info!("{} cannot seek: continuing with its next frame as position {}", source.describe(), c.next_index);
     }
     tracing::info!("streaming {} (policy {}, queue {})", source.describe(), sc.policy, sc.queue);
-    if !session.resumed() && !checkpoint::exists(&session.run_dir().join("checkpoint"), "online_state.json") {
+    if !session.resumed() && !checkpoint::exists(&session.run_dir().join("checkpoint"), STATE_FILE) {
         // A first saved state, so that a roll-back always has a target.
         session.state.extra = serde_json::to_value(&c).map_err(|e| Error::Training(e.to_string()))?;
         session.save()?;

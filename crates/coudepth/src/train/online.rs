@@ -144,6 +144,7 @@ pub struct OnlineSession<'a> {
     pub state: OnlineState,
     pretrain_set: &'a dyn SampleSet,
     run_dir: PathBuf,
+    buffers: Vec<Tensor>,
     csv: std::fs::File,
     csv_path: PathBuf,
 }
@@ -168,9 +169,7 @@ impl<'a> OnlineSession<'a> {
         let ck = run_dir.join("checkpoint");
         let resuming = checkpoint::exists(&ck, STATE_FILE);
         let state = if resuming {
-            let sp = checkpoint::current(&ck).join(STATE_FILE);
-            let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
-            let st: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))?;
+            let st = read_state(&ck)?;
             if st.method != method.name() {
                 return Err(Error::config(
                     "online.method",
@@ -199,15 +198,12 @@ impl<'a> OnlineSession<'a> {
             }
         };
         let csv_path = run_dir.join("online.csv");
-        if resuming && csv_path.exists() {
-            // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
-            let text = std::fs::read_to_string(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
-            let keep: Vec<&str> = text.lines().take(state.step as usize + 1).collect();
-            std::fs::write(&csv_path, keep.join("\n") + "\n").map_err(|e| Error::io(&csv_path, e))?;
-        }
-        let fresh = !resuming || !csv_path.exists();
-        let csv = super::open_csv(&csv_path, fresh, CSV_HEADER)?;
+        // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
+        let csv = super::open_csv(&csv_path, CSV_HEADER, resuming.then_some(state.step as usize))?;
+        // The BN running statistics (non-trainable variables), restored after a refused step.
+        let buffers = learner.vs().variables().into_values().filter(|t| !t.requires_grad()).collect();
         Ok(OnlineSession {
+            buffers,
             cfg: cfg.clone(),
             method,
             learner,
@@ -253,9 +249,7 @@ impl<'a> OnlineSession<'a> {
     /// generator keep their current values, so stored samples are not lost.
     pub fn rollback(&mut self) -> Result<()> {
         let ck = self.run_dir.join("checkpoint");
-        let sp = checkpoint::current(&ck).join(STATE_FILE);
-        let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
-        let saved: OnlineState = serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))?;
+        let saved = read_state(&ck)?;
         checkpoint::load_model(&ck, self.learner.vs_mut())?;
         self.opt.load_state(checkpoint::load_group(&ck, "optim")?, saved.step)?;
         self.reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
@@ -310,11 +304,7 @@ impl<'a> OnlineSession<'a> {
         self.opt.zero_grad();
         // With a guard, the BN running statistics are kept so that a refused step leaves the
         // whole model as it was (the training forward updates them).
-        let buffers: Vec<(Tensor, Tensor)> = if guard.is_some() {
-            self.learner.vs().variables().into_values().filter(|t| !t.requires_grad()).map(|t| (t.copy(), t)).collect()
-        } else {
-            Vec::new()
-        };
+        let saved_buffers: Vec<Tensor> = if guard.is_some() { self.buffers.iter().map(|t| t.copy()).collect() } else { Vec::new() };
         let (loss, _terms) = self.learner.loss(&refs, self.cfg.loss.sfm_smooth_online)?;
         let l_t = loss.double_value(&[]);
         let d_t = self.state.tracker.distance(l_t);
@@ -343,8 +333,8 @@ impl<'a> OnlineSession<'a> {
             }
         } else {
             tch::no_grad(|| {
-                for (saved, mut live) in buffers {
-                    live.copy_(&saved);
+                for (saved, live) in saved_buffers.iter().zip(&self.buffers) {
+                    live.shallow_clone().copy_(saved);
                 }
             });
             self.state.skipped += 1;
@@ -400,7 +390,16 @@ impl<'a> OnlineSession<'a> {
     }
 }
 
-const STATE_FILE: &str = "online_state.json";
+/// The state file of an online checkpoint.
+pub const STATE_FILE: &str = "online_state.json";
+
+/// Reads the [`OnlineState`] of the checkpoint folder `ck` (or of `ck.old` after an interrupted
+/// save).
+pub fn read_state(ck: &Path) -> Result<OnlineState> {
+    let sp = checkpoint::current(ck).join(STATE_FILE);
+    let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+    serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))
+}
 
 /// Runs (or resumes) online learning of `learner` over `inputs.stream`, in `run_dir`
 /// (`online.csv`, `checkpoint/`, `replay/`, `domains/NN-<domain>/model.safetensors` after each

@@ -162,7 +162,7 @@ pub fn pretrain(
         Mode::Stereo => "step,epoch,loss,photometric,smoothness,step_ms",
         Mode::Sfm => "step,epoch,loss,photometric,geometry,smoothness,mask,step_ms",
     };
-    let mut csv = super::open_csv(&csv_path, fresh, header)?;
+    let mut csv = super::open_csv(&csv_path, header, if fresh { None } else { Some(usize::MAX) })?;
     let mut first_running = state.step == 0;
     while state.epoch < cfg.pretrain.epochs {
         let mut rng = state.rng_epoch_start.clone();
