@@ -9,7 +9,7 @@
 use crate::data::io;
 use crate::data::sample::{DepthMap, Frame, VideoSample};
 use crate::error::{Error, Result};
-use crate::geometry::warp::{k_tensor, pose_tensor, project_to_reference, sample_at_pixels};
+use crate::geometry::warp::{inside_image, k_tensor, pose_tensor, project_to_reference, sample_at_pixels};
 use crate::geometry::{Intrinsics, Pose};
 use crate::train::SfmLearner;
 use serde::Serialize;
@@ -49,15 +49,7 @@ pub fn warp_error(target: &Frame, reference: &Frame, depth: &DepthMap, k: &Intri
     );
     let (t, r) = (img(target), img(reference));
     let rec = sample_at_pixels(&r, &uv);
-    let u = uv.select(3, 0);
-    let v = uv.select(3, 1);
-    let inside = u
-        .ge(0.0)
-        .logical_and(&u.le((w - 1) as f64))
-        .logical_and(&v.ge(0.0))
-        .logical_and(&v.le((h - 1) as f64))
-        .unsqueeze(1)
-        .logical_and(&valid);
+    let inside = inside_image(&uv, w, h, 0.0).logical_and(&valid);
     let m = inside.to_kind(Kind::Double);
     let n = m.sum(Kind::Double).double_value(&[]);
     let e = ((rec - &t).abs().mean_dim(1, true, Kind::Double) * &m).sum(Kind::Double).double_value(&[]) / n.max(1.0);

@@ -70,6 +70,15 @@ pub fn project_to_reference(depth: &Tensor, k: &Tensor, ref_from_target: &Tensor
     (uv, z.view([n, 1, h, w]))
 }
 
+/// Which projected pixels land inside a `w` × `h` image: `uv` is N×H×W×2 (pixels, centres at
+/// integers); a pixel is inside when −margin ≤ u ≤ w − 1 + margin and likewise for v (margin 0.5
+/// = anywhere on the image's area). Returns N×1×H×W booleans.
+pub fn inside_image(uv: &Tensor, w: i64, h: i64, margin: f64) -> Tensor {
+    let (u, v) = (uv.select(3, 0), uv.select(3, 1));
+    let (wm, hm) = ((w - 1) as f64 + margin, (h - 1) as f64 + margin);
+    u.ge(-margin).logical_and(&u.le(wm)).logical_and(&v.ge(-margin)).logical_and(&v.le(hm)).unsqueeze(1)
+}
+
 /// A pose as a 1×3×4 tensor `[R | t]` of `kind`.
 pub fn pose_tensor(p: &crate::geometry::Pose, kind: Kind) -> Tensor {
     let m = p.to_3x4();

@@ -3,7 +3,7 @@
 
 use super::{edge_aware_smoothness, ssim_term};
 use crate::config::LossConfig;
-use crate::geometry::warp::{project_to_reference, sample_at_pixels};
+use crate::geometry::warp::{inside_image, project_to_reference, sample_at_pixels};
 use tch::{Kind, Tensor};
 
 /// The terms of one direction.
@@ -31,13 +31,11 @@ pub fn direction(
     min_mask: f64,
 ) -> Direction {
     let s = target.size();
-    let (h, w) = (s[2] as f64, s[3] as f64);
+    let (h, w) = (s[2], s[3]);
     let (pix, z) = project_to_reference(depth_tgt, k, ref_from_target);
     let recon = sample_at_pixels(reference, &pix);
     let sampled_depth = sample_at_pixels(depth_ref, &pix);
-    let u = pix.select(3, 0);
-    let v = pix.select(3, 1);
-    let valid = u.ge(-0.5).logical_and(&u.le(w - 0.5)).logical_and(&v.ge(-0.5)).logical_and(&v.le(h - 0.5)).unsqueeze(1);
+    let valid = inside_image(&pix, w, h, 0.5);
     let diff = (target - &recon).abs().clamp(0.0, 1.0);
     // Auto-mask (no gradient): keep pixels the warp explains better than no motion at all.
     let identity = (target - reference).abs().mean_dim(1, true, Kind::Float);

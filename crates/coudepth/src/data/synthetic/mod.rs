@@ -391,15 +391,8 @@ mod tests {
                 project_to_reference(&z.clamp_min(1e-3), &k_tensor(&s.k.unwrap(), Kind::Double), &pose_tensor(&t1_from_t, Kind::Double));
             let (a, b) = (img(&s.t), img(&s.t1));
             let recon = sample_at_pixels(&b.to_kind(Kind::Double), &uv).to_kind(Kind::Float);
-            let uu = uv.select(3, 0);
-            let vv = uv.select(3, 1);
-            let inside = uu
-                .ge(0.0)
-                .logical_and(&uu.le((w - 1) as f64))
-                .logical_and(&vv.ge(0.0))
-                .logical_and(&vv.le((h - 1) as f64))
-                .unsqueeze(1)
-                .logical_and(&valid);
+            let (uu, vv) = (uv.select(3, 0), uv.select(3, 1));
+            let inside = crate::geometry::warp::inside_image(&uv, w, h, 0.0).logical_and(&valid);
             // Where the image moves by at least 2 px (elsewhere both warps agree trivially).
             let gu = Tensor::arange(w, (Kind::Double, Device::Cpu)).view([1, 1, w]);
             let gv = Tensor::arange(h, (Kind::Double, Device::Cpu)).view([1, h, 1]);
