@@ -12,11 +12,21 @@ fn bin() -> Command {
     c
 }
 
-fn ok(args: &[&str]) -> (String, String) {
+fn ok<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[S]) -> (String, String) {
     let o = bin().args(args).output().expect("run coudepth");
     let (out, err) = (String::from_utf8_lossy(&o.stdout).to_string(), String::from_utf8_lossy(&o.stderr).to_string());
     assert!(o.status.success(), "coudepth {args:?} failed:\n{out}\n{err}");
     (out, err)
+}
+
+/// `stream --from PRE --state STATE --input INPUT`, then `extra`.
+fn stream_args(pre: &Path, state: &Path, input: &str, extra: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = ["stream", "--from", pre.to_str().unwrap(), "--state", state.to_str().unwrap(), "--input", input]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v
 }
 
 /// A quickly pre-trained tiny stereo run (a realistic loss tracker start).
@@ -72,35 +82,14 @@ fn sigkill_at_random_moments_never_breaks_the_state() {
     let state = dir.path().join("state");
     let n_frames = 200u64;
     let input = format!("synthetic:rooms:2:{n_frames}");
-    let args = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = [
-            "stream",
-            "--from",
-            pre.to_str().unwrap(),
-            "--state",
-            state.to_str().unwrap(),
-            "--input",
-            &input,
-            "--method",
-            "prop",
-            "--save-every",
-            "3",
-            "--set",
-            "online.memory_frames=5",
-            "--threads",
-            "1",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
+    let args = || {
+        stream_args(&pre, &state, &input, &["--method", "prop", "--save-every", "3", "--set", "online.memory_frames=5", "--threads", "1"])
     };
     let mut rng = Lcg(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1) | 1);
     let mut last_steps = 0i64;
     let mut kills = 0;
     for round in 0..5 {
-        let mut child = bin().args(args(&[])).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let mut child = bin().args(args()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         let wait = Duration::from_secs_f64(0.4 + 1.6 * rng.next());
         let t0 = Instant::now();
         let mut exited = false;
@@ -132,7 +121,7 @@ fn sigkill_at_random_moments_never_breaks_the_state() {
     assert!(kills >= 2, "the stream finished before it could be killed twice; the test proves little");
     assert!(last_steps > 0, "no kill came after a saved state; the test proves little");
     // Run to the end.
-    let (out, _) = ok(&args(&[]).iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let (out, _) = ok(&args());
     assert!(out.contains("finished"), "{out}");
     let r = check(&state, &pre);
     assert_eq!(r["counters"]["next_index"].as_u64().unwrap(), n_frames);
@@ -155,22 +144,8 @@ fn sigterm_saves_the_state_and_a_restart_continues() {
     let dir = tempfile::tempdir().unwrap();
     let pre = pretrained(dir.path());
     let state = dir.path().join("state");
-    let a = [
-        "stream",
-        "--from",
-        pre.to_str().unwrap(),
-        "--state",
-        state.to_str().unwrap(),
-        "--input",
-        "synthetic:city:4:400",
-        "--fps",
-        "15",
-        "--save-every",
-        "1000",
-        "--threads",
-        "1",
-    ];
-    let child = bin().args(a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let a = stream_args(&pre, &state, "synthetic:city:4:400", &["--fps", "15", "--save-every", "1000", "--threads", "1"]);
+    let child = bin().args(&a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     std::thread::sleep(Duration::from_millis(2500));
     let st = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(st.success());
@@ -184,7 +159,7 @@ fn sigterm_saves_the_state_and_a_restart_continues() {
     assert!(handled > 0 && handled < 400);
     assert_eq!(r["steps"].as_u64().unwrap(), rows(&state).len() as u64);
     // A restart continues from there.
-    let (out, err) = ok(&[&a[..], &["--frames", "5"]].concat());
+    let (out, err) = ok(&[&a[..], &["--frames".to_string(), "5".to_string()]].concat());
     assert!(err.contains("continuing"), "{err}");
     assert!(out.contains("finished"));
     let r2 = check(&state, &pre);
@@ -213,17 +188,7 @@ fn corrupt_frames_are_skipped_and_reported() {
     image::GrayImage::new(96, 64).save(l(8)).unwrap(); // wrong channel count
     let state = dir.path().join("state");
     let out_dir = dir.path().join("out");
-    let (out, err) = ok(&[
-        "stream",
-        "--from",
-        pre.to_str().unwrap(),
-        "--state",
-        state.to_str().unwrap(),
-        "--input",
-        seq.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
+    let (out, err) = ok(&stream_args(&pre, &state, seq.to_str().unwrap(), &["--out", out_dir.to_str().unwrap()]));
     assert!(out.contains("finished") && out.contains("4 skipped"), "{out}");
     for bad in ["left/000002.png", "right/000004.png", "000006.png", "left/000008.png"] {
         assert!(err.contains(bad), "the warning does not name {bad}:\n{err}");
@@ -248,24 +213,12 @@ fn raw_frames_on_stdin_with_bad_values_and_a_truncated_tail() {
     let state = dir.path().join("state");
     let (w, h) = (48u32, 32u32);
     let mut child = bin()
-        .args([
-            "stream",
-            "--from",
-            pre.to_str().unwrap(),
-            "--state",
-            state.to_str().unwrap(),
-            "--input",
+        .args(stream_args(
+            &pre,
+            &state,
             "-",
-            "--raw-size",
-            &format!("{w}x{h}"),
-            "--raw-format",
-            "rgbf32",
-            "--stdout",
-            "--replay-set",
-            "none",
-            "--method",
-            "ft",
-        ])
+            &["--raw-size", &format!("{w}x{h}"), "--raw-format", "rgbf32", "--stdout", "--replay-set", "none", "--method", "ft"],
+        ))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -315,19 +268,7 @@ fn a_monocular_folder_streams_through_sfm_pairs() {
     }
     let state = dir.path().join("state");
     let out_dir = dir.path().join("out");
-    let (out, _) = ok(&[
-        "stream",
-        "--from",
-        pre.to_str().unwrap(),
-        "--state",
-        state.to_str().unwrap(),
-        "--input",
-        seq.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--format",
-        "png16",
-    ]);
+    let (out, _) = ok(&stream_args(&pre, &state, seq.to_str().unwrap(), &["--out", out_dir.to_str().unwrap(), "--format", "png16"]));
     // Six frames inferred; five (t, t+1) pairs learned (the first frame has no predecessor).
     assert!(out.contains("6 inferred, 5 learning steps"), "{out}");
     assert_eq!(std::fs::read_dir(out_dir.join("depth")).unwrap().count(), 6);

@@ -128,10 +128,14 @@ pub fn split_set(cfg: &Config, group: Group, split: Split) -> Result<Box<dyn Sam
     }
 }
 
+/// Every sample of `set`, read into memory.
+pub fn collect(set: &dyn SampleSet) -> Result<Vec<Sample>> {
+    (0..set.count()).map(|i| set.sample(i)).collect()
+}
+
 /// [`split_set`] read into memory (test sets).
 pub fn split_samples(cfg: &Config, group: Group, split: Split) -> Result<Vec<Sample>> {
-    let set = split_set(cfg, group, split)?;
-    (0..set.count()).map(|i| set.sample(i)).collect()
+    collect(split_set(cfg, group, split)?.as_ref())
 }
 
 /// What an online run reads: the online group's online split (the stream) and the replay source,

@@ -268,9 +268,7 @@ mod tests {
     }
 
     fn split(cfg: &Config, s: Split) -> Result<Vec<Sample>> {
-        use crate::data::sets::SampleSet;
-        let set = super::split(cfg, s)?;
-        (0..set.count()).map(|i| set.sample(i)).collect()
+        crate::data::sets::collect(&super::split(cfg, s)?)
     }
 
     #[test]

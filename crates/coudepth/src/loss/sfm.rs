@@ -202,6 +202,36 @@ mod world_tests {
     use crate::geometry::warp::{k_tensor, pose_tensor};
     use tch::Device;
 
+    /// A rendered pair at `w` × `h` with its ground truth as tensors: (t, t+1, depth t, depth t+1,
+    /// t1_from_t, t_from_t1, K). Sky (0) gets a far depth so that its disparity is ~0.
+    struct GtPair {
+        t: Tensor,
+        t1: Tensor,
+        dt: Tensor,
+        dt1: Tensor,
+        p_f: Tensor,
+        p_r: Tensor,
+        k: crate::geometry::Intrinsics,
+    }
+
+    fn gt_pair(name: &str, w: u32, h: u32) -> GtPair {
+        let v = Sequence::new(Domain::parse(name).unwrap(), 2, 10).video(4, w, h);
+        let depth = |d: &crate::data::DepthMap| {
+            let x: Vec<f32> = d.data.iter().map(|&z| if z > 0.0 { z } else { 200.0 }).collect();
+            Tensor::from_slice(&x).view([1, 1, h as i64, w as i64])
+        };
+        let t_from_t1 = v.t_from_t1.unwrap();
+        GtPair {
+            t: batch(&[&v.t], Device::Cpu).unwrap(),
+            t1: batch(&[&v.t1], Device::Cpu).unwrap(),
+            dt: depth(v.depth_t.as_ref().unwrap()),
+            dt1: depth(v.depth_t1.as_ref().unwrap()),
+            p_f: pose_tensor(&t_from_t1.inverse(), Kind::Float),
+            p_r: pose_tensor(&t_from_t1, Kind::Float),
+            k: v.k.unwrap(),
+        }
+    }
+
     /// The objective must prefer the true depth and pose: its value with ground truth is far below
     /// its value with a constant depth or with no motion.
     #[test]
@@ -210,19 +240,8 @@ mod world_tests {
         // (At 96×64 forward driving has too little parallax for the depth to matter much: a
         // residential street scores GT 0.401 vs constant 0.394 there, so it is not asserted.)
         for (name, w, h) in [("rooms", 96, 64), ("office", 96, 64), ("city", 192, 128), ("residential", 192, 128)] {
-            let seq = Sequence::new(Domain::parse(name).unwrap(), 2, 10);
-            let v = seq.video(4, w, h);
-            let t = batch(&[&v.t], Device::Cpu).unwrap();
-            let t1 = batch(&[&v.t1], Device::Cpu).unwrap();
-            let depth = |d: &crate::data::DepthMap| {
-                // Sky (0) gets a far depth so that its disparity is ~0.
-                let x: Vec<f32> = d.data.iter().map(|&z| if z > 0.0 { z } else { 200.0 }).collect();
-                Tensor::from_slice(&x).view([1, 1, h as i64, w as i64])
-            };
-            let (dt, dt1) = (depth(v.depth_t.as_ref().unwrap()), depth(v.depth_t1.as_ref().unwrap()));
-            let k = k_tensor(&v.k.unwrap(), Kind::Float).unsqueeze(0);
-            let t_from_t1 = v.t_from_t1.unwrap();
-            let (p_f, p_r) = (pose_tensor(&t_from_t1.inverse(), Kind::Float), pose_tensor(&t_from_t1, Kind::Float));
+            let GtPair { t, t1, dt, dt1, p_f, p_r, k } = gt_pair(name, w, h);
+            let k = k_tensor(&k, Kind::Float).unsqueeze(0);
             let id = pose_tensor(&crate::geometry::Pose::identity(), Kind::Float);
             let f = |a: &Tensor, b: &Tensor, pf: &Tensor, pr: &Tensor| {
                 sfm_loss(&t, &t1, &a.reciprocal(), &b.reciprocal(), &k, pf, pr, &cfg, 0.0, false).photo.double_value(&[])
@@ -244,18 +263,7 @@ mod world_tests {
     fn ground_truth_intrinsics_score_best() {
         let cfg = Config::tiny().loss;
         for (name, w, h) in [("rooms", 96, 64), ("office", 96, 64), ("city", 192, 128)] {
-            let seq = Sequence::new(Domain::parse(name).unwrap(), 2, 10);
-            let v = seq.video(4, w, h);
-            let t = batch(&[&v.t], Device::Cpu).unwrap();
-            let t1 = batch(&[&v.t1], Device::Cpu).unwrap();
-            let depth = |d: &crate::data::DepthMap| {
-                let x: Vec<f32> = d.data.iter().map(|&z| if z > 0.0 { z } else { 200.0 }).collect();
-                Tensor::from_slice(&x).view([1, 1, h as i64, w as i64])
-            };
-            let (dt, dt1) = (depth(v.depth_t.as_ref().unwrap()), depth(v.depth_t1.as_ref().unwrap()));
-            let t_from_t1 = v.t_from_t1.unwrap();
-            let (p_f, p_r) = (pose_tensor(&t_from_t1.inverse(), Kind::Float), pose_tensor(&t_from_t1, Kind::Float));
-            let k0 = v.k.unwrap();
+            let GtPair { t, t1, dt, dt1, p_f, p_r, k: k0 } = gt_pair(name, w, h);
             let f = |k: &crate::geometry::Intrinsics| {
                 let kt = k_tensor(k, Kind::Float).unsqueeze(0);
                 let l = sfm_loss(&t, &t1, &dt.reciprocal(), &dt1.reciprocal(), &kt, &p_f, &p_r, &cfg, 0.0, false);
