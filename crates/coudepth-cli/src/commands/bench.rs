@@ -68,20 +68,12 @@ fn worker(dir: &std::path::Path, precision: &str, steps: usize, mode: &str) -> R
     let mut learner = Learner::new(&cfg, tch::Device::Cpu)?;
     learner.vs_mut().load(dir.join("weights.safetensors"))?;
     let sample = reference_sample(&cfg)?;
-    let mut opt = Adam::new(learner.vs(), 1e-4, 0.9, 0.99);
-    let mut reg = coudepth::continual::Regularizer::new(learner.vs(), 1e-2);
-    let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
+    let mut step = OnlineStep::new(&learner);
     let mut times = Vec::new();
     let mut first = None;
     for i in 0..steps + 2 {
         let t = Instant::now();
-        opt.zero_grad();
-        let (loss, _) = learner.loss(&[&sample], cfg.loss.sfm_smooth_online)?;
-        let lv = loss.double_value(&[]);
-        loss.backward();
-        reg.apply(reg.gamma * tracker.distance(lv));
-        tracker.update(lv);
-        opt.step();
+        let lv = step.run(&learner, &sample, cfg.loss.sfm_smooth_online, true)?;
         first.get_or_insert(lv);
         if i >= 2 {
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -237,28 +229,49 @@ fn peak_rss_mb() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// The timed online step: loss, backward, Adam — and for Prop. the tracker and the fused
+/// regulariser step (gradient of γ·D_t·Σ|θ|·|θ − anchor|, in-place anchor copy).
+struct OnlineStep {
+    opt: Adam,
+    reg: coudepth::continual::Regularizer,
+    tracker: coudepth::continual::LossTracker,
+}
+
+impl OnlineStep {
+    fn new(learner: &Learner) -> Self {
+        OnlineStep {
+            opt: Adam::new(learner.vs(), 1e-4, 0.9, 0.99),
+            reg: coudepth::continual::Regularizer::new(learner.vs(), 1e-2),
+            tracker: coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false),
+        }
+    }
+
+    /// One step on `s` (β_s = `beta` for SfM); `prop` adds the continual step. Returns L_t.
+    fn run(&mut self, learner: &Learner, s: &Sample, beta: f64, prop: bool) -> Result<f64> {
+        self.opt.zero_grad();
+        let (loss, _) = learner.loss(&[s], beta)?;
+        let lv = loss.double_value(&[]);
+        loss.backward();
+        if prop {
+            self.reg.apply(self.reg.gamma * self.tracker.distance(lv));
+            self.tracker.update(lv);
+        }
+        self.opt.step();
+        Ok(lv)
+    }
+}
+
 /// FT and Prop. online steps on one sample, alternated so that both see the same machine state:
 /// (median, min, max) ms of each.
 type Stat = (f64, f64, f64);
 fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch::Device) -> Result<(Stat, Stat)> {
-    let mut opt = Adam::new(learner.vs(), 1e-4, 0.9, 0.99);
-    let mut reg = coudepth::continual::Regularizer::new(learner.vs(), 1e-2);
-    let mut tracker = coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false);
+    let mut step = OnlineStep::new(learner);
     let mut ft_v = Vec::new();
     let mut prop_v = Vec::new();
     for i in 0..(reps.max(1) * 2 + 4) {
         for use_reg in [false, true] {
             let t = Instant::now();
-            opt.zero_grad();
-            let (loss, _) = learner.loss(&[s], beta)?;
-            let lv = loss.double_value(&[]);
-            loss.backward();
-            if use_reg {
-                let d = tracker.distance(lv);
-                reg.apply(reg.gamma * d);
-                tracker.update(lv);
-            }
-            opt.step();
+            step.run(learner, s, beta, use_reg)?;
             if device != tch::Device::Cpu {
                 tch::Cuda::synchronize(0);
             }
