@@ -121,6 +121,35 @@ fn stereo_pretraining_learns_depth() {
 }
 
 #[test]
+fn diffnet_pretraining_learns_depth() {
+    // The paper's comparison network, selected by `model.network`: one tiny stereo epoch must
+    // beat both an untrained DiffNet and the constant-depth baseline clearly; an SfM epoch
+    // (HRNet depth net + CBAM pose net) must lower the self-supervised loss.
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("stereo");
+    let r = run.to_str().unwrap();
+    let net = ["--set", "model.network=diffnet", "--threads", "2"];
+    let mut args = vec!["pretrain", "--mode", "stereo", "--out", r, "--set", "pretrain.epochs=1", "--set", "data.other_group=weather"];
+    args.extend(net);
+    ok(&args);
+    assert!(std::fs::read_to_string(run.join("config.toml")).unwrap().contains("diffnet"));
+    ok(&["eval", "--run", r, "--baselines", "--groups", "outdoor"]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap()).unwrap();
+    let (p, u, c) = (abs_rel(&v, "pretrained", "outdoor"), abs_rel(&v, "untrained", "outdoor"), abs_rel(&v, "constant", "outdoor"));
+    assert!(p < 0.75 * c && p < 0.75 * u, "DiffNet pretrained {p} vs constant {c} / untrained {u}");
+    let run = dir.path().join("sfm");
+    let r = run.to_str().unwrap();
+    let mut args = vec!["pretrain", "--mode", "sfm", "--out", r, "--set", "pretrain.epochs=1", "--set", "pretrain.lr=2e-4"];
+    args.extend(net);
+    ok(&args);
+    let csv = std::fs::read_to_string(run.join("pretrain.csv")).unwrap();
+    let loss: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse().unwrap()).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let k = loss.len() / 4;
+    assert!(k >= 10 && mean(&loss[loss.len() - k..]) < mean(&loss[..k]), "SfM loss did not fall: {loss:?}");
+}
+
+#[test]
 fn middlebury_adaptation_lowers_the_self_supervised_loss() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury2006_aloe");
     if !root.join("aloeL.jpg").exists() {

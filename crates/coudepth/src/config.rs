@@ -150,8 +150,12 @@ impl ModelConfig {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// `resnet18` (the proposed network).
+    /// `resnet18` (the proposed network) or `diffnet` (HRNet encoder + DiffNet decoder, pose
+    /// network with CBAM blocks; the paper's comparison network, METHOD.md §1.3).
     pub network: String,
+    /// Shape of the HRNet encoder when `network = "diffnet"`.
+    #[serde(default)]
+    pub hrnet: HrnetConfig,
     /// Encoder channels of the stem and the four ResNet stages (paper: 64, 64, 128, 256, 512).
     pub encoder_channels: Vec<i64>,
     /// BasicBlocks per stage (paper: 2, 2, 2, 2).
@@ -172,6 +176,29 @@ pub struct ModelConfig {
     pub pose_head_channels: i64,
     /// SfM: learn the intrinsics (Gordon et al.); false = use the dataset's.
     pub learn_intrinsics: bool,
+}
+
+/// The HRNet encoder of DiffNet (Wang et al. 2020): a stem of two stride-2 3×3 convolutions,
+/// stage 1 of bottleneck blocks, then stages 2–4 with 2, 3, 4 parallel branches of width
+/// w, 2w, 4w, 8w at H/4 … H/32, fused after every module. HRNet-18: w = 18, stem 64, 4 blocks
+/// per branch, 1 / 4 / 3 modules in stages 2 / 3 / 4.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HrnetConfig {
+    /// Width w of the highest-resolution branch (HRNet-18: 18).
+    pub width: i64,
+    /// Stem channels; stage 1's bottlenecks have this many planes (×4 out) (HRNet: 64).
+    pub stem: i64,
+    /// Blocks per branch and in stage 1 (HRNet: 4).
+    pub blocks: usize,
+    /// Modules of stages 2, 3, 4 (HRNet: 1, 4, 3).
+    pub modules: Vec<usize>,
+}
+
+impl Default for HrnetConfig {
+    fn default() -> Self {
+        HrnetConfig { width: 18, stem: 64, blocks: 4, modules: vec![1, 4, 3] }
+    }
 }
 
 /// Self-supervised loss weights.
@@ -314,6 +341,7 @@ impl Config {
             },
             model: ModelConfig {
                 network: "resnet18".into(),
+                hrnet: HrnetConfig::default(),
                 encoder_channels: vec![64, 64, 128, 256, 512],
                 encoder_blocks: vec![2, 2, 2, 2],
                 decoder_channels: vec![16, 32, 64, 128, 256],
@@ -384,6 +412,8 @@ impl Config {
         c.model.encoder_blocks = vec![1, 1, 1, 1];
         c.model.decoder_channels = vec![8, 16, 16, 32, 64];
         c.model.pose_head_channels = 64;
+        // DiffNet narrowed like the ResNet (about a quarter of the channels, one module a stage).
+        c.model.hrnet = HrnetConfig { width: 8, stem: 16, blocks: 1, modules: vec![1, 1, 1] };
         c.pretrain.epochs = 6;
         c.pretrain.batch_size = 4;
         c.pretrain.lr = 5e-4;
@@ -466,6 +496,19 @@ impl Config {
         }
         if self.model.encoder_blocks.len() != 4 || self.model.encoder_blocks.contains(&0) {
             return Err(Error::config("model.encoder_blocks", "needs 4 positive block counts"));
+        }
+        match self.model.network.as_str() {
+            "resnet18" => {}
+            "diffnet" => {
+                let h = &self.model.hrnet;
+                if h.width <= 0 || h.stem <= 0 || h.blocks == 0 || h.modules.len() != 3 || h.modules.contains(&0) {
+                    return Err(Error::config("model.hrnet", "needs positive width, stem, blocks and 3 positive module counts"));
+                }
+                if !self.model.imagenet_weights.is_empty() {
+                    return Err(Error::config("model.imagenet_weights", "ImageNet weights are for the resnet18 network only"));
+                }
+            }
+            n => return Err(Error::config("model.network", format!("'{n}' is not available (known: resnet18, diffnet)"))),
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));

@@ -1,8 +1,12 @@
 //! Networks: the ResNet18 encoder, the monodepth2-style disparity decoder, and the disparity
-//! generator that joins them (METHOD.md §1.1).
+//! generator that joins them (METHOD.md §1.1); DiffNet, the paper's comparison network (HRNet
+//! encoder, fusion decoder with channel attention; METHOD.md §1.3); the pose network.
 
+pub mod attention;
 pub mod conv;
 pub mod decoder;
+pub mod diffnet;
+pub mod hrnet;
 pub mod pose;
 pub mod resnet;
 
@@ -10,37 +14,54 @@ use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use tch::{Tensor, nn};
 
-/// The disparity generator: encoder + decoder + sigmoid head.
+/// The disparity generator (`model.network`): encoder + decoder + sigmoid head.
 #[derive(Debug)]
-pub struct DispNet {
-    encoder: resnet::ResNetEncoder,
-    decoder: decoder::DispDecoder,
+pub enum DispNet {
+    /// The proposed network: ResNet encoder + monodepth2-style decoder.
+    ResNet {
+        /// Encoder.
+        encoder: resnet::ResNetEncoder,
+        /// Decoder.
+        decoder: decoder::DispDecoder,
+    },
+    /// DiffNet.
+    Diff(diffnet::DiffNet),
 }
 
 impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo).
     pub fn new(path: &nn::Path, cfg: &ModelConfig, in_channels: i64) -> Result<Self> {
-        if cfg.network != "resnet18" {
-            return Err(Error::config("model.network", format!("'{}' is not available (known: resnet18)", cfg.network)));
-        }
         let bf16 = cfg.bf16()?;
-        let encoder = resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, bf16);
-        let decoder = decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads, bf16);
-        Ok(DispNet { encoder, decoder })
+        match cfg.network.as_str() {
+            "resnet18" => {
+                let encoder =
+                    resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, false, bf16);
+                let decoder =
+                    decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads, bf16);
+                Ok(DispNet::ResNet { encoder, decoder })
+            }
+            "diffnet" => {
+                Ok(DispNet::Diff(diffnet::DiffNet::new(path, in_channels, &cfg.hrnet, &cfg.decoder_channels, cfg.unused_heads, bf16)))
+            }
+            n => Err(Error::config("model.network", format!("'{n}' is not available (known: resnet18, diffnet)"))),
+        }
     }
 
     /// Sigmoid output at full resolution, N×1×H×W in (0, 1), for normalised input
     /// N×C×H×W (H, W multiples of 32). `train` selects batch-norm's training mode.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let f = self.encoder.forward_t(x, train);
+        let y = match self {
+            DispNet::ResNet { encoder, decoder } => decoder.forward(&encoder.forward_t(x, train)),
+            DispNet::Diff(d) => d.forward_t(x, train),
+        };
         // bf16 convolutions leave bf16 activations: the output is fp32 again.
-        self.decoder.forward(&f).to_kind(tch::Kind::Float)
+        y.to_kind(tch::Kind::Float)
     }
+}
 
-    /// The encoder.
-    pub fn encoder(&self) -> &resnet::ResNetEncoder {
-        &self.encoder
-    }
+/// Whether the pose network has CBAM blocks: DiffNet's does (ResNet18 + CBAM).
+pub fn pose_cbam(cfg: &ModelConfig) -> bool {
+    cfg.network == "diffnet"
 }
 
 /// Stereo disparity as a fraction of the image width: `max_disp · sigmoid` (paper: 0.3).
@@ -71,7 +92,7 @@ mod tests {
         // ResNet18 without fc: 11,176,512 (3-channel) and 11,185,920 (6-channel input).
         for (inc, want) in [(3, 11_176_512), (6, 11_185_920)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks, false);
+            let _enc = resnet::ResNetEncoder::new(&vs.root(), inc, &cfg.encoder_channels, &cfg.encoder_blocks, false, false);
             assert_eq!(parameter_count(&vs), want, "{inc}-channel encoder");
         }
         // The monodepth2 decoder with all four heads: 3,152,724.
@@ -86,7 +107,8 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let net = DispNet::new(&vs.root(), &cfg, 6).unwrap();
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
-        let f = net.encoder().forward_t(&x, false);
+        let DispNet::ResNet { encoder, .. } = &net else { panic!("resnet18 is the default") };
+        let f = encoder.forward_t(&x, false);
         let c = &cfg.encoder_channels;
         let want = [(c[0], 32, 48), (c[1], 16, 24), (c[2], 8, 12), (c[3], 4, 6), (c[4], 2, 3)];
         for (t, (ch, h, w)) in f.iter().zip(want) {

@@ -26,9 +26,10 @@ pub struct PoseOutput {
 }
 
 impl PoseNet {
-    /// Encoder channels / blocks as the depth network's; `head` = width of the head (paper 256).
-    pub fn new(p: &nn::Path, channels: &[i64], blocks: &[usize], head: i64, bf16: bool) -> Self {
-        let encoder = ResNetEncoder::new(&(p / "encoder"), 6, channels, blocks, bf16);
+    /// Encoder channels / blocks as the depth network's; `head` = width of the head (paper 256);
+    /// `cbam`: CBAM attention in every encoder block (DiffNet's pose network).
+    pub fn new(p: &nn::Path, channels: &[i64], blocks: &[usize], head: i64, cbam: bool, bf16: bool) -> Self {
+        let encoder = ResNetEncoder::new(&(p / "encoder"), 6, channels, blocks, cbam, bf16);
         let c = |name: &str, i: i64, o: i64, k: i64| nn::conv2d(p / name, i, o, k, nn::ConvConfig { padding: k / 2, ..Default::default() });
         PoseNet {
             c1: c("squeeze", channels[4], head, 1),
@@ -105,7 +106,7 @@ mod tests {
     #[test]
     fn head_outputs_have_their_documented_ranges() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false);
+        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false);
         let a = Tensor::randn([2, 3, 64, 96], (Kind::Float, Device::Cpu));
         let o = net.forward_t(&a, &a, false);
         assert_eq!(o.b_from_a.size(), vec![2, 3, 4]);
@@ -119,8 +120,19 @@ mod tests {
         // ResNet18 with a 6-channel stem (11,185,920) + head: 512·256+256, 2·(256·256·9+256),
         // 256·10+10.
         let vs = nn::VarStore::new(Device::Cpu);
-        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256, false);
+        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256, false, false);
         let head = 512 * 256 + 256 + 2 * (256 * 256 * 9 + 256) + 256 * 10 + 10;
         assert_eq!(crate::model::parameter_count(&vs), 11_185_920 + head);
+        // DiffNet's pose network: CBAM in each of the 8 blocks, 2·c·(c/16) + 98 each. The CBAM
+        // paper (Woo et al. 2018, Table 4) gives ResNet18 + CBAM as 11.78 M parameters with
+        // the 1000-class fc (513,000) and a 3-channel stem (9,408 fewer than 6 channels).
+        let cbam: i64 = [64i64, 64, 128, 128, 256, 256, 512, 512].iter().map(|c| 2 * c * (c / 16) + 98).sum();
+        assert_eq!(cbam, 87_824);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _ = PoseNet::new(&vs.root(), &[64, 64, 128, 256, 512], &[2, 2, 2, 2], 256, true, false);
+        let n = crate::model::parameter_count(&vs);
+        assert_eq!(n, 11_185_920 + cbam + head);
+        let published = (n - head - 9_408 + 513_000) as f64 / 1e6;
+        assert!((published - 11.78).abs() < 0.005, "{published}");
     }
 }

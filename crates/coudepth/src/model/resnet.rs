@@ -1,24 +1,31 @@
 //! ResNet encoder (ResNet18 by default) with torchvision parameter names, returning the five
-//! feature taps f0..f4 at H/2, H/4, H/8, H/16, H/32.
+//! feature taps f0..f4 at H/2, H/4, H/8, H/16, H/32; optionally with a CBAM attention module
+//! in every block (DiffNet's pose network).
 
+use super::attention::Cbam;
 use super::conv::Conv;
 use tch::{Tensor, nn};
 
-fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64, bf16: bool) -> Conv {
+/// A bias-free convolution (every convolution of ResNet and HRNet is followed by batch norm).
+pub(crate) fn conv(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64, bf16: bool) -> Conv {
     Conv::new(p.clone(), i, o, k, stride, padding, false, bf16)
 }
 
+/// The residual block of two 3×3 convolutions (ResNet18/34, HRNet's branches); with `cbam`,
+/// CBAM gates the residual branch before the sum (Woo et al. 2018, Fig. 3).
 #[derive(Debug)]
-struct BasicBlock {
+pub(crate) struct BasicBlock {
     conv1: Conv,
     bn1: nn::BatchNorm,
     conv2: Conv,
     bn2: nn::BatchNorm,
     down: Option<(Conv, nn::BatchNorm)>,
+    cbam: Option<Cbam>,
 }
 
 impl BasicBlock {
-    fn new(p: &nn::Path, i: i64, o: i64, stride: i64, bf16: bool) -> Self {
+    /// `i` → `o` channels at `stride`; a 1×1 projection on the shortcut when the shape changes.
+    pub(crate) fn new(p: &nn::Path, i: i64, o: i64, stride: i64, cbam: bool, bf16: bool) -> Self {
         let down = if stride != 1 || i != o {
             Some((
                 conv(&(p / "downsample" / "0"), i, o, 1, stride, 0, bf16),
@@ -33,11 +40,16 @@ impl BasicBlock {
             conv2: conv(&(p / "conv2"), o, o, 3, 1, 1, bf16),
             bn2: nn::batch_norm2d(p / "bn2", o, Default::default()),
             down,
+            cbam: cbam.then(|| Cbam::new(&(p / "cbam"), o, bf16)),
         }
     }
 
-    fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = self.conv2.forward(&self.conv1.forward(x).apply_t(&self.bn1, train).relu()).apply_t(&self.bn2, train);
+    /// N×i×H×W → N×o×H/stride×W/stride.
+    pub(crate) fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let mut y = self.conv2.forward(&self.conv1.forward(x).apply_t(&self.bn1, train).relu()).apply_t(&self.bn2, train);
+        if let Some(c) = &self.cbam {
+            y = c.forward(&y);
+        }
         let s = match &self.down {
             Some((c, b)) => c.forward(x).apply_t(b, train),
             None => x.shallow_clone(),
@@ -59,8 +71,8 @@ pub struct ResNetEncoder {
 
 impl ResNetEncoder {
     /// `channels` = [stem, stage1..4] (ResNet18: 64, 64, 128, 256, 512); `blocks` per stage
-    /// (ResNet18: 2, 2, 2, 2).
-    pub fn new(p: &nn::Path, in_channels: i64, channels: &[i64], blocks: &[usize], bf16: bool) -> Self {
+    /// (ResNet18: 2, 2, 2, 2). `cbam` puts a CBAM module in every block.
+    pub fn new(p: &nn::Path, in_channels: i64, channels: &[i64], blocks: &[usize], cbam: bool, bf16: bool) -> Self {
         let conv1 = conv(&(p / "conv1"), in_channels, channels[0], 7, 2, 3, bf16);
         let bn1 = nn::batch_norm2d(p / "bn1", channels[0], Default::default());
         let mut layers = Vec::new();
@@ -76,6 +88,7 @@ impl ResNetEncoder {
                     if b == 0 { c_in } else { c_out },
                     c_out,
                     if b == 0 { stride } else { 1 },
+                    cbam,
                     bf16,
                 ));
             }

@@ -105,7 +105,8 @@ impl SfmLearner {
         let vs = nn::VarStore::new(device);
         let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
         let m = &cfg.model;
-        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, m.bf16()?);
+        let cbam = crate::model::pose_cbam(m);
+        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16()?);
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
 
