@@ -233,6 +233,44 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
 }
 
 #[test]
+fn an_experiment_with_both_networks_reports_a_row_per_method_and_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("x.toml");
+    let sets: Vec<String> = SMALL.iter().map(|s| format!("\"{s}\"")).collect();
+    std::fs::write(
+        &spec,
+        format!(
+            "name = \"x\"\nmode = \"stereo\"\npreset = \"tiny\"\nonline_group = \"outdoor\"\nother_group = \"indoor\"\nmethods = [\"ft\", \"prop\"]\nnetworks = [\"resnet18\", \"diffnet\"]\nseeds = [0]\nset = [{}]\n",
+            sets.join(", ")
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("run");
+    let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2"]);
+    for s in [
+        "## TDP",
+        "## NDP",
+        "| none · Proposed |",
+        "| FT · Proposed |",
+        "| Prop. · Proposed |",
+        "| none · DiffNet |",
+        "| FT · DiffNet |",
+        "| Prop. · DiffNet |",
+    ] {
+        assert!(md.contains(s), "report lacks {s}:\n{md}");
+    }
+    for n in ["resnet18", "diffnet"] {
+        let cfg = std::fs::read_to_string(out.join(n).join("pretrain/config.toml")).unwrap();
+        assert!(cfg.contains(&format!("network = \"{n}\"")), "{n}: {cfg}");
+        assert!(out.join(n).join("report.md").exists());
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(n).join("results.json")).unwrap()).unwrap();
+        assert_eq!(v["cells"].as_array().unwrap().len(), 2, "{n}");
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert!(csv.starts_with("network,method,set,") && csv.contains("\ndiffnet,prop,tdp,"), "{csv}");
+}
+
+#[test]
 fn online_command_streams_the_online_split_in_order() {
     let dir = tempfile::tempdir().unwrap();
     let pre = dir.path().join("pre");

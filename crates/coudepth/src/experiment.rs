@@ -38,6 +38,15 @@ pub struct Spec {
     /// Config overrides `key=value`.
     #[serde(default)]
     pub set: Vec<String>,
+    /// Networks (`model.network`: resnet18, diffnet), each with its own pre-training and every
+    /// method — the paper's tables have rows for both. With more than one, network N runs in
+    /// `<out>/N/` (see [`run_networks`]).
+    #[serde(default = "default_networks")]
+    pub networks: Vec<String>,
+}
+
+fn default_networks() -> Vec<String> {
+    vec!["resnet18".into()]
 }
 
 impl Spec {
@@ -45,8 +54,8 @@ impl Spec {
     pub fn load(path: &Path) -> Result<Spec> {
         let t = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let s: Spec = toml::from_str(&t).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
-        if s.seeds.is_empty() || s.methods.is_empty() {
-            return Err(Error::config(path.display().to_string(), "methods and seeds must not be empty"));
+        if s.seeds.is_empty() || s.methods.is_empty() || s.networks.is_empty() {
+            return Err(Error::config(path.display().to_string(), "methods, seeds and networks must not be empty"));
         }
         for m in &s.methods {
             Method::parse(m)?;
@@ -54,10 +63,18 @@ impl Spec {
         Ok(s)
     }
 
-    /// The experiment's base config.
+    /// The same experiment for network `n` only.
+    pub fn for_network(&self, n: &str) -> Spec {
+        Spec { networks: vec![n.to_string()], ..self.clone() }
+    }
+
+    /// The experiment's base config (for its first network).
     pub fn config(&self) -> Result<Config> {
         let mut c = Config::preset(&self.preset)?;
         c.set(&format!("mode={}", self.mode))?;
+        if let Some(n) = self.networks.first() {
+            c.set(&format!("model.network={n}"))?;
+        }
         c.set(&format!("data.online_group={}", self.online_group))?;
         c.set(&format!("data.other_group={}", self.other_group))?;
         for s in &self.set {
@@ -215,6 +232,18 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     Ok(outcome)
 }
 
+/// Runs every network of `spec`: `[(network spec, its directory, outcome)]`. One network runs
+/// in `out` itself (the layout of [`run`]); several run in `out/<network>/`.
+pub fn run_networks(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<Vec<(Spec, PathBuf, Outcome)>> {
+    let mut all = Vec::new();
+    for n in &spec.networks {
+        let (s, dir) = if spec.networks.len() == 1 { (spec.clone(), out.to_path_buf()) } else { (spec.for_network(n), out.join(n)) };
+        let o = run(&s, &dir, on_event)?;
+        all.push((s, dir, o));
+    }
+    Ok(all)
+}
+
 /// Mean and population standard deviation (ddof 0) of each metric over `results`.
 pub fn mean_std(results: &[&Metrics]) -> (Metrics, Metrics) {
     let owned: Vec<Metrics> = results.iter().map(|m| **m).collect();
@@ -299,10 +328,14 @@ mod tests {
             for e in std::fs::read_dir(&dir).unwrap() {
                 let p = e.unwrap().path();
                 if p.extension().is_some_and(|x| x == "toml") {
-                    let c = Spec::load(&p).unwrap().config().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-                    if dir.ends_with("real") {
-                        assert_eq!(c.data.dataset, "real", "{}", p.display());
-                        assert!(!c.data.kitti_root.is_empty(), "{}", p.display());
+                    let spec = Spec::load(&p).unwrap();
+                    for net in &spec.networks {
+                        let c = spec.for_network(net).config().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                        assert_eq!(&c.model.network, net, "{}", p.display());
+                        if dir.ends_with("real") {
+                            assert_eq!(c.data.dataset, "real", "{}", p.display());
+                            assert!(!c.data.kitti_root.is_empty(), "{}", p.display());
+                        }
                     }
                     n += 1;
                 }

@@ -21,6 +21,10 @@ pub struct Args {
     /// Convolution precisions to time (comma-separated: fp32, bf16).
     #[arg(long, default_value = "fp32")]
     precisions: String,
+    /// Networks to time (comma-separated: resnet18 = the proposed one, diffnet = the paper's
+    /// comparison network).
+    #[arg(long, default_value = "resnet18")]
+    networks: String,
     /// Skip the renderer timings.
     #[arg(long)]
     no_render: bool,
@@ -315,14 +319,22 @@ pub fn run(a: Args) -> Result<()> {
         });
         report(&mut results, &format!("render 320x256 view+depth ({})", k.name()), "-", t);
     }
-    let combos: Vec<(String, String)> =
-        a.presets.split(',').flat_map(|p| a.precisions.split(',').map(move |q| (p.trim().to_string(), q.trim().to_string()))).collect();
-    for (preset, precision) in &combos {
+    let list = |s: &str| s.split(',').map(|x| x.trim().to_string()).filter(|x| !x.is_empty()).collect::<Vec<_>>();
+    let mut combos = Vec::new();
+    for p in list(&a.presets) {
+        for n in list(&a.networks) {
+            for q in list(&a.precisions) {
+                combos.push((p.clone(), n.clone(), q));
+            }
+        }
+    }
+    for (preset, network, precision) in &combos {
         let mut cfg = Config::preset(preset)?;
         cfg.runtime.device = a.device.clone();
         cfg.model.precision = precision.clone();
+        cfg.model.network = network.clone();
         cfg.validate()?;
-        let label = format!("{preset} {precision}");
+        let label = if network == "resnet18" { format!("{preset} {precision}") } else { format!("{preset} {precision} {network}") };
         let p = label.as_str();
         let (h, w) = (cfg.data.height, cfg.data.width);
         let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);

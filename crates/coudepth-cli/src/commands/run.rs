@@ -1,5 +1,6 @@
 //! `coudepth run EXPERIMENT.toml`: an experiment end to end (pre-train, online for each method
-//! and seed, TDP/NDP evaluation, report); resumable — finished cells are not recomputed.
+//! and seed, TDP/NDP evaluation, report), for each of its networks; resumable — finished cells
+//! are not recomputed.
 
 use crate::common::{RunOptions, bar};
 use anyhow::Result;
@@ -27,7 +28,7 @@ pub fn run_spec(mut spec: Spec, out: &Path, device: Option<&str>, threads: usize
     }
     let mut pb: Option<ProgressBar> = None;
     let name = spec.name.clone();
-    let outcome = coudepth::experiment::run(&spec, out, &mut |e| match e {
+    let outcomes = coudepth::experiment::run_networks(&spec, out, &mut |e| match e {
         Event::Pretrain(p) => {
             let b = pb.get_or_insert_with(|| bar(p.total as u64, "pretrain"));
             b.set_length(p.total as u64);
@@ -56,8 +57,15 @@ pub fn run_spec(mut spec: Spec, out: &Path, device: Option<&str>, threads: usize
     if let Some(b) = pb.take() {
         b.finish_and_clear();
     }
-    let cfg = spec.config()?;
-    Ok(coudepth::report::experiment::write(&outcome, &cfg, out)?)
+    let mut mds = Vec::new();
+    for (s, dir, o) in &outcomes {
+        mds.push(coudepth::report::experiment::write(o, &s.config()?, dir)?);
+    }
+    if outcomes.len() == 1 {
+        return Ok(mds.remove(0));
+    }
+    let named: Vec<(String, &coudepth::experiment::Outcome)> = outcomes.iter().map(|(s, _, o)| (s.networks[0].clone(), o)).collect();
+    Ok(coudepth::report::experiment::write_comparison(&name, &named, out)?)
 }
 
 /// Runs the command.

@@ -57,6 +57,48 @@ fn read_online_csv(path: &Path) -> Vec<(f64, f64, f64, bool, bool, f64)> {
         .collect()
 }
 
+/// The paper's name of a `model.network`: "Proposed" (resnet18) or "DiffNet".
+pub fn network_label(n: &str) -> &str {
+    match n {
+        "resnet18" => "Proposed",
+        "diffnet" => "DiffNet",
+        other => other,
+    }
+}
+
+/// The paper's table with one row per (method, network) — e.g. "Prop. · DiffNet" — from the
+/// outcomes of one experiment run with several networks (`[(network, outcome)]`), TDP then
+/// NDP. Writes `out/report.md` and `out/results.csv` (with a `network` column) and returns
+/// the markdown.
+pub fn write_comparison(spec_name: &str, outcomes: &[(String, &Outcome)], out: &Path) -> Result<String> {
+    let mut rows = Vec::new();
+    let mut csv = String::from("network,method,set,abs_rel,sq_rel,rmse,rmse_log,a1,a2,a3\n");
+    for (n, o) in outcomes {
+        for r in table_rows(o) {
+            rows.push((format!("{} · {}", r.0, network_label(n)), r));
+        }
+        let mut push = |m: &str, set: &str, x: &Metrics| {
+            let _ = writeln!(csv, "{n},{m},{set},{},{},{},{},{},{},{}", x.abs_rel, x.sq_rel, x.rmse, x.rmse_log, x.a1, x.a2, x.a3);
+        };
+        push("none", "tdp", &o.none.0.mean);
+        push("none", "ndp", &o.none.1.mean);
+        for c in &o.cells {
+            push(&c.method, "tdp", &c.tdp.mean);
+            push(&c.method, "ndp", &c.ndp.mean);
+        }
+    }
+    let mut md = format!(
+        "# {spec_name}: networks compared\n\nRows are method · network (Proposed = ResNet18 encoder + monodepth2-style decoder; DiffNet = HRNet encoder + fusion decoder). Each network's full report is in its folder ({}).\n\n## TDP\n\n",
+        outcomes.iter().map(|(n, _)| format!("`{n}/report.md`")).collect::<Vec<_>>().join(", ")
+    );
+    md.push_str(&metric_table(&rows.iter().map(|(l, r)| (l.clone(), r.1, r.2, r.5)).collect::<Vec<_>>()));
+    md.push_str("\n## NDP\n\n");
+    md.push_str(&metric_table(&rows.iter().map(|(l, r)| (l.clone(), r.3, r.4, r.5)).collect::<Vec<_>>()));
+    std::fs::write(out.join("results.csv"), csv).map_err(|e| Error::io(out.join("results.csv"), e))?;
+    std::fs::write(out.join("report.md"), &md).map_err(|e| Error::io(out.join("report.md"), e))?;
+    Ok(md)
+}
+
 /// Writes the report of `o` (run in `out` with config `cfg`) and returns its markdown.
 pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let sp = &o.spec;
