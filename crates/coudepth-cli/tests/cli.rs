@@ -190,19 +190,19 @@ const SMALL: [&str; 6] = [
     "pretrain.epochs=1",
 ];
 
+/// A stereo experiment file `x.toml` in `dir` (FT and Prop., the SMALL data) with `extra` lines.
+fn small_stereo_spec(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
+    let spec = dir.join("x.toml");
+    let sets: Vec<String> = SMALL.iter().map(|s| format!("\"{s}\"")).collect();
+    let head = "name = \"x\"\nmode = \"stereo\"\npreset = \"tiny\"\nonline_group = \"outdoor\"\nother_group = \"indoor\"\nmethods = [\"ft\", \"prop\"]";
+    std::fs::write(&spec, format!("{head}\n{extra}\nset = [{}]\n", sets.join(", "))).unwrap();
+    spec
+}
+
 #[test]
 fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
     let dir = tempfile::tempdir().unwrap();
-    let spec = dir.path().join("x.toml");
-    let sets: Vec<String> = SMALL.iter().map(|s| format!("\"{s}\"")).collect();
-    std::fs::write(
-        &spec,
-        format!(
-            "name = \"x\"\nmode = \"stereo\"\npreset = \"tiny\"\nonline_group = \"outdoor\"\nother_group = \"indoor\"\nmethods = [\"ft\", \"prop\"]\nseeds = [0, 1]\nset = [{}]\n",
-            sets.join(", ")
-        ),
-    )
-    .unwrap();
+    let spec = small_stereo_spec(dir.path(), "seeds = [0, 1]");
     let out = dir.path().join("run");
     let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2"]);
     for s in ["## TDP", "## NDP", "| none |", "| FT |", "| Prop. |", "After each domain"] {
@@ -235,16 +235,7 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
 #[test]
 fn an_experiment_with_both_networks_reports_a_row_per_method_and_network() {
     let dir = tempfile::tempdir().unwrap();
-    let spec = dir.path().join("x.toml");
-    let sets: Vec<String> = SMALL.iter().map(|s| format!("\"{s}\"")).collect();
-    std::fs::write(
-        &spec,
-        format!(
-            "name = \"x\"\nmode = \"stereo\"\npreset = \"tiny\"\nonline_group = \"outdoor\"\nother_group = \"indoor\"\nmethods = [\"ft\", \"prop\"]\nnetworks = [\"resnet18\", \"diffnet\"]\nseeds = [0]\nset = [{}]\n",
-            sets.join(", ")
-        ),
-    )
-    .unwrap();
+    let spec = small_stereo_spec(dir.path(), "seeds = [0]\nnetworks = [\"resnet18\", \"diffnet\"]");
     let out = dir.path().join("run");
     let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2"]);
     for s in [
