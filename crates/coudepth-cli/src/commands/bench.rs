@@ -257,10 +257,12 @@ impl OnlineStep {
         let lv = loss.double_value(&[]);
         loss.backward();
         if prop {
-            self.reg.apply(self.reg.gamma * self.tracker.distance(lv));
+            let scale = self.reg.gamma * self.tracker.distance(lv);
+            self.opt.step_regularised(&mut self.reg, scale);
             self.tracker.update(lv);
+        } else {
+            self.opt.step();
         }
-        self.opt.step();
         Ok(lv)
     }
 }
@@ -368,6 +370,22 @@ pub fn run(a: Args) -> Result<()> {
             let _ = d.double_value(&[0, 0, 0, 0]);
         });
         report(&mut results, &format!("stereo inference {h}x{w}"), p, inf);
+        // The optimiser step alone on the stereo network's gradients: libtorch ops vs the fused
+        // CPU pass, without and with the regulariser (Prop.'s continual step).
+        let mut reg = coudepth::continual::Regularizer::new(&learner.vs, 1e-2);
+        let t = time(a.reps, || opt.step_unfused());
+        report(&mut results, "Adam step, libtorch ops", p, t);
+        let t = time(a.reps, || opt.step());
+        report(&mut results, "Adam step, fused", p, t);
+        let t = time(a.reps, || {
+            reg.apply(1e-2);
+            opt.step_unfused();
+        });
+        report(&mut results, "regulariser + Adam, libtorch ops", p, t);
+        let t = time(a.reps, || {
+            opt.step_regularised(&mut reg, 1e-2);
+        });
+        report(&mut results, "regulariser + Adam, fused", p, t);
         let params = coudepth::model::parameter_count(&learner.vs);
         results.push(json!({"what": "parameters", "preset": p, "count": params}));
         // SfM: depth network on both frames, pose network both ways, the SC losses.

@@ -37,35 +37,45 @@ impl Regularizer {
         total.unwrap_or_else(|| Tensor::zeros([], (Kind::Float, tch::Device::Cpu)))
     }
 
-    /// The fused continual step after `backward()`: adds the penalty's gradient
+    /// The continual step after `backward()`: adds the penalty's gradient
     /// `scale · |θ|·sign(θ − anchor)` (scale = γ·D_t; Ω = |θ| detached, so this is exactly the
     /// autograd gradient of `scale · L_reg`) to every parameter's gradient, copies θ into the
     /// anchor, and returns L_reg (before the copy). No autograd graph is built for the penalty.
+    /// [`crate::train::Adam::step_regularised`] does the same inside the optimiser's pass.
     pub fn apply(&mut self, scale: f64) -> f64 {
-        let mut total: Option<Tensor> = None;
+        (0..self.params.len()).map(|i| self.apply_one(i, scale)).sum()
+    }
+
+    /// [`Self::apply`] for the `i`-th parameter (in name order): its L_reg term.
+    pub fn apply_one(&mut self, i: usize, scale: f64) -> f64 {
+        let (p, a) = (&self.params[i], &mut self.anchor[i]);
         tch::no_grad(|| {
-            for (p, a) in self.params.iter().zip(self.anchor.iter_mut()) {
-                // Few passes over memory: diff, w = |θ|·sign(diff) in place, a fused dot for the
-                // value, w scaled in place and added to the gradient, then the anchor copy.
-                let diff = p - &*a;
-                let mut w = p.abs();
-                let _ = w.g_mul_(&diff.sign());
-                let v = w.view([-1]).dot(&diff.view([-1]));
-                total = Some(match total.take() {
-                    Some(t) => t + v,
-                    None => v,
-                });
-                if scale != 0.0 {
-                    let mut g = p.grad();
-                    if g.defined() {
-                        let _ = w.g_mul_scalar_(scale);
-                        let _ = g.g_add_(&w);
-                    }
+            // Few passes over memory: diff, w = |θ|·sign(diff) in place, a fused dot for the
+            // value, w scaled in place and added to the gradient, then the anchor copy.
+            let diff = p - &*a;
+            let mut w = p.abs();
+            let _ = w.g_mul_(&diff.sign());
+            let v = w.view([-1]).dot(&diff.view([-1])).double_value(&[]);
+            if scale != 0.0 {
+                let mut g = p.grad();
+                if g.defined() {
+                    let _ = w.g_mul_scalar_(scale);
+                    let _ = g.g_add_(&w);
                 }
-                a.copy_(p);
             }
-        });
-        total.map(|t| t.double_value(&[])).unwrap_or(0.0)
+            a.copy_(p);
+            v
+        })
+    }
+
+    /// Names of the regularised parameters, sorted (the order of [`crate::train::Adam`]'s).
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// The anchor of the `i`-th parameter.
+    pub fn anchor(&self, i: usize) -> &Tensor {
+        &self.anchor[i]
     }
 
     /// Copies the current parameters into the anchor in place (call right before the optimiser

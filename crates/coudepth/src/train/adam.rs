@@ -1,6 +1,8 @@
 //! Adam written over the VarStore's trainable variables, so that its moments can be saved and
 //! restored exactly (PyTorch's update rule: `θ ← θ − lr/(1−β1ᵗ) · m / (√v/√(1−β2ᵗ) + ε)`).
 
+use super::fused::{self, AdamStep, Slot};
+use crate::continual::Regularizer;
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use tch::{Tensor, nn};
@@ -52,20 +54,72 @@ impl Adam {
 
     /// One update from the current gradients (parameters without a gradient are skipped).
     pub fn step(&mut self) {
+        let _ = self.update(None, true);
+    }
+
+    /// [`Self::step`] with libtorch ops only (what runs on other devices; the reference of the
+    /// fused pass's tests and benchmark).
+    pub fn step_unfused(&mut self) {
+        let _ = self.update(None, false);
+    }
+
+    /// The regularising methods' continual step and the update in one pass over memory: the
+    /// same result as `reg.apply(scale)` followed by [`Self::step`] (the penalty's gradient
+    /// `scale·|θ|·sign(θ − anchor)` joins the loss's, the anchor becomes θ before the update).
+    /// Returns L_reg. `reg` must regularise this optimiser's VarStore.
+    pub fn step_regularised(&mut self, reg: &mut Regularizer, scale: f64) -> f64 {
+        if reg.names() != self.names.as_slice() {
+            let l = reg.apply(scale);
+            self.step();
+            return l;
+        }
+        self.update(Some((reg, scale)), true)
+    }
+
+    fn update(&mut self, mut reg: Option<(&mut Regularizer, f64)>, allow_fused: bool) -> f64 {
         self.step += 1;
         let bc1 = 1.0 - self.beta1.powi(self.step as i32);
         let bc2 = 1.0 - self.beta2.powi(self.step as i32);
         let step_size = self.lr / bc1;
+        let grads: Vec<Tensor> = self.params.iter().map(|p| p.grad()).collect();
+        // The fused CPU pass (train::fused) for every parameter it can take.
+        let h = AdamStep {
+            w1: (1.0 - self.beta1) as f32,
+            w2: (1.0 - self.beta2) as f32,
+            step_size: step_size as f32,
+            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+            eps: self.eps as f32,
+        };
+        let scale = reg.as_ref().map(|r| r.1).unwrap_or(0.0);
+        let idx: Vec<usize> = (0..self.params.len()).filter(|&i| allow_fused && grads[i].defined()).collect();
+        let (mut l_reg, done) = {
+            let anchor = |i: usize| reg.as_ref().map(|r| r.0.anchor(i));
+            let slots: Vec<Slot> =
+                idx.iter().map(|&i| Slot { p: &self.params[i], g: &grads[i], m: &self.m[i], v: &self.v[i], a: anchor(i) }).collect();
+            tch::no_grad(|| fused::step(&slots, h, scale as f32, tch::get_num_threads().max(1) as usize))
+        };
+        let mut fused_done = vec![false; self.params.len()];
+        for (k, &i) in idx.iter().enumerate() {
+            fused_done[i] = done[k];
+        }
+        // Libtorch ops for the rest (other devices, other layouts; parameters without gradient
+        // still have their penalty term and anchor copy).
         // θ −= step·m / (√v/√bc2 + ε), written as θ += m / (√v·c1 + c2) with
         // c1 = −1/(step·√bc2), c2 = −ε/step: two temporaries (g², √v) and in-place passes only.
         let c1 = -1.0 / (step_size * bc2.sqrt());
         let c2 = -self.eps / step_size;
-        tch::no_grad(|| {
-            for i in 0..self.params.len() {
-                let g = self.params[i].grad();
-                if !g.defined() {
-                    continue;
-                }
+        for i in 0..self.params.len() {
+            if fused_done[i] {
+                continue;
+            }
+            if let Some((r, s)) = reg.as_mut() {
+                l_reg += r.apply_one(i, *s);
+            }
+            let g = self.params[i].grad();
+            if !g.defined() {
+                continue;
+            }
+            tch::no_grad(|| {
                 // m ← β1·m + (1 − β1)·g; v ← β2·v + (1 − β2)·g².
                 let _ = self.m[i].lerp_(&g, 1.0 - self.beta1);
                 let _ = self.v[i].lerp_(&g.square(), 1.0 - self.beta2);
@@ -73,8 +127,9 @@ impl Adam {
                 let _ = d.g_mul_scalar_(c1);
                 let _ = d.g_add_scalar_(c2);
                 let _ = self.params[i].addcdiv_(&self.m[i], &d);
-            }
-        });
+            });
+        }
+        l_reg
     }
 
     /// The moments as named tensors (`m.<var>`, `v.<var>`).

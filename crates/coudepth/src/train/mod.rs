@@ -4,6 +4,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod deploy;
+pub mod fused;
 pub mod learner;
 pub mod online;
 pub mod pretrain;

@@ -321,10 +321,13 @@ impl<'a> OnlineSession<'a> {
         if update == Update::Applied {
             loss.backward();
             if self.method.regularises() {
-                // γ·D_t·L_reg: its gradient is added to the loss's, and the anchor moves to θ_t.
-                l_reg = self.reg.apply(self.reg.gamma * d_t);
+                // γ·D_t·L_reg: its gradient joins the loss's and the anchor moves to θ_t, in the
+                // optimiser's pass over memory.
+                let scale = self.reg.gamma * d_t;
+                l_reg = self.opt.step_regularised(&mut self.reg, scale);
+            } else {
+                self.opt.step();
             }
-            self.opt.step();
             if !replay_step || self.cfg.online.tracker_on_replay {
                 self.state.tracker.update(l_t);
             }
