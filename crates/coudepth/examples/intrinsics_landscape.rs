@@ -1,0 +1,105 @@
+//! Diagnostic for learned SfM intrinsics: is a K a minimum of the photometric loss?
+//!
+//! For test pairs of an SfM run, the photometric loss (both directions, auto-mask, METHOD.md
+//! §2.3) is evaluated with several intrinsics — the run's predicted K, the true K, and the true
+//! K with scaled focal lengths — each time after re-fitting a free 6-dof pose per direction
+//! (150 Adam steps from the pose network's, or the ground-truth, pose). Depth is the run's
+//! prediction, or with `--gt` the ground truth (metres, clamped to 0.1–80).
+//!
+//! `cargo run --release -p coudepth --example intrinsics_landscape -- RUN [--gt]`
+
+use coudepth::data::splits::Group;
+use coudepth::data::{DepthMap, Sample, tensor};
+use coudepth::eval::suite::TestSet;
+use coudepth::geometry::Pose;
+use coudepth::geometry::warp::k_tensor;
+use coudepth::loss::sfm::sfm_loss;
+use coudepth::model::pose::pose_matrix;
+use coudepth::model::sfm_disparity;
+use coudepth::train::{Adam, Learner};
+use tch::{Device, Kind, Tensor, nn};
+
+type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// (tx, ty, tz, Euler angles) of a pose as a 1×6 tensor.
+fn six(p: &Pose) -> Tensor {
+    let e = p.euler();
+    Tensor::from_slice(&[p.t[0], p.t[1], p.t[2], e[0], e[1], e[2]]).to_kind(Kind::Float).view([1, 6])
+}
+
+/// Inverse depth 1×1×H×W of a ground-truth map.
+fn inverse_depth(m: &DepthMap) -> Tensor {
+    Tensor::from_slice(&m.data).view([1, 1, m.height as i64, m.width as i64]).clamp(0.1, 80.0).reciprocal()
+}
+
+fn main() -> Res<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let run = std::path::PathBuf::from(args.first().ok_or("usage: intrinsics_landscape RUN [--gt]")?);
+    let gt = args.iter().any(|a| a == "--gt");
+    let cfg = coudepth::Config::load(&run.join("config.toml"))?;
+    let mut learner = Learner::new(&cfg, Device::Cpu)?;
+    coudepth::train::checkpoint::load_model(&run.join("checkpoint"), learner.vs_mut())?;
+    let Learner::Sfm(s) = &learner else { return Err("an SfM run is needed".into()) };
+    // (label, fx factor, fy factor, start from the predicted K).
+    let variants = [
+        ("predicted K", 1.0, 1.0, true),
+        ("true K", 1.0, 1.0, false),
+        ("true, fx x0.7", 0.7, 1.0, false),
+        ("true, fx x1.4", 1.4, 1.0, false),
+        ("true, fy x0.5", 1.0, 0.5, false),
+        ("true, fy x2", 1.0, 2.0, false),
+        ("true, f x0.6", 0.6, 0.6, false),
+    ];
+    for g in ["outdoor", "indoor"] {
+        let ts = TestSet::load(&cfg, Group::parse(g)?)?;
+        let mut sums = vec![0.0; variants.len()];
+        let mut n = 0.0f64;
+        for x in ts.samples.iter().step_by(5).take(8) {
+            let Sample::Video(v) = x else { continue };
+            let (Some(k_true), Some(t_from_t1), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
+            let a = tensor::batch(&[&v.t], Device::Cpu)?;
+            let b = tensor::batch(&[&v.t1], Device::Cpu)?;
+            let (disp_t, disp_t1, k_pred, init) = tch::no_grad(|| {
+                let (_, _, k) = s.poses(&a, &b, false);
+                if gt {
+                    (inverse_depth(d0), inverse_depth(d1), k, (six(&t_from_t1.inverse()), six(&t_from_t1)))
+                } else {
+                    let f = s.pose.forward_t(&a, &b, false).pose6;
+                    let r = s.pose.forward_t(&b, &a, false).pose6;
+                    (sfm_disparity(&s.depth.forward_t(&a, false)), sfm_disparity(&s.depth.forward_t(&b, false)), k, (f, r))
+                }
+            });
+            let k_true = k_tensor(&k_true, Kind::Float).unsqueeze(0);
+            for (i, (_, sx, sy, pred)) in variants.iter().enumerate() {
+                let factor = Tensor::from_slice(&[*sx as f32, 1.0, 1.0, 1.0, *sy as f32, 1.0, 1.0, 1.0, 1.0]).view([1, 3, 3]);
+                let k = if *pred { &k_pred * factor } else { &k_true * factor };
+                let vs = nn::VarStore::new(Device::Cpu);
+                let pf = vs.root().var("f", &[1, 6], nn::Init::Const(0.0));
+                let pr = vs.root().var("r", &[1, 6], nn::Init::Const(0.0));
+                tch::no_grad(|| {
+                    pf.shallow_clone().copy_(&init.0);
+                    pr.shallow_clone().copy_(&init.1);
+                });
+                let mut opt = Adam::new(&vs, 1e-3, 0.9, 0.99);
+                let mut last = 0.0;
+                for _ in 0..150 {
+                    opt.zero_grad();
+                    let l = sfm_loss(&a, &b, &disp_t, &disp_t1, &k, &pose_matrix(&pf), &pose_matrix(&pr), &cfg.loss, 0.0, false);
+                    last = l.photo.double_value(&[]);
+                    l.photo.backward();
+                    opt.step();
+                }
+                sums[i] += last;
+            }
+            n += 1.0;
+        }
+        println!(
+            "{g}: {} depth, pose re-fitted per K, mean photometric loss over {n} pairs",
+            if gt { "ground-truth" } else { "predicted" }
+        );
+        for (i, (label, ..)) in variants.iter().enumerate() {
+            println!("  {label:14} {:.4}", sums[i] / n.max(1.0));
+        }
+    }
+    Ok(())
+}
