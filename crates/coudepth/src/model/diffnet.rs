@@ -156,7 +156,7 @@ mod tests {
         let _ = DiffNet::new(&vs.root(), 3, &m.hrnet, &m.decoder_channels, true, false);
         let n = parameter_count(&vs);
         assert_eq!(n, HRNET18 + DECODER);
-        // 10.87 M: the count the DiffNet paper lists for its network.
+        // 10.87 M in all (the DiffNet paper's own table could not be consulted here to cross-check).
         assert_eq!((n as f64 / 1e4).round() / 100.0, 10.87);
         // The stereo stem takes 6 channels: 3·64·9 more weights.
         let vs = nn::VarStore::new(Device::Cpu);
