@@ -43,11 +43,14 @@ impl Regularizer {
     /// anchor, and returns L_reg (before the copy). No autograd graph is built for the penalty.
     /// [`crate::train::Adam::step_regularised`] does the same inside the optimiser's pass.
     pub fn apply(&mut self, scale: f64) -> f64 {
-        (0..self.params.len()).map(|i| self.apply_one(i, scale)).sum()
+        let terms: Vec<Tensor> = (0..self.params.len()).map(|i| self.apply_one(i, scale)).collect();
+        // One read of the value at the end (a device sync on GPUs), not one per parameter.
+        if terms.is_empty() { 0.0 } else { Tensor::stack(&terms, 0).sum(Kind::Double).double_value(&[]) }
     }
 
-    /// [`Self::apply`] for the `i`-th parameter (in name order): its L_reg term.
-    pub fn apply_one(&mut self, i: usize, scale: f64) -> f64 {
+    /// [`Self::apply`] for the `i`-th parameter (in name order): its L_reg term, a scalar
+    /// tensor on the parameter's device.
+    pub fn apply_one(&mut self, i: usize, scale: f64) -> Tensor {
         let (p, a) = (&self.params[i], &mut self.anchor[i]);
         tch::no_grad(|| {
             // Few passes over memory: diff, w = |θ|·sign(diff) in place, a fused dot for the
@@ -55,7 +58,7 @@ impl Regularizer {
             let diff = p - &*a;
             let mut w = p.abs();
             let _ = w.g_mul_(&diff.sign());
-            let v = w.view([-1]).dot(&diff.view([-1])).double_value(&[]);
+            let v = w.view([-1]).dot(&diff.view([-1]));
             if scale != 0.0 {
                 let mut g = p.grad();
                 if g.defined() {

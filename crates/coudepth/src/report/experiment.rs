@@ -57,6 +57,22 @@ fn read_online_csv(path: &Path) -> Vec<(f64, f64, f64, bool, bool, f64)> {
         .collect()
 }
 
+/// Every mean result of `o` in CSV order: (method, seed, "tdp"/"ndp", metrics), the pre-trained
+/// model first as method "none", seed 0.
+fn each_result(o: &Outcome, mut f: impl FnMut(&str, u64, &str, &Metrics)) {
+    f("none", 0, "tdp", &o.none.0.mean);
+    f("none", 0, "ndp", &o.none.1.mean);
+    for c in &o.cells {
+        f(&c.method, c.seed, "tdp", &c.tdp.mean);
+        f(&c.method, c.seed, "ndp", &c.ndp.mean);
+    }
+}
+
+/// The seven metrics as CSV fields (abs_rel … a3).
+fn metrics_csv(x: &Metrics) -> String {
+    format!("{},{},{},{},{},{},{}", x.abs_rel, x.sq_rel, x.rmse, x.rmse_log, x.a1, x.a2, x.a3)
+}
+
 /// The paper's name of a `model.network`: "Proposed" (resnet18) or "DiffNet".
 pub fn network_label(n: &str) -> &str {
     match n {
@@ -77,15 +93,9 @@ pub fn write_comparison(spec_name: &str, outcomes: &[(String, &Outcome)], out: &
         for r in table_rows(o) {
             rows.push((format!("{} · {}", r.0, network_label(n)), r));
         }
-        let mut push = |m: &str, set: &str, x: &Metrics| {
-            let _ = writeln!(csv, "{n},{m},{set},{},{},{},{},{},{},{}", x.abs_rel, x.sq_rel, x.rmse, x.rmse_log, x.a1, x.a2, x.a3);
-        };
-        push("none", "tdp", &o.none.0.mean);
-        push("none", "ndp", &o.none.1.mean);
-        for c in &o.cells {
-            push(&c.method, "tdp", &c.tdp.mean);
-            push(&c.method, "ndp", &c.ndp.mean);
-        }
+        each_result(o, |m, _, set, x| {
+            let _ = writeln!(csv, "{n},{m},{set},{}", metrics_csv(x));
+        });
     }
     let mut md = format!(
         "# {spec_name}: networks compared\n\nRows are method · network (Proposed = ResNet18 encoder + monodepth2-style decoder; DiffNet = HRNet encoder + fusion decoder). Each network's full report is in its folder ({}).\n\n## TDP\n\n",
@@ -278,15 +288,9 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     );
     // CSV of every cell.
     let mut csv = String::from("method,seed,set,abs_rel,sq_rel,rmse,rmse_log,a1,a2,a3\n");
-    let mut push = |m: &str, seed: u64, set: &str, x: &Metrics| {
-        let _ = writeln!(csv, "{m},{seed},{set},{},{},{},{},{},{},{}", x.abs_rel, x.sq_rel, x.rmse, x.rmse_log, x.a1, x.a2, x.a3);
-    };
-    push("none", 0, "tdp", &o.none.0.mean);
-    push("none", 0, "ndp", &o.none.1.mean);
-    for c in &o.cells {
-        push(&c.method, c.seed, "tdp", &c.tdp.mean);
-        push(&c.method, c.seed, "ndp", &c.ndp.mean);
-    }
+    each_result(o, |m, seed, set, x| {
+        let _ = writeln!(csv, "{m},{seed},{set},{}", metrics_csv(x));
+    });
     std::fs::write(out.join("results.csv"), csv).map_err(|e| Error::io(out.join("results.csv"), e))?;
     std::fs::write(out.join("report.md"), &md).map_err(|e| Error::io(out.join("report.md"), e))?;
     Ok(md)

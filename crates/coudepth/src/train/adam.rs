@@ -92,15 +92,15 @@ impl Adam {
         };
         let scale = reg.as_ref().map(|r| r.1).unwrap_or(0.0);
         let idx: Vec<usize> = (0..self.params.len()).filter(|&i| allow_fused && grads[i].defined()).collect();
-        let (mut l_reg, done) = {
+        let (l_fused, done) = {
             let anchor = |i: usize| reg.as_ref().map(|r| r.0.anchor(i));
             let slots: Vec<Slot> =
                 idx.iter().map(|&i| Slot { p: &self.params[i], g: &grads[i], m: &self.m[i], v: &self.v[i], a: anchor(i) }).collect();
             tch::no_grad(|| fused::step(&slots, h, scale as f32, tch::get_num_threads().max(1) as usize))
         };
         let mut fused_done = vec![false; self.params.len()];
-        for (k, &i) in idx.iter().enumerate() {
-            fused_done[i] = done[k];
+        for (&i, d) in idx.iter().zip(done) {
+            fused_done[i] = d;
         }
         // Libtorch ops for the rest (other devices, other layouts; parameters without gradient
         // still have their penalty term and anchor copy).
@@ -108,20 +108,21 @@ impl Adam {
         // c1 = −1/(step·√bc2), c2 = −ε/step: two temporaries (g², √v) and in-place passes only.
         let c1 = -1.0 / (step_size * bc2.sqrt());
         let c2 = -self.eps / step_size;
-        for i in 0..self.params.len() {
+        let mut terms = Vec::new();
+        for (i, g) in grads.iter().enumerate() {
             if fused_done[i] {
                 continue;
             }
             if let Some((r, s)) = reg.as_mut() {
-                l_reg += r.apply_one(i, *s);
+                // Adds the penalty's gradient into `g` (the same gradient tensor) in place.
+                terms.push(r.apply_one(i, *s));
             }
-            let g = self.params[i].grad();
             if !g.defined() {
                 continue;
             }
             tch::no_grad(|| {
                 // m ← β1·m + (1 − β1)·g; v ← β2·v + (1 − β2)·g².
-                let _ = self.m[i].lerp_(&g, 1.0 - self.beta1);
+                let _ = self.m[i].lerp_(g, 1.0 - self.beta1);
                 let _ = self.v[i].lerp_(&g.square(), 1.0 - self.beta2);
                 let mut d = self.v[i].sqrt();
                 let _ = d.g_mul_scalar_(c1);
@@ -129,7 +130,9 @@ impl Adam {
                 let _ = self.params[i].addcdiv_(&self.m[i], &d);
             });
         }
-        l_reg
+        // One read of the libtorch-side penalty (a device sync on GPUs), not one per parameter.
+        let l_ops = if terms.is_empty() { 0.0 } else { Tensor::stack(&terms, 0).sum(tch::Kind::Double).double_value(&[]) };
+        l_fused + l_ops
     }
 
     /// The moments as named tensors (`m.<var>`, `v.<var>`).

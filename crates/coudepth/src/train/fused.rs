@@ -190,37 +190,22 @@ pub fn step(slots: &[Slot], h: AdamStep, scale: f32, threads: usize) -> (f64, Ve
         let handles: Vec<_> = rest.map(|g| sc.spawn(move || run(g))).collect();
         sums.push(first.map(run).unwrap_or_default());
         for hd in handles {
-            // A panicking worker can only come from a bug in `chunk`; its pieces count as 0.
-            sums.push(hd.join().unwrap_or_default());
+            // A worker's panic (a bug in `chunk`) is the caller's, not a silently skipped update.
+            match hd.join() {
+                Ok(v) => sums.push(v),
+                Err(e) => std::panic::resume_unwind(e),
+            }
         }
     });
     (sums.iter().flatten().sum(), done)
 }
 
+/// Cuts a slot's views into work items of at most PIECE elements.
 fn split<'a>(v: Views<'a>, out: &mut Vec<Views<'a>>) {
     let Views { p, g, m, v, a } = v;
-    let mut a = a;
-    let mut rest = (p, g, m, v);
-    loop {
-        let k = rest.0.len().min(PIECE);
-        if k == rest.0.len() {
-            out.push(Views { p: rest.0, g: rest.1, m: rest.2, v: rest.3, a });
-            return;
-        }
-        let (p0, p1) = rest.0.split_at_mut(k);
-        let (g0, g1) = rest.1.split_at(k);
-        let (m0, m1) = rest.2.split_at_mut(k);
-        let (v0, v1) = rest.3.split_at_mut(k);
-        let (a0, a1) = match a {
-            Some(x) => {
-                let (x0, x1) = x.split_at_mut(k);
-                (Some(x0), Some(x1))
-            }
-            None => (None, None),
-        };
-        out.push(Views { p: p0, g: g0, m: m0, v: v0, a: a0 });
-        a = a1;
-        rest = (p1, g1, m1, v1);
+    let mut anchors = a.map(|a| a.chunks_mut(PIECE));
+    for (((p, g), m), v) in p.chunks_mut(PIECE).zip(g.chunks(PIECE)).zip(m.chunks_mut(PIECE)).zip(v.chunks_mut(PIECE)) {
+        out.push(Views { p, g, m, v, a: anchors.as_mut().and_then(|it| it.next()) });
     }
 }
 
