@@ -220,6 +220,18 @@ pub struct LossConfig {
     pub sfm_smooth_online: f64,
     /// SfM: the authors' smoothness on depth with depth-derived weights (a bug kept as option).
     pub sfm_smooth_on_depth: bool,
+    /// SfM: monodepth2's auto-mask (METHOD.md §2.3, default on); off keeps every pixel that
+    /// projects inside the reference image (an ablation).
+    #[serde(default = "yes")]
+    pub sfm_auto_mask: bool,
+    /// SfM: the geometry-consistency term and its self-discovered weight (default on); off gives
+    /// weight 1 and no geometry term (an ablation).
+    #[serde(default = "yes")]
+    pub sfm_geometry: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Pre-training schedule.
@@ -360,6 +372,8 @@ impl Config {
                 sfm_smooth_pretrain: 0.001,
                 sfm_smooth_online: 0.1,
                 sfm_smooth_on_depth: false,
+                sfm_auto_mask: true,
+                sfm_geometry: true,
             },
             pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
             online: OnlineConfig {

@@ -39,8 +39,9 @@ pub fn direction(
     let diff = (target - &recon).abs().clamp(0.0, 1.0);
     // Auto-mask (no gradient): keep pixels the warp explains better than no motion at all.
     let identity = (target - reference).abs().mean_dim(1, true, Kind::Float);
-    let auto = diff.mean_dim(1, true, Kind::Float).lt_tensor(&identity).logical_and(&valid).to_kind(Kind::Float).detach();
-    let depth_diff = ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0);
+    let auto = if cfg.sfm_auto_mask { diff.mean_dim(1, true, Kind::Float).lt_tensor(&identity).logical_and(&valid) } else { valid };
+    let auto = auto.to_kind(Kind::Float).detach();
+    let depth_diff = if cfg.sfm_geometry { ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0) } else { z.zeros_like() };
     let weight = 1.0 - &depth_diff;
     let photo_map = (&diff * cfg.l1_weight + ssim_term(target, &recon) * cfg.ssim_weight) * &weight;
     let mask3 = auto.expand_as(&photo_map);
@@ -178,6 +179,30 @@ mod tests {
             assert!((fd - an).abs() < 1e-4 * (1.0 + fd.abs()), "depth({vv},{uu}): fd {fd} vs {an}");
             let _ = (&mut a, &mut b);
         }
+    }
+
+    #[test]
+    fn the_auto_mask_and_geometry_switches_do_what_they_say() {
+        let (img, depth, k, _) = setup();
+        let mut cfg = Config::tiny().loss;
+        let id = pose_tensor(&Pose::identity(), Kind::Double);
+        // No motion: the auto-mask drops every pixel; without it every pixel projects inside.
+        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0).mask_fraction, 0.0);
+        cfg.sfm_auto_mask = false;
+        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0).mask_fraction, 1.0);
+        // A reference depth three times too far: depth_diff ≈ 0.5 everywhere, so the geometry
+        // term is large and the self-discovered weight halves the photometric term. Switched
+        // off, the geometry term is exactly 0 and the photometric term is unweighted (larger).
+        let p = pose_tensor(&Pose::translation([0.05, 0.0, 0.0]), Kind::Double);
+        let reference = img.roll([1], [3]);
+        let far = &depth * 3.0;
+        let on = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0);
+        assert!(on.geom.double_value(&[]) > 0.4);
+        cfg.sfm_geometry = false;
+        let off = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0);
+        assert_eq!(off.geom.double_value(&[]), 0.0);
+        let ratio = on.photo.double_value(&[]) / off.photo.double_value(&[]);
+        assert!((0.4..0.6).contains(&ratio), "weighted / unweighted photometric term {ratio}");
     }
 
     #[test]

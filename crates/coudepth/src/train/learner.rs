@@ -239,12 +239,20 @@ impl Learner {
                     .map(|s| if let Sample::Video(v) = s { v.k.as_ref().map(|k| k_tensor(k, Kind::Float)) } else { None })
                     .collect();
                 let k_known = ks.map(|v| Tensor::stack(&v, 0).to_device(l.device));
-                let f = l.forward(&tensor::batch(&a, l.device)?, &tensor::batch(&b, l.device)?, k_known.as_ref(), sfm_smooth)?;
+                let ta = tensor::batch(&a, l.device)?;
+                let f = l.forward(&ta, &tensor::batch(&b, l.device)?, k_known.as_ref(), sfm_smooth)?;
+                // The intrinsics in use (batch mean) as fractions of the image size.
+                let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);
+                let km = tch::no_grad(|| f.k.to_kind(Kind::Double).mean_dim(0, false, Kind::Double));
                 let terms = vec![
                     ("photometric", f.loss.photo.double_value(&[])),
                     ("geometry", f.loss.geom.double_value(&[])),
                     ("smoothness", f.loss.smooth.double_value(&[])),
                     ("mask", f.loss.mask_fraction),
+                    ("fx_w", km.double_value(&[0, 0]) / w),
+                    ("fy_h", km.double_value(&[1, 1]) / h),
+                    ("cx_w", (km.double_value(&[0, 2]) + 0.5) / w),
+                    ("cy_h", (km.double_value(&[1, 2]) + 0.5) / h),
                 ];
                 Ok((f.loss.total, terms))
             }

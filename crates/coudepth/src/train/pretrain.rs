@@ -160,7 +160,7 @@ pub fn pretrain(
     // The columns of the logged loss terms (Learner::loss) of each mode.
     let header = match cfg.mode {
         Mode::Stereo => "step,epoch,loss,photometric,smoothness,step_ms",
-        Mode::Sfm => "step,epoch,loss,photometric,geometry,smoothness,mask,step_ms",
+        Mode::Sfm => "step,epoch,loss,photometric,geometry,smoothness,mask,fx_w,fy_h,cx_w,cy_h,step_ms",
     };
     let mut csv = super::open_csv(&csv_path, header, if fresh { None } else { Some(usize::MAX) })?;
     let mut first_running = state.step == 0;
