@@ -99,6 +99,11 @@ pub struct DataConfig {
     pub frame_gap: usize,
     /// The same for the indoor group.
     pub frame_gap_indoor: usize,
+    /// Synthetic world: amplitude (radians) of an extra pitch, yaw and roll oscillation of the
+    /// camera (1.3–2.3 rad/s, a hand-held or loosely mounted camera). Rotation is what makes
+    /// the intrinsics observable from motion (Gordon et al. 2019); 0 = off (default).
+    #[serde(default)]
+    pub camera_shake: f64,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
     pub online_group: String,
     /// The other pre-training group (NDP is measured on it).
@@ -176,6 +181,15 @@ pub struct ModelConfig {
     pub pose_head_channels: i64,
     /// SfM: learn the intrinsics (Gordon et al.); false = use the dataset's.
     pub learn_intrinsics: bool,
+    /// SfM: multiplier of the four raw intrinsics outputs before their mappings (1 = Gordon et
+    /// al. and METHOD.md). Smaller values slow the intrinsics' learning relative to the pose,
+    /// as the 0.01 on the pose outputs does.
+    #[serde(default = "one")]
+    pub intrinsics_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// The HRNet encoder of DiffNet (Wang et al. 2020): a stem of two stride-2 3×3 convolutions,
@@ -340,6 +354,7 @@ impl Config {
                 test_stride: 10,
                 frame_gap: 1,
                 frame_gap_indoor: 1,
+                camera_shake: 0.0,
                 online_group: "outdoor".into(),
                 other_group: "indoor".into(),
                 kitti_root: String::new(),
@@ -363,6 +378,7 @@ impl Config {
                 imagenet_weights: String::new(),
                 pose_head_channels: 256,
                 learn_intrinsics: true,
+                intrinsics_scale: 1.0,
             },
             loss: LossConfig {
                 l1_weight: 0.15,
@@ -523,6 +539,12 @@ impl Config {
                 }
             }
             n => return Err(Error::config("model.network", format!("'{n}' is not available (known: resnet18, diffnet)"))),
+        }
+        if !(0.0..=0.5).contains(&self.data.camera_shake) {
+            return Err(Error::config("data.camera_shake", "must be between 0 and 0.5 radians"));
+        }
+        if !(self.model.intrinsics_scale > 0.0 && self.model.intrinsics_scale.is_finite()) {
+            return Err(Error::config("model.intrinsics_scale", "must be a positive number"));
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));

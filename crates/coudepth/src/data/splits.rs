@@ -136,6 +136,8 @@ pub struct FrameRef {
     pub frame: usize,
     /// Frame gap of the video pair.
     pub gap: usize,
+    /// Amplitude of the camera shake (`data.camera_shake`), micro-radians.
+    pub shake_urad: u32,
 }
 
 /// The frames of `split` of `group`, in order (online: domain after domain, sequence after
@@ -160,7 +162,7 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
                 _ => (0..last).collect(),
             };
             for frame in idx {
-                out.push(FrameRef { domain: *domain, seed, frames: n, frame, gap });
+                out.push(FrameRef { domain: *domain, seed, frames: n, frame, gap, shake_urad: (cfg.camera_shake * 1e6).round() as u32 });
             }
         }
     }
@@ -170,7 +172,7 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
 /// Builds sequences on demand and keeps them (scene layouts are cheap but not free).
 #[derive(Default)]
 pub struct World {
-    cache: HashMap<(Domain, u64, usize), Sequence>,
+    cache: HashMap<(Domain, u64, usize, u32), Sequence>,
 }
 
 impl World {
@@ -180,7 +182,9 @@ impl World {
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
-        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames))
+        self.cache
+            .entry((f.domain, f.seed, f.frames, f.shake_urad))
+            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(f.shake_urad as f64 * 1e-6))
     }
 }
 

@@ -13,6 +13,8 @@ pub struct PoseNet {
     c2: nn::Conv2D,
     c3: nn::Conv2D,
     c4: nn::Conv2D,
+    /// Multiplier of the four raw intrinsics outputs (1 = METHOD.md §1.2).
+    pub intrinsics_scale: f64,
 }
 
 /// The outputs for a batch of pairs.
@@ -36,6 +38,7 @@ impl PoseNet {
             c2: c("pose_0", head, head, 3),
             c3: c("pose_1", head, head, 3),
             c4: c("pose_2", head, 10, 1),
+            intrinsics_scale: 1.0,
             encoder,
         }
     }
@@ -54,11 +57,12 @@ impl PoseNet {
         let out = self.raw(a, b, train);
         let pose6 = out.narrow(1, 0, 6) * 0.01;
         let b_from_a = pose_matrix(&pose6);
-        let fx = out.select(1, 6).softplus() * w;
-        let fy = out.select(1, 7).softplus() * h;
+        let o = out.narrow(1, 6, 4) * self.intrinsics_scale;
+        let fx = o.select(1, 0).softplus() * w;
+        let fy = o.select(1, 1).softplus() * h;
         // Continuous principal point (o + 0.5)·W, converted to the integer-pixel-centre convention.
-        let cx = (out.select(1, 8) + 0.5) * w - 0.5;
-        let cy = (out.select(1, 9) + 0.5) * h - 0.5;
+        let cx = (o.select(1, 2) + 0.5) * w - 0.5;
+        let cy = (o.select(1, 3) + 0.5) * h - 0.5;
         let k = intrinsics_matrix(&fx, &fy, &cx, &cy);
         PoseOutput { b_from_a, k, pose6 }
     }
@@ -113,6 +117,28 @@ mod tests {
         assert_eq!(o.k.size(), vec![2, 3, 3]);
         assert!(o.k.select(1, 0).select(1, 0).min().double_value(&[]) > 0.0);
         assert_eq!(o.k.double_value(&[0, 2, 2]), 1.0);
+    }
+
+    #[test]
+    fn intrinsics_follow_the_scaled_raw_outputs() {
+        // fx = softplus(s·o6)·W, fy = softplus(s·o7)·H, cx = (s·o8 + 0.5)·W − 0.5 (pixel-centre
+        // convention), cy likewise, evaluated here in f64 from the raw outputs.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false);
+        let a = Tensor::randn([1, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let b = Tensor::randn([1, 3, 64, 96], (Kind::Float, Device::Cpu));
+        for s in [1.0, 0.1] {
+            net.intrinsics_scale = s;
+            let raw = net.raw(&a, &b, false);
+            let o: Vec<f64> = (6..10).map(|i| s * raw.double_value(&[0, i])).collect();
+            let softplus = |x: f64| (1.0 + x.exp()).ln();
+            let want = [softplus(o[0]) * 96.0, softplus(o[1]) * 64.0, (o[2] + 0.5) * 96.0 - 0.5, (o[3] + 0.5) * 64.0 - 0.5];
+            let k = net.forward_t(&a, &b, false).k;
+            let got = [k.double_value(&[0, 0, 0]), k.double_value(&[0, 1, 1]), k.double_value(&[0, 0, 2]), k.double_value(&[0, 1, 2])];
+            for (g, w) in got.iter().zip(want) {
+                assert!((g - w).abs() < 1e-3 * (1.0 + w.abs()), "scale {s}: {got:?} vs {want:?}");
+            }
+        }
     }
 
     #[test]

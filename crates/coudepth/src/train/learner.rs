@@ -106,7 +106,8 @@ impl SfmLearner {
         let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
-        let pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16()?);
+        let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16()?);
+        pose.intrinsics_scale = m.intrinsics_scale;
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
 

@@ -120,6 +120,7 @@ pub struct Sequence {
     pub rig: Rig,
     layout: scene::Layout,
     phases: [f64; 8],
+    shake: f64,
 }
 
 impl Sequence {
@@ -133,7 +134,15 @@ impl Sequence {
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
         }
-        Sequence { domain, seed, frames, rig, layout, phases }
+        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0 }
+    }
+
+    /// The same scene with an extra pitch, yaw and roll oscillation of amplitude `radians` about
+    /// the camera's own axes (1.9, 1.3 and 2.3 rad/s): a shaky camera, whose rotation makes the
+    /// intrinsics observable from motion.
+    pub fn with_shake(mut self, radians: f64) -> Self {
+        self.shake = radians;
+        self
     }
 
     /// Scene time of frame `i`, seconds.
@@ -143,6 +152,17 @@ impl Sequence {
 
     /// `world_from_left`: the pose of the left (reference) camera at frame `i`.
     pub fn world_from_left(&self, i: usize) -> Pose {
+        let base = self.steady_world_from_left(i);
+        if self.shake == 0.0 {
+            return base;
+        }
+        let (t, p, a) = (self.time(i), &self.phases, self.shake);
+        let angles = [a * (1.9 * t + p[6]).sin(), a * (1.3 * t + p[7]).sin(), a * (2.3 * t + p[6] + p[7]).sin()];
+        base.compose(&Pose::from_euler(angles, [0.0; 3]))
+    }
+
+    /// The camera path without shake.
+    fn steady_world_from_left(&self, i: usize) -> Pose {
         let t = self.time(i);
         let p = &self.phases;
         let down = [0.0, -1.0, 0.0];
@@ -377,11 +397,34 @@ mod tests {
     }
 
     #[test]
+    fn camera_shake_rotates_about_the_optical_centre_within_its_amplitude() {
+        let a = 0.1;
+        for name in ["city", "rooms"] {
+            let steady = Sequence::new(Domain::parse(name).unwrap(), 4, 40);
+            let shaken = steady.clone().with_shake(a);
+            let mut largest: f64 = 0.0;
+            for i in 0..40 {
+                let (p, q) = (steady.world_from_left(i), shaken.world_from_left(i));
+                // The same camera centre; the orientations differ by three rotations of at most
+                // `a` each, so (triangle inequality on rotation angles) by at most 3·a.
+                assert!((0..3).all(|k| (p.t[k] - q.t[k]).abs() < 1e-12), "{name} frame {i}: the centre moved");
+                let d = p.inverse().compose(&q).rotation_angle();
+                assert!(d <= 3.0 * a + 1e-9, "{name} frame {i}: {d} rad");
+                largest = largest.max(d);
+            }
+            assert!(largest > 0.5 * a, "{name}: the shake never exceeded {largest} rad");
+            assert_eq!(Sequence::new(Domain::parse(name).unwrap(), 4, 40).with_shake(0.0).world_from_left(7), steady.world_from_left(7));
+        }
+    }
+
+    #[test]
     fn warping_frame_t1_into_t_with_gt_depth_and_pose_reconstructs_t() {
         // Highway and campus are left out: fast lane markings without anti-aliasing, many moving
         // objects and smooth grass make their no-motion error small (ratio ~0.5–0.8 there).
-        for name in ["rooms", "office", "residential", "city"] {
-            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12);
+        // The second pass shakes the camera (data.camera_shake): the rendered pair and its
+        // ground-truth pose must still agree.
+        for (name, shake) in [("rooms", 0.0), ("office", 0.0), ("residential", 0.0), ("city", 0.0), ("rooms", 0.1), ("city", 0.1)] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_shake(shake);
             let s = seq.video(5, 128, 96);
             let (w, h) = (128i64, 96i64);
             let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data).view([1, 1, h, w]).to_kind(Kind::Double);
