@@ -75,10 +75,19 @@ pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Grou
         let fresh = Learner::new(cfg, learners[0].1.device())?;
         let mut all: Vec<(&str, &Learner)> = vec![("untrained", &fresh)];
         all.extend_from_slice(learners);
-        for (name, l) in all {
+        for (name, l) in &all {
             for s in &sets {
                 if let Some(e) = coudepth::eval::intrinsics_error(l, &s.samples)? {
                     md.push_str(&format!("| {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |\n", s.group.name(), e[0], e[1], e[2], e[3]));
+                }
+            }
+        }
+        md.push_str("\nPredicted intrinsics per camera (mean; fractions of the image width / height; true in parentheses):\n\n| network | domain | fx/W | fy/H | cx/W | cy/H |\n|---|---|---:|---:|---:|---:|\n");
+        for (name, l) in &all {
+            for s in &sets {
+                for (domain, p, t) in coudepth::eval::intrinsics_by_domain(l, &s.samples)? {
+                    let cells: Vec<String> = (0..4).map(|i| format!("{:.3} ({:.3})", p[i], t[i])).collect();
+                    md.push_str(&format!("| {name} | {domain} | {} |\n", cells.join(" | ")));
                 }
             }
         }

@@ -94,6 +94,31 @@ pub fn intrinsics_error(learner: &crate::train::Learner, samples: &[Sample]) -> 
     Ok(if n > 0.0 { Some(sum.map(|x| x / n)) } else { None })
 }
 
+/// Per domain (one camera each in the synthetic world): the mean predicted and the mean true
+/// intrinsics as fractions of the image, `[fx/W, fy/H, (cx + 0.5)/W, (cy + 0.5)/H]` (pixel
+/// centres at integers), over the video samples that carry intrinsics; empty for stereo learners.
+pub fn intrinsics_by_domain(learner: &crate::train::Learner, samples: &[Sample]) -> Result<Vec<(String, [f64; 4], [f64; 4])>> {
+    let crate::train::Learner::Sfm(l) = learner else { return Ok(Vec::new()) };
+    let mut acc: BTreeMap<String, ([f64; 4], [f64; 4], f64)> = BTreeMap::new();
+    for s in samples {
+        if let Sample::Video(v) = s
+            && let Some(k) = v.k
+        {
+            let (w, h) = (v.t.width as f64, v.t.height as f64);
+            let norm = |k: [f64; 4]| [k[0] / w, k[1] / h, (k[2] + 0.5) / w, (k[3] + 0.5) / h];
+            let p = norm(l.predict_intrinsics(v)?);
+            let t = norm([k.fx, k.fy, k.cx, k.cy]);
+            let e = acc.entry(v.domain.clone()).or_insert(([0.0; 4], [0.0; 4], 0.0));
+            for i in 0..4 {
+                e.0[i] += p[i];
+                e.1[i] += t[i];
+            }
+            e.2 += 1.0;
+        }
+    }
+    Ok(acc.into_iter().map(|(d, (p, t, n))| (d, p.map(|x| x / n), t.map(|x| x / n))).collect())
+}
+
 /// `pred` scaled by median(gt)/median(pred) over valid pixels (to show SfM depth in metres).
 pub fn median_scaled(pred: &DepthMap, gt: &DepthMap) -> DepthMap {
     let mut g: Vec<f64> = gt.data.iter().filter(|&&x| DepthMap::valid(x)).map(|&x| x as f64).collect();
@@ -103,4 +128,39 @@ pub fn median_scaled(pred: &DepthMap, gt: &DepthMap) -> DepthMap {
     }
     let r = (metrics::median(&mut g) / metrics::median(&mut d)) as f32;
     DepthMap { width: pred.width, height: pred.height, data: pred.data.iter().map(|x| x * r).collect() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synthetic::{Domain, Rig, Sequence};
+    use crate::train::Learner;
+
+    #[test]
+    fn intrinsics_by_domain_reports_each_camera_against_its_rig() {
+        let mut cfg = Config::tiny();
+        cfg.mode = crate::config::Mode::Sfm;
+        crate::rng::seed_torch(3);
+        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        let samples: Vec<Sample> = ["city", "office"]
+            .iter()
+            .flat_map(|d| (0..2).map(move |i| Sample::Video(Sequence::new(Domain::parse(d).unwrap(), 1, 4).video(i, 96, 64))))
+            .collect();
+        let rows = intrinsics_by_domain(&learner, &samples).unwrap();
+        assert_eq!(rows.len(), 2);
+        for (name, pred, truth) in &rows {
+            // The truth is the rig's table (fractions of the image), whatever the resolution.
+            let r = Rig::for_kind(Domain::parse(name).unwrap().kind);
+            for (t, want) in truth.iter().zip([r.fx_w, r.fy_h, r.cx_w, r.cy_h]) {
+                assert!((t - want).abs() < 1e-9, "{name}: {truth:?}");
+            }
+            // The prediction is the mean over that domain's two pairs.
+            let mine: Vec<&Sample> = samples.iter().filter(|s| s.domain() == name).collect();
+            let crate::train::Learner::Sfm(l) = &learner else { unreachable!() };
+            let mean_fx: f64 =
+                mine.iter().map(|s| if let Sample::Video(v) = s { l.predict_intrinsics(v).unwrap()[0] / 96.0 } else { 0.0 }).sum::<f64>()
+                    / 2.0;
+            assert!((pred[0] - mean_fx).abs() < 1e-9);
+        }
+    }
 }
