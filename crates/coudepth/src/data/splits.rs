@@ -136,8 +136,6 @@ pub struct FrameRef {
     pub frame: usize,
     /// Frame gap of the video pair.
     pub gap: usize,
-    /// Amplitude of the camera shake (`data.camera_shake`), micro-radians.
-    pub shake_urad: u32,
 }
 
 /// The frames of `split` of `group`, in order (online: domain after domain, sequence after
@@ -162,29 +160,30 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
                 _ => (0..last).collect(),
             };
             for frame in idx {
-                out.push(FrameRef { domain: *domain, seed, frames: n, frame, gap, shake_urad: (cfg.camera_shake * 1e6).round() as u32 });
+                out.push(FrameRef { domain: *domain, seed, frames: n, frame, gap });
             }
         }
     }
     out
 }
 
-/// Builds sequences on demand and keeps them (scene layouts are cheap but not free).
+/// Builds sequences on demand and keeps them (scene layouts are cheap but not free), all with
+/// the same camera shake (`data.camera_shake`, radians).
 #[derive(Default)]
 pub struct World {
-    cache: HashMap<(Domain, u64, usize, u32), Sequence>,
+    cache: HashMap<(Domain, u64, usize), Sequence>,
+    shake: f64,
 }
 
 impl World {
-    /// An empty cache.
-    pub fn new() -> Self {
-        World::default()
+    /// An empty cache; every sequence gets `shake` radians of camera shake.
+    pub fn new(shake: f64) -> Self {
+        World { cache: HashMap::new(), shake }
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
-        self.cache
-            .entry((f.domain, f.seed, f.frames, f.shake_urad))
-            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(f.shake_urad as f64 * 1e-6))
+        let shake = self.shake;
+        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(shake))
     }
 }
 
@@ -195,7 +194,7 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
     if cfg.mode == Mode::Sfm {
         refs.retain(|f| f.frame + f.gap < f.frames);
     }
-    let mut world = World::new();
+    let mut world = World::new(cfg.data.camera_shake);
     let (w, h) = (cfg.data.width, cfg.data.height);
     refs.iter()
         .map(|f| {
