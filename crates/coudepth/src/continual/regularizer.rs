@@ -15,6 +15,12 @@ pub struct Regularizer {
     anchor: Vec<Tensor>,
 }
 
+/// The sum of [`Regularizer::apply_one`] terms as a number: one read at the end (a device sync
+/// on GPUs), not one per parameter.
+pub fn total(terms: &[Tensor]) -> f64 {
+    if terms.is_empty() { 0.0 } else { Tensor::stack(terms, 0).sum(Kind::Double).double_value(&[]) }
+}
+
 impl Regularizer {
     /// Anchor = the current parameters (so the first penalty is 0).
     pub fn new(vs: &nn::VarStore, gamma: f64) -> Self {
@@ -44,8 +50,7 @@ impl Regularizer {
     /// [`crate::train::Adam::step_regularised`] does the same inside the optimiser's pass.
     pub fn apply(&mut self, scale: f64) -> f64 {
         let terms: Vec<Tensor> = (0..self.params.len()).map(|i| self.apply_one(i, scale)).collect();
-        // One read of the value at the end (a device sync on GPUs), not one per parameter.
-        if terms.is_empty() { 0.0 } else { Tensor::stack(&terms, 0).sum(Kind::Double).double_value(&[]) }
+        total(&terms)
     }
 
     /// [`Self::apply`] for the `i`-th parameter (in name order): its L_reg term, a scalar

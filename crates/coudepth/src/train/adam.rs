@@ -130,9 +130,7 @@ impl Adam {
                 let _ = self.params[i].addcdiv_(&self.m[i], &d);
             });
         }
-        // One read of the libtorch-side penalty (a device sync on GPUs), not one per parameter.
-        let l_ops = if terms.is_empty() { 0.0 } else { Tensor::stack(&terms, 0).sum(tch::Kind::Double).double_value(&[]) };
-        l_fused + l_ops
+        l_fused + crate::continual::regularizer::total(&terms)
     }
 
     /// The moments as named tensors (`m.<var>`, `v.<var>`).
