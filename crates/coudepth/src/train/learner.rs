@@ -244,16 +244,17 @@ impl Learner {
                 let f = l.forward(&ta, &tensor::batch(&b, l.device)?, k_known.as_ref(), sfm_smooth)?;
                 // The intrinsics in use (batch mean) as fractions of the image size.
                 let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);
-                let km = tch::no_grad(|| f.k.to_kind(Kind::Double).mean_dim(0, false, Kind::Double));
+                // One read (a device sync on GPUs) for all nine entries.
+                let km = Vec::<f64>::try_from(tch::no_grad(|| f.k.to_kind(Kind::Double).mean_dim(0, false, Kind::Double).flatten(0, -1)))?;
                 let terms = vec![
                     ("photometric", f.loss.photo.double_value(&[])),
                     ("geometry", f.loss.geom.double_value(&[])),
                     ("smoothness", f.loss.smooth.double_value(&[])),
                     ("mask", f.loss.mask_fraction),
-                    ("fx_w", km.double_value(&[0, 0]) / w),
-                    ("fy_h", km.double_value(&[1, 1]) / h),
-                    ("cx_w", (km.double_value(&[0, 2]) + 0.5) / w),
-                    ("cy_h", (km.double_value(&[1, 2]) + 0.5) / h),
+                    ("fx_w", km[0] / w),
+                    ("fy_h", km[4] / h),
+                    ("cx_w", (km[2] + 0.5) / w),
+                    ("cy_h", (km[5] + 0.5) / h),
                 ];
                 Ok((f.loss.total, terms))
             }
