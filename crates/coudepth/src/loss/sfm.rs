@@ -38,8 +38,12 @@ pub fn direction(
     let valid = inside_image(&pix, w, h, 0.5);
     let diff = (target - &recon).abs().clamp(0.0, 1.0);
     // Auto-mask (no gradient): keep pixels the warp explains better than no motion at all.
-    let identity = (target - reference).abs().mean_dim(1, true, Kind::Float);
-    let auto = if cfg.sfm_auto_mask { diff.mean_dim(1, true, Kind::Float).lt_tensor(&identity).logical_and(&valid) } else { valid };
+    let auto = if cfg.sfm_auto_mask {
+        let identity = (target - reference).abs().mean_dim(1, true, Kind::Float);
+        diff.mean_dim(1, true, Kind::Float).lt_tensor(&identity).logical_and(&valid)
+    } else {
+        valid
+    };
     let auto = auto.to_kind(Kind::Float).detach();
     let depth_diff = if cfg.sfm_geometry { ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0) } else { z.zeros_like() };
     let weight = 1.0 - &depth_diff;
