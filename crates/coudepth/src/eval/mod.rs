@@ -73,50 +73,56 @@ pub fn median_gt_depth(samples: &[Sample], stereo_left: bool, max_depth: f64) ->
     if v.is_empty() { 10.0 } else { metrics::median(&mut v) }
 }
 
-/// Mean absolute error (pixels) of the predicted intrinsics (fx, fy, cx, cy) against the
-/// samples' true ones, over the video samples that carry intrinsics; `None` for stereo learners.
-pub fn intrinsics_error(learner: &crate::train::Learner, samples: &[Sample]) -> Result<Option<[f64; 4]>> {
+/// (domain, predicted, true) intrinsics `[fx, fy, cx, cy]` in pixels, with the image size
+/// (W, H), of each video sample that carries intrinsics; `None` for stereo learners.
+fn intrinsics_pairs<'a>(
+    learner: &crate::train::Learner,
+    samples: &'a [Sample],
+) -> Result<Option<Vec<(&'a str, [f64; 4], [f64; 4], (f64, f64))>>> {
     let crate::train::Learner::Sfm(l) = learner else { return Ok(None) };
-    let mut sum = [0.0; 4];
-    let mut n = 0.0;
+    let mut out = Vec::new();
     for s in samples {
         if let Sample::Video(v) = s
             && let Some(k) = v.k
         {
-            let p = l.predict_intrinsics(v)?;
-            let t = [k.fx, k.fy, k.cx, k.cy];
-            for i in 0..4 {
-                sum[i] += (p[i] - t[i]).abs();
-            }
-            n += 1.0;
+            out.push((v.domain.as_str(), l.predict_intrinsics(v)?, [k.fx, k.fy, k.cx, k.cy], (v.t.width as f64, v.t.height as f64)));
         }
     }
-    Ok(if n > 0.0 { Some(sum.map(|x| x / n)) } else { None })
+    Ok(Some(out))
+}
+
+/// Mean absolute error (pixels) of the predicted intrinsics (fx, fy, cx, cy) against the
+/// samples' true ones, over the video samples that carry intrinsics; `None` for stereo learners.
+pub fn intrinsics_error(learner: &crate::train::Learner, samples: &[Sample]) -> Result<Option<[f64; 4]>> {
+    let Some(pairs) = intrinsics_pairs(learner, samples)? else { return Ok(None) };
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    let mut sum = [0.0; 4];
+    for (_, p, t, _) in &pairs {
+        for i in 0..4 {
+            sum[i] += (p[i] - t[i]).abs();
+        }
+    }
+    Ok(Some(sum.map(|x| x / pairs.len() as f64)))
 }
 
 /// Per domain (one camera each in the synthetic world): the mean predicted and the mean true
 /// intrinsics as fractions of the image, `[fx/W, fy/H, (cx + 0.5)/W, (cy + 0.5)/H]` (pixel
 /// centres at integers), over the video samples that carry intrinsics; empty for stereo learners.
 pub fn intrinsics_by_domain(learner: &crate::train::Learner, samples: &[Sample]) -> Result<Vec<(String, [f64; 4], [f64; 4])>> {
-    let crate::train::Learner::Sfm(l) = learner else { return Ok(Vec::new()) };
-    let mut acc: BTreeMap<String, ([f64; 4], [f64; 4], f64)> = BTreeMap::new();
-    for s in samples {
-        if let Sample::Video(v) = s
-            && let Some(k) = v.k
-        {
-            let (w, h) = (v.t.width as f64, v.t.height as f64);
-            let norm = |k: [f64; 4]| [k[0] / w, k[1] / h, (k[2] + 0.5) / w, (k[3] + 0.5) / h];
-            let p = norm(l.predict_intrinsics(v)?);
-            let t = norm([k.fx, k.fy, k.cx, k.cy]);
-            let e = acc.entry(v.domain.clone()).or_insert(([0.0; 4], [0.0; 4], 0.0));
-            for i in 0..4 {
-                e.0[i] += p[i];
-                e.1[i] += t[i];
-            }
-            e.2 += 1.0;
+    let mut acc: BTreeMap<&str, ([f64; 4], [f64; 4], f64)> = BTreeMap::new();
+    for (domain, p, t, (w, h)) in intrinsics_pairs(learner, samples)?.unwrap_or_default() {
+        let norm = |k: [f64; 4]| [k[0] / w, k[1] / h, (k[2] + 0.5) / w, (k[3] + 0.5) / h];
+        let (p, t) = (norm(p), norm(t));
+        let e = acc.entry(domain).or_insert(([0.0; 4], [0.0; 4], 0.0));
+        for i in 0..4 {
+            e.0[i] += p[i];
+            e.1[i] += t[i];
         }
+        e.2 += 1.0;
     }
-    Ok(acc.into_iter().map(|(d, (p, t, n))| (d, p.map(|x| x / n), t.map(|x| x / n))).collect())
+    Ok(acc.into_iter().map(|(d, (p, t, n))| (d.to_string(), p.map(|x| x / n), t.map(|x| x / n))).collect())
 }
 
 /// `pred` scaled by median(gt)/median(pred) over valid pixels (to show SfM depth in metres).
