@@ -50,7 +50,13 @@ impl SyntheticSet {
             }
             refs.extend(r);
         }
-        SyntheticSet { refs, mode: cfg.mode, width: cfg.data.width, height: cfg.data.height, world: std::sync::Mutex::new(World::new(cfg.data.camera_shake)) }
+        SyntheticSet {
+            refs,
+            mode: cfg.mode,
+            width: cfg.data.width,
+            height: cfg.data.height,
+            world: std::sync::Mutex::new(World::new(cfg.data.camera_shake)),
+        }
     }
 }
 
