@@ -5,12 +5,31 @@ use coudepth::Config;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
+/// The named starting configurations.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// 96×64, narrow networks: tests and the demo.
+    Tiny,
+    /// The paper's setting: 256×320, ResNet18 + monodepth2 decoder.
+    Paper,
+}
+
+impl Preset {
+    /// The name [`Config::preset`] knows it by.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Paper => "paper",
+        }
+    }
+}
+
 /// Config options every learning command takes.
 #[derive(clap::Args, Clone, Debug)]
 pub struct ConfigArgs {
     /// Preset to start from: `tiny` (tests, demo) or `paper` (256×320, ResNet18).
-    #[arg(long, default_value = "tiny")]
-    pub preset: String,
+    #[arg(long, value_enum, default_value_t = Preset::Tiny)]
+    pub preset: Preset,
     /// A TOML config file (overrides the preset).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -33,7 +52,7 @@ impl ConfigArgs {
     pub fn resolve(&self) -> Result<Config> {
         let mut c = match &self.config {
             Some(p) => Config::load(p)?,
-            None => Config::preset(&self.preset)?,
+            None => Config::preset(self.preset.name())?,
         };
         if let Some(s) = self.seed {
             c.seed = s;
@@ -54,7 +73,7 @@ impl ConfigArgs {
             c.runtime.threads = t;
         }
         c.validate()?;
-        coudepth::device::set_threads(c.runtime.threads);
+        coudepth::device::set_threads(c.runtime.threads)?;
         Ok(c)
     }
 }
@@ -67,6 +86,23 @@ pub fn config_of_run(from: &std::path::Path, a: &ConfigArgs) -> Result<Config> {
     }
     let c = Config::load(&from.join("config.toml")).with_context(|| format!("reading {}/config.toml", from.display()))?;
     a.apply(c)
+}
+
+/// `--mode` of a command that starts from a run must be the run's own mode (its networks were
+/// built for it): a clear error naming both, instead of a missing-tensor message from loading.
+pub fn check_mode(from: &std::path::Path, cfg: &Config, mode: Option<&str>) -> Result<()> {
+    let Some(m) = mode else { return Ok(()) };
+    let have = match cfg.mode {
+        coudepth::Mode::Stereo => "stereo",
+        coudepth::Mode::Sfm => "sfm",
+    };
+    if !["stereo", "sfm"].contains(&m) {
+        anyhow::bail!("--mode {m}: expected stereo or sfm");
+    }
+    if m != have {
+        anyhow::bail!("--mode {m}, but {} is a {have} run (its networks are {have} networks)", from.display());
+    }
+    Ok(())
 }
 
 /// A progress bar with a uniform style (hidden when stderr is not a terminal).

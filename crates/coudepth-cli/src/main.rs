@@ -10,11 +10,33 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(name = "coudepth", version, about, long_about = None)]
 struct Cli {
-    /// Log level filter (error, warn, info, debug, trace); RUST_LOG overrides it.
-    #[arg(long, global = true, default_value = "info")]
-    log: String,
+    /// Log level; RUST_LOG (a full tracing filter) overrides it.
+    #[arg(long, global = true, value_enum, default_value_t = LogLevel::Info)]
+    log: LogLevel,
     #[command(subcommand)]
     command: Command,
+}
+
+/// The log levels `--log` takes (anything else is an error, not a silent target filter).
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum LogLevel {
+    Error,
+    Warn,
+    Info,
+    Debug,
+    Trace,
+}
+
+impl LogLevel {
+    fn filter(self) -> &'static str {
+        match self {
+            LogLevel::Error => "error",
+            LogLevel::Warn => "warn",
+            LogLevel::Info => "info",
+            LogLevel::Debug => "debug",
+            LogLevel::Trace => "trace",
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -44,7 +66,7 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.log.clone()));
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.log.filter()));
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),

@@ -5,6 +5,10 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The most CPU threads `runtime.threads` may ask for: beyond this libgomp fails to spawn them
+/// (100000 was seen to die after 678), and no 2026 machine has more cores.
+pub const MAX_THREADS: usize = 1024;
+
 /// Which half of the method: stereo pairs or structure-from-motion on monocular video.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -463,6 +467,11 @@ impl Config {
     pub fn load(path: &Path) -> Result<Config> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let value: toml::Value = toml::from_str(&text).map_err(|e| Error::config(path.display().to_string(), e.to_string()))?;
+        if value.as_table().is_none_or(|t| t.is_empty()) {
+            // An empty file (a run folder whose save was cut short, a `touch`) is not "the tiny
+            // preset": say so instead of silently training with other settings.
+            return Err(Error::config(path.display().to_string(), "the config file is empty"));
+        }
         let preset = value.get("preset").and_then(|v| v.as_str()).unwrap_or("tiny");
         let base = Config::preset(preset)?;
         let mut tree = toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
@@ -549,13 +558,67 @@ impl Config {
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
         }
-        if !(self.pretrain.lr > 0.0) {
-            return Err(Error::config("pretrain.lr", "must be positive"));
-        }
-        for (k, b) in [("pretrain.beta1", self.pretrain.beta1), ("pretrain.beta2", self.pretrain.beta2)] {
-            if !(0.0..1.0).contains(&b) {
-                return Err(Error::config(k, "must be in [0, 1)"));
+        let o = &self.online;
+        for (k, v) in [("pretrain.lr", self.pretrain.lr), ("online.lr", o.lr)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::config(k, format!("must be a positive finite number, got {v}")));
             }
+        }
+        for (k, b) in [
+            ("pretrain.beta1", self.pretrain.beta1),
+            ("pretrain.beta2", self.pretrain.beta2),
+            ("online.beta1", o.beta1),
+            ("online.beta2", o.beta2),
+        ] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(Error::config(k, format!("must be in [0, 1), got {b}")));
+            }
+        }
+        if !(o.gamma >= 0.0 && o.gamma.is_finite()) {
+            return Err(Error::config("online.gamma", format!("must be a finite number ≥ 0, got {}", o.gamma)));
+        }
+        if !(o.tracker_alpha > 0.0 && o.tracker_alpha <= 1.0) {
+            return Err(Error::config("online.tracker_alpha", format!("must be in (0, 1], got {}", o.tracker_alpha)));
+        }
+        if !(1..=100).contains(&o.jpeg_quality) {
+            return Err(Error::config("online.jpeg_quality", format!("must be in 1..=100, got {}", o.jpeg_quality)));
+        }
+        if o.memory_bytes == 0 {
+            return Err(Error::config("online.memory_bytes", "must be at least 1 byte"));
+        }
+        let s = &self.stream;
+        for (k, v) in [("stream.guard_sigma", s.guard_sigma), ("stream.guard_cap", s.guard_cap)] {
+            if !v.is_finite() {
+                return Err(Error::config(k, format!("must be a finite number, got {v}")));
+            }
+        }
+        let e = &self.eval;
+        if !(e.min_depth > 0.0
+            && e.min_depth < e.max_depth_indoor.min(e.max_depth_outdoor)
+            && e.max_depth_outdoor.is_finite()
+            && e.max_depth_indoor.is_finite())
+        {
+            return Err(Error::config("eval.min_depth/max_depth_*", "need 0 < min_depth < max_depth_indoor, max_depth_outdoor (finite)"));
+        }
+        if !(self.model.stereo_max_disp > 0.0 && self.model.stereo_max_disp <= 1.0) {
+            return Err(Error::config("model.stereo_max_disp", format!("must be in (0, 1], got {}", self.model.stereo_max_disp)));
+        }
+        for (k, v) in [
+            ("loss.l1_weight", self.loss.l1_weight),
+            ("loss.ssim_weight", self.loss.ssim_weight),
+            ("loss.smooth_weight", self.loss.smooth_weight),
+            ("loss.sfm_smooth_pretrain", self.loss.sfm_smooth_pretrain),
+            ("loss.sfm_smooth_online", self.loss.sfm_smooth_online),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::config(k, format!("must be a finite number ≥ 0, got {v}")));
+            }
+        }
+        if self.runtime.threads > MAX_THREADS {
+            return Err(Error::config(
+                "runtime.threads",
+                format!("{} threads: at most {MAX_THREADS} (0 = all cores)", self.runtime.threads),
+            ));
         }
         self.model.bf16()?;
         if !["synthetic", "real"].contains(&self.data.dataset.as_str()) {
@@ -666,6 +729,43 @@ mod tests {
         assert!(e.contains("pretrain.epochs"), "{e}");
         let e = c.set("mode=mono").unwrap_err().to_string();
         assert!(e.contains("mode"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_and_out_of_range_settings_are_refused_naming_the_key() {
+        for (set, key) in [
+            ("online.lr=nan", "online.lr"),
+            ("online.lr=-1e-4", "online.lr"),
+            ("online.lr=inf", "online.lr"),
+            ("pretrain.lr=inf", "pretrain.lr"),
+            ("online.gamma=inf", "online.gamma"),
+            ("online.gamma=-1", "online.gamma"),
+            ("online.beta2=1", "online.beta2"),
+            ("online.tracker_alpha=0", "online.tracker_alpha"),
+            ("online.jpeg_quality=0", "online.jpeg_quality"),
+            ("stream.guard_sigma=nan", "stream.guard_sigma"),
+            ("eval.min_depth=0", "eval.min_depth"),
+            ("loss.ssim_weight=nan", "loss.ssim_weight"),
+            ("runtime.threads=100000", "runtime.threads"),
+        ] {
+            let mut c = Config::tiny();
+            let e = c.set(set).expect_err(set).to_string();
+            assert!(e.contains(key), "{set}: {e}");
+            assert_eq!(c, Config::tiny(), "{set}: a refused override changed the config");
+        }
+        let mut c = Config::tiny();
+        c.set("runtime.threads=16").unwrap();
+    }
+
+    #[test]
+    fn an_empty_config_file_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("config.toml");
+        for text in ["", "\n# nothing\n"] {
+            std::fs::write(&p, text).unwrap();
+            let e = Config::load(&p).unwrap_err().to_string();
+            assert!(e.contains("config.toml") && e.contains("empty"), "{e}");
+        }
     }
 
     #[test]

@@ -26,10 +26,15 @@ pub fn parse_device(s: &str) -> Result<Device> {
     Ok(Device::Cuda(idx))
 }
 
-/// Sets libtorch's intra-op threads (0 = all cores).
-pub fn set_threads(threads: usize) {
+/// Sets libtorch's intra-op threads (0 = all cores); more than [`crate::config::MAX_THREADS`]
+/// is an error (libgomp dies trying to spawn them).
+pub fn set_threads(threads: usize) -> Result<()> {
+    if threads > crate::config::MAX_THREADS {
+        return Err(Error::config("threads", format!("{threads}: at most {} (0 = all cores)", crate::config::MAX_THREADS)));
+    }
     let n = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
     tch::set_num_threads(n as i32);
+    Ok(())
 }
 
 #[cfg(test)]
@@ -44,5 +49,11 @@ mod tests {
             let e = parse_device("cuda:0").unwrap_err().to_string();
             assert!(e.contains("CUDA is not available"), "{e}");
         }
+    }
+
+    #[test]
+    fn absurd_thread_counts_are_refused() {
+        let e = set_threads(100_000).unwrap_err().to_string();
+        assert!(e.contains("100000") && e.contains("threads"), "{e}");
     }
 }

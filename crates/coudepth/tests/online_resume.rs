@@ -18,7 +18,7 @@ fn cfg(method: &str) -> Config {
 
 #[test]
 fn resumed_online_learning_is_bit_identical() {
-    coudepth::device::set_threads(1);
+    coudepth::device::set_threads(1).unwrap();
     let c = cfg("prop");
     let stream = render_split(&c, Group::Outdoor, Split::Online, &mut || {});
     let pre = render_split(&c, Group::Indoor, Split::Pretrain, &mut || {});

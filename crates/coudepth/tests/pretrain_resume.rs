@@ -15,7 +15,7 @@ fn small() -> Config {
 
 #[test]
 fn resumed_pretraining_is_bit_identical() {
-    coudepth::device::set_threads(1);
+    coudepth::device::set_threads(1).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let mut c = small();
     c.pretrain.epochs = 2;

@@ -295,7 +295,7 @@ fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    coudepth::device::set_threads(a.threads);
+    coudepth::device::set_threads(a.threads)?;
     if let Some(dir) = &a.worker {
         return worker(dir, a.precisions.split(',').next().unwrap_or("fp32"), a.reps.max(1), a.modes.split(',').next().unwrap_or("stereo"));
     }

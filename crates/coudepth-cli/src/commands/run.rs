@@ -22,7 +22,7 @@ pub struct Args {
 
 /// Runs an experiment with progress bars and writes its report; returns the markdown.
 pub fn run_spec(mut spec: Spec, out: &Path, device: Option<&str>, threads: usize) -> Result<String> {
-    coudepth::device::set_threads(threads);
+    coudepth::device::set_threads(threads)?;
     if let Some(d) = device {
         spec.set.push(format!("runtime.device={d}"));
     }
