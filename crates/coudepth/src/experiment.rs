@@ -157,7 +157,8 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let pre_dir = out.join("pretrain");
     let (learner, pstate) = pretrain(&cfg, &pre_dir, None, &mut |p| on_event(Event::Pretrain(p)))?;
-    let tracker_init = if pstate.loss_var > 0.0 { (pstate.loss_mean, pstate.loss_var) } else { (0.7, 0.7) };
+    let tracker_init =
+        if pstate.loss_var > 0.0 { (pstate.loss_mean, pstate.loss_var) } else { crate::train::checkpoint::DEFAULT_TRACKER_INIT };
     on_event(Event::Evaluating("pretrained"));
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;

@@ -13,6 +13,7 @@ pub mod error;
 pub mod eval;
 pub mod experiment;
 pub mod geometry;
+pub mod lock;
 pub mod loss;
 pub mod model;
 pub mod report;

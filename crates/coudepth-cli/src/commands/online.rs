@@ -51,10 +51,7 @@ pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
     let mut learner = Learner::new(&cfg, device)?;
     let ck = from.join("checkpoint");
     checkpoint::load_model(&ck, learner.vs_mut()).with_context(|| format!("loading the pre-trained model of {}", from.display()))?;
-    let tracker_init = match checkpoint::load_state(&ck) {
-        Ok(s) if s.loss_var > 0.0 => (s.loss_mean, s.loss_var),
-        _ => (0.7, 0.7),
-    };
+    let tracker_init = checkpoint::tracker_init(&ck).with_context(|| format!("the loss statistics of {}", from.display()))?;
     Ok(Prepared { cfg, learner, tracker_init })
 }
 
@@ -78,9 +75,7 @@ pub fn run_with_bar(
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     let mut cfg = crate::common::config_of_run(&a.from, &a.cfg)?;
-    if let Some(m) = &a.mode {
-        cfg.set(&format!("mode={m}"))?;
-    }
+    crate::common::check_mode(&a.from, &cfg, a.mode.as_deref())?;
     if let Some(m) = &a.method {
         cfg.set(&format!("online.method={m}"))?;
     }

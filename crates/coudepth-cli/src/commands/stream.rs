@@ -1,6 +1,6 @@
 //! `coudepth stream`: learn while deployed, from a folder of frames, a synthetic-world sequence
 //! or raw frames on standard input; depth out for every frame; the learner's state persists in
-//! `--state DIR` (saved periodically, on SIGINT/SIGTERM and at the end; a restart continues).
+//! `--state DIR` (saved periodically, on SIGINT/SIGTERM/SIGHUP and at the end; a restart continues).
 
 use crate::commands::online::prepare;
 use crate::common::{ConfigArgs, config_of_run};
@@ -75,12 +75,23 @@ pub struct Args {
     cfg: ConfigArgs,
 }
 
+/// Smallest raw frame side: the networks downsample by 32.
+const MIN_RAW_SIDE: u32 = 32;
+/// Largest raw frame side (a 16k camera); beyond, a typo, not a camera.
+const MAX_RAW_SIDE: u32 = 16384;
+
 fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--raw-size '{s}': expected WxH"))?;
-    Ok((
+    let (w, h): (u32, u32) = (
         w.trim().parse().with_context(|| format!("--raw-size '{s}': width"))?,
         h.trim().parse().with_context(|| format!("--raw-size '{s}': height"))?,
-    ))
+    );
+    for (what, v) in [("width", w), ("height", h)] {
+        if !(MIN_RAW_SIDE..=MAX_RAW_SIDE).contains(&v) {
+            bail!("--raw-size '{s}': {what} {v} is outside {MIN_RAW_SIDE}..={MAX_RAW_SIDE} pixels");
+        }
+    }
+    Ok((w, h))
 }
 
 /// Runs the command.
@@ -88,15 +99,16 @@ pub fn run(a: Args) -> Result<()> {
     if a.check {
         let r = check_state(&a.state).with_context(|| format!("checking {}", a.state.display()))?;
         println!("{}", serde_json::to_string_pretty(&r)?);
+        if r.fresh {
+            eprintln!("{}: no state saved yet; a start begins from the --from run", a.state.display());
+        }
+        for (file, why) in &r.replay_unusable {
+            eprintln!("replay sample {file} is unusable and will be dropped by the learner: {why}");
+        }
         return Ok(());
     }
     let mut cfg = config_of_run(&a.from, &a.cfg)?;
-    if let Some(m) = &a.mode {
-        let have = if cfg.mode == coudepth::Mode::Stereo { "stereo" } else { "sfm" };
-        if m != have {
-            bail!("--mode {m}, but {} is a {:?} run", a.from.display(), cfg.mode);
-        }
-    }
+    crate::common::check_mode(&a.from, &cfg, a.mode.as_deref())?;
     for (key, v) in [
         ("online.method", a.method.clone()),
         ("stream.policy", a.policy.clone()),
@@ -148,7 +160,8 @@ pub fn run(a: Args) -> Result<()> {
         raw: if a.stdout { Some(Box::new(std::io::BufWriter::new(std::io::stdout()))) } else { None },
     };
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    // SIGHUP (the terminal or the ssh session went away) saves like SIGTERM.
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         // A second signal while saving ends the process at once.
         signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
         signal_hook::flag::register(sig, stop.clone())?;
@@ -196,4 +209,17 @@ pub fn run(a: Args) -> Result<()> {
         println!("{text}")
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_size;
+
+    #[test]
+    fn raw_sizes_outside_what_a_network_can_take_are_refused() {
+        assert_eq!(parse_size("320x256").unwrap(), (320, 256));
+        for bad in ["1x1", "31x64", "64x0", "100000x64", "64", "ax64"] {
+            assert!(parse_size(bad).is_err(), "{bad} accepted");
+        }
+    }
 }

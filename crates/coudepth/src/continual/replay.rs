@@ -212,6 +212,29 @@ pub fn verify_index(dir: &Path, index: &Index) -> Result<usize> {
     Ok(index.entries.len())
 }
 
+/// Whether an entry's file exists with its recorded size; the reason names the file.
+fn usable(dir: &Path, e: &Entry) -> Result<()> {
+    let p = dir.join(&e.file);
+    let m = std::fs::metadata(&p).map_err(|x| Error::io(&p, x))?;
+    if m.len() != e.bytes {
+        return Err(Error::data(&p, format!("{} bytes, the index says {}", m.len(), e.bytes)));
+    }
+    Ok(())
+}
+
+/// The entries of `index` that a learner would drop: at its start (file missing or of the wrong
+/// size) or when drawing them (checksum mismatch, undecodable), each with the reason.
+pub fn unusable_entries(dir: &Path, index: &Index) -> Vec<(String, String)> {
+    index
+        .entries
+        .iter()
+        .filter_map(|e| {
+            let one = Index { entries: vec![e.clone()], next_id: index.next_id };
+            verify_index(dir, &one).err().map(|why| (e.file.clone(), why.to_string()))
+        })
+        .collect()
+}
+
 impl ReplayStore {
     /// Opens (or creates) the store in `dir`. An existing `index.json` is loaded and checked: every
     /// entry's file must exist with its recorded size.
@@ -226,6 +249,16 @@ impl ReplayStore {
         };
         let s = ReplayStore { dir: dir.to_path_buf(), index, max_bytes, max_count, codec };
         s.verify_files()?;
+        Ok(s)
+    }
+
+    /// Opens the store in `dir` empty, whatever an `index.json` there says (the online learner's
+    /// start: the store's contents are a checkpoint's snapshot, restored with
+    /// [`ReplayStore::restore`], or nothing). Writes the empty index.
+    pub fn fresh(dir: &Path, max_bytes: u64, max_count: usize, codec: Codec) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let s = ReplayStore { dir: dir.to_path_buf(), index: Index::default(), max_bytes, max_count, codec };
+        s.write_index()?;
         Ok(s)
     }
 
@@ -302,20 +335,46 @@ impl ReplayStore {
         Ok(Admission { stored: true, evicted })
     }
 
-    /// Loads the sample in slot `i`.
+    /// Loads the sample in slot `i`, checking its size and checksum against the index first.
     pub fn get(&self, i: usize) -> Result<Sample> {
         let e =
             self.index.entries.get(i).ok_or_else(|| Error::data(&self.dir, format!("replay slot {i} out of range ({})", self.len())))?;
         let p = self.dir.join(&e.file);
         let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
+        if b.len() as u64 != e.bytes {
+            return Err(Error::data(&p, format!("{} bytes, the index says {}", b.len(), e.bytes)));
+        }
+        if fnv1a(&b) != e.checksum {
+            return Err(Error::data(&p, "checksum mismatch"));
+        }
         decode_sample(&b, &p)
     }
 
-    /// Replaces the index with `index` (a checkpoint's snapshot) and rewrites `index.json`.
-    pub fn restore(&mut self, index: Index) -> Result<()> {
-        self.index = index;
-        self.verify_files()?;
+    /// Removes slot `i` from the index (its file is deleted by the next
+    /// [`ReplayStore::collect_garbage`]) and rewrites `index.json`.
+    pub fn forget(&mut self, i: usize) -> Result<()> {
+        if i < self.index.entries.len() {
+            self.index.entries.remove(i);
+        }
         self.write_index()
+    }
+
+    /// Replaces the index with `index` (a checkpoint's snapshot) and rewrites `index.json`.
+    /// Entries whose file is missing or of the wrong size are dropped (each logged) instead of
+    /// failing; returns how many were dropped. Checksums are checked when a sample is drawn
+    /// ([`ReplayStore::get`]).
+    pub fn restore(&mut self, mut index: Index) -> Result<usize> {
+        let before = index.entries.len();
+        index.entries.retain(|e| match usable(&self.dir, e) {
+            Ok(()) => true,
+            Err(why) => {
+                tracing::warn!("replay sample dropped from the store: {why}");
+                false
+            }
+        });
+        self.index = index;
+        self.write_index()?;
+        Ok(before - self.index.entries.len())
     }
 
     /// Deletes sample files (and temporary files) the index does not name.

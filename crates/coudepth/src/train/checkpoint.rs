@@ -64,6 +64,32 @@ pub fn load_state(dir: &Path) -> Result<State> {
     serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))
 }
 
+/// The loss tracker's statistics when nothing better is known (METHOD.md §3.1: 0.7 / 0.7), e.g. a
+/// run pre-trained for 0 steps.
+pub const DEFAULT_TRACKER_INIT: (f64, f64) = (0.7, 0.7);
+
+/// The loss tracker's initial (μ, σ²) for online learning from the run whose checkpoint is
+/// `dir`: a pre-training run's running loss statistics (`state.json`; the default when it has
+/// none yet), or an online run's tracker (`online_state.json`). A state file that exists but
+/// cannot be read is an error naming it, never a silent default.
+pub fn tracker_init(dir: &Path) -> Result<(f64, f64)> {
+    let cur = current(dir);
+    if cur.join("state.json").exists() {
+        let s = load_state(dir)?;
+        let ok = s.loss_var > 0.0 && s.loss_var.is_finite() && s.loss_mean.is_finite();
+        return Ok(if ok { (s.loss_mean, s.loss_var) } else { DEFAULT_TRACKER_INIT });
+    }
+    let op = cur.join(super::online::STATE_FILE);
+    if op.exists() {
+        let t = super::online::read_state(dir)?.tracker;
+        if !(t.mean.is_finite() && t.var.is_finite() && t.var > 0.0) {
+            return Err(Error::data(&op, "non-finite or zero loss-tracker statistics"));
+        }
+        return Ok((t.mean, t.var));
+    }
+    Err(Error::data(&cur, "holds neither state.json (pre-training) nor online_state.json (online)"))
+}
+
 /// Loads the model weights of a checkpoint into `vs` (names and shapes must match).
 pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
     let mp = current(dir).join("model.safetensors");
@@ -106,6 +132,13 @@ pub fn save_parts<S: Serialize>(
     let sp = new.join(state_name);
     let text = serde_json::to_string_pretty(state).map_err(|e| Error::data(&sp, e.to_string()))?;
     std::fs::write(&sp, text).map_err(|e| Error::io(&sp, e))?;
+    // Every file and the folder itself reach the disk before the renames make them current, so
+    // that a power loss cannot leave a `dir` whose files are empty or short.
+    for e in std::fs::read_dir(&new).map_err(|e| Error::io(&new, e))? {
+        let p = e.map_err(|e| Error::io(&new, e))?.path();
+        sync_path(&p)?;
+    }
+    sync_path(&new)?;
     if dir.exists() {
         if old.exists() {
             std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
@@ -113,10 +146,29 @@ pub fn save_parts<S: Serialize>(
         std::fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
     }
     std::fs::rename(&new, dir).map_err(|e| Error::io(dir, e))?;
+    if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+        sync_path(parent)?;
+    }
     if old.exists() {
         std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
     }
     Ok(())
+}
+
+/// fsync of a file or a folder (a folder's entries: names created or renamed in it).
+pub fn sync_path(p: &Path) -> Result<()> {
+    std::fs::File::open(p).and_then(|f| f.sync_all()).map_err(|e| Error::io(p, e))
+}
+
+/// The name of the first floating-point tensor in `tensors` holding a NaN or an infinity; `None`
+/// when all are finite. A state with such a tensor is never saved and never loaded.
+pub fn first_non_finite<'a>(tensors: impl IntoIterator<Item = (&'a str, &'a Tensor)>) -> Option<String> {
+    tensors.into_iter().find_map(|(name, t)| {
+        let float = matches!(t.kind(), tch::Kind::Float | tch::Kind::Double | tch::Kind::Half | tch::Kind::BFloat16);
+        // `isfinite().all()` is one reduction per tensor; a read error counts as non-finite.
+        let finite = !float || t.numel() == 0 || t.isfinite().all().int64_value(&[]) == 1;
+        (!finite).then(|| name.to_string())
+    })
 }
 
 /// Reads a named tensor group written by [`save_parts`].

@@ -18,9 +18,11 @@
 //! process killed at any moment leaves a state folder that loads.
 
 use super::checkpoint;
-use super::online::{Guard, OnlineSession, STATE_FILE, Update, read_state};
+use super::online::{Guard, OnlineSession, OnlineState, STATE_FILE, Update, load_checkpoint};
+use super::{Adam, Learner};
 use crate::config::{Config, Mode};
-use crate::continual::replay::verify_index;
+use crate::continual::Regularizer;
+use crate::continual::replay::unusable_entries;
 use crate::data::io;
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::stream::{Calibration, FrameSource, Input, Item};
@@ -146,39 +148,71 @@ pub struct Summary {
 /// What a state folder holds, as checked by [`check_state`].
 #[derive(Clone, Debug, Serialize)]
 pub struct StateReport {
+    /// No state was saved yet (a process killed before its first save): a start begins fresh.
+    pub fresh: bool,
     /// Learning steps of the saved learner.
     pub steps: i64,
     /// Counters saved with it.
     pub counters: Counters,
-    /// Replay samples named by the saved index (all verified: size, checksum, decodable).
+    /// Replay samples named by the saved index that are usable (size, checksum, decodable).
     pub replay_samples: usize,
     /// Their bytes.
     pub replay_bytes: u64,
+    /// Samples of the index the learner will drop (file, reason): at its start (missing, wrong
+    /// size) or when it draws them (checksum, undecodable).
+    pub replay_unusable: Vec<(String, String)>,
     /// The checkpoint folder loaded (the `.old` one after an interrupted save).
     pub checkpoint: PathBuf,
 }
 
-/// Loads and verifies the saved state of `state_dir` without changing it: the online state JSON,
-/// the model, optimiser and anchor tensors, and every replay sample its index names.
-pub fn check_state(state_dir: &Path) -> Result<StateReport> {
-    let ck = state_dir.join("checkpoint");
-    let cur = checkpoint::current(&ck);
-    let sp = cur.join(STATE_FILE);
-    let st = read_state(&ck)?;
-    for g in ["model", "optim", "anchor"] {
-        let p = cur.join(format!("{g}.safetensors"));
-        let t = tch::Tensor::read_safetensors(&p).map_err(|e| Error::Data { path: p.clone(), message: e.to_string() })?;
-        if t.is_empty() && g == "model" {
-            return Err(Error::data(&p, "no tensors"));
-        }
+/// The stream counters saved in a state's `extra` (default when none were saved yet).
+fn counters_of(st: &OnlineState, ck: &Path) -> Result<Counters> {
+    if st.extra.is_null() {
+        return Ok(Counters::default());
     }
-    let n = verify_index(&state_dir.join("replay"), &st.replay)?;
-    let counters = if st.extra.is_null() {
-        Counters::default()
-    } else {
-        serde_json::from_value(st.extra.clone()).map_err(|e| Error::data(&sp, format!("stream counters: {e}")))?
-    };
-    Ok(StateReport { steps: st.step, counters, replay_samples: n, replay_bytes: st.replay.bytes(), checkpoint: cur })
+    serde_json::from_value(st.extra.clone())
+        .map_err(|e| Error::data(checkpoint::current(ck).join(STATE_FILE), format!("stream counters: {e}")))
+}
+
+/// Verifies the saved state of `state_dir` without changing it, through the loading code a start
+/// runs: its `config.toml`, the learner built from it, [`load_checkpoint`] (state JSON, model,
+/// Adam moments and anchor; names, shapes and finiteness), the stream counters; and every replay
+/// sample its index names. A folder with no saved state yet is reported as `fresh` (a start
+/// begins from the `--from` run); samples a start would drop are listed, not errors.
+pub fn check_state(state_dir: &Path) -> Result<StateReport> {
+    if !state_dir.is_dir() {
+        return Err(Error::data(state_dir, "not a state folder (no such directory)"));
+    }
+    let ck = state_dir.join("checkpoint");
+    if !checkpoint::exists(&ck, STATE_FILE) {
+        return Ok(StateReport {
+            fresh: true,
+            steps: 0,
+            counters: Counters::default(),
+            replay_samples: 0,
+            replay_bytes: 0,
+            replay_unusable: Vec::new(),
+            checkpoint: ck,
+        });
+    }
+    let cfg = Config::load(&state_dir.join("config.toml"))?;
+    let mut learner = Learner::new(&cfg, tch::Device::Cpu)?;
+    let o = &cfg.online;
+    let mut opt = Adam::new(learner.vs(), o.lr, o.beta1, o.beta2);
+    let mut reg = Regularizer::new(learner.vs(), o.gamma);
+    let st = load_checkpoint(&ck, &mut learner, &mut opt, &mut reg)?;
+    let counters = counters_of(&st, &ck)?;
+    let bad = unusable_entries(&state_dir.join("replay"), &st.replay);
+    let ok: Vec<_> = st.replay.entries.iter().filter(|e| !bad.iter().any(|b| b.0 == e.file)).collect();
+    Ok(StateReport {
+        fresh: false,
+        steps: st.step,
+        counters,
+        replay_samples: ok.len(),
+        replay_bytes: ok.iter().map(|e| e.bytes).sum(),
+        replay_unusable: bad,
+        checkpoint: checkpoint::current(&ck),
+    })
 }
 
 /// Per-frame preparation: size checks, resizing to the network, samples for the learner.
@@ -283,15 +317,28 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// Writes `path` through `write` on a temporary name in the same folder, then renames it: a
+/// failed write (a full disk) leaves no partial file under the final name, and the temporary
+/// one is removed.
+fn write_whole(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.partial.png"));
+    let r = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
+}
+
 fn write_outputs(out: &mut Outputs, index: u64, depth: &DepthMap) -> Result<()> {
     if let Some(dir) = &out.dir {
         if out.png16 {
             let p = dir.join("depth").join(format!("{index:06}.png"));
-            io::save_depth_png16(depth, 256.0, &p)?;
+            write_whole(&p, |t| io::save_depth_png16(depth, 256.0, t))?;
         }
         if out.color {
             let p = dir.join("color").join(format!("{index:06}.png"));
-            io::save_rgb(&io::colorize_depth_auto(depth), &p)?;
+            write_whole(&p, |t| io::save_rgb(&io::colorize_depth_auto(depth), t))?;
         }
     }
     if let Some(w) = out.raw.as_mut() {
@@ -325,12 +372,7 @@ pub fn run_stream(
     if cfg.mode == Mode::Sfm && !cfg.model.learn_intrinsics && source.calibration().is_none() {
         return Err(Error::config("model.learn_intrinsics", "false, but the stream has no intrinsics (pass an intrinsics file)"));
     }
-    let mut c: Counters = if session.state.extra.is_null() {
-        Counters::default()
-    } else {
-        serde_json::from_value(session.state.extra.clone())
-            .map_err(|e| Error::data(session.run_dir().join("checkpoint"), format!("stream counters: {e}")))?
-    };
+    let mut c = counters_of(&session.state, &session.run_dir().join("checkpoint"))?;
     if let Some(d) = &outputs.dir {
         for (on, sub) in [(outputs.png16, "depth"), (outputs.color, "color")] {
             if on {
@@ -443,7 +485,11 @@ pub fn run_stream(
                 let t0 = Instant::now();
                 let stereo_left = true;
                 let depth = session.learner.predict_depth(&r.infer, stereo_left)?;
-                write_outputs(outputs, r.index, &depth)?;
+                if let Err(e) = write_outputs(outputs, r.index, &depth) {
+                    // This frame and the rest of the batch are redone after a restart.
+                    c.next_index = r.index;
+                    return Err(e);
+                }
                 let ims = t0.elapsed().as_secs_f64() * 1e3;
                 infer_ms.push(ims);
                 c.inferred += 1;
@@ -465,6 +511,14 @@ pub fn run_stream(
                         status = "learned";
                         row = (format!("{lms:.2}"), format!("{:.6}", rec.loss), rec.update.name().to_string());
                         if rec.update == Update::Applied {
+                            consecutive_refused = 0;
+                        } else if rec.update == Update::NonFiniteWeights {
+                            // Never serve depth from poisoned weights: back to the last saved
+                            // (always finite) state at once.
+                            c.refused_updates += 1;
+                            tracing::warn!("non-finite weights after an update: rolling back to the last saved state");
+                            session.rollback()?;
+                            c.rollbacks += 1;
                             consecutive_refused = 0;
                         } else {
                             c.refused_updates += 1;
@@ -513,8 +567,7 @@ pub fn run_stream(
             }
             if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
                 csv.flush().map_err(|e| Error::io(&csv_path, e))?;
-                session.state.extra = serde_json::to_value(&c).map_err(|e| Error::Training(e.to_string()))?;
-                session.save()?;
+                save_or_roll_back(session, &mut c)?;
                 since_save = 0;
             }
         }
@@ -524,13 +577,23 @@ pub fn run_stream(
     drop(rx);
     if !interrupted {
         // The source ended (or failed): the reader is done or about to be.
-        let _ = reader.join();
+        if reader.join().is_err() {
+            tracing::error!("the frame reader thread panicked");
+        }
     }
-    result?;
     c.dropped = dropped0 + dropped.load(Ordering::Relaxed);
-    csv.flush().map_err(|e| Error::io(&csv_path, e))?;
-    session.state.extra = serde_json::to_value(&c).map_err(|e| Error::Training(e.to_string()))?;
-    session.save()?;
+    // Saved in every case, also after an error (a full output disk, a failed step): what was
+    // learned so far is kept, and the error is returned after the save.
+    let saved = csv.flush().map_err(|e| Error::io(&csv_path, e)).and_then(|()| save_or_roll_back(session, &mut c));
+    match (result, saved) {
+        (Err(e), Err(s)) => {
+            tracing::error!("saving the state after the error failed too: {s}");
+            return Err(e);
+        }
+        (Err(e), Ok(())) => return Err(e),
+        (Ok(()), Err(s)) => return Err(s),
+        (Ok(()), Ok(())) => {}
+    }
     let wall = t_start.elapsed().as_secs_f64().max(1e-9);
     Ok(Summary {
         input_fps: read.load(Ordering::Relaxed) as f64 / wall,
@@ -542,6 +605,24 @@ pub fn run_stream(
         interrupted,
         wall_s: wall,
     })
+}
+
+/// Saves the session with the counters `c`; a state that is not finite is never saved: the
+/// learner rolls back to its last saved state (counted) and that one stays current.
+fn save_or_roll_back(session: &mut OnlineSession, c: &mut Counters) -> Result<()> {
+    session.state.extra = serde_json::to_value(&*c).map_err(|e| Error::Training(e.to_string()))?;
+    match session.save() {
+        Err(Error::NonFinite { what }) => {
+            tracing::warn!("not saving a non-finite state ({what}): rolling back to the last saved state");
+            session.rollback()?;
+            c.rollbacks += 1;
+            // The rolled-back learner is finite: save it with the current counters, so that
+            // the stream's progress is kept.
+            session.state.extra = serde_json::to_value(&*c).map_err(|e| Error::Training(e.to_string()))?;
+            session.save()
+        }
+        r => r,
+    }
 }
 
 #[cfg(test)]
@@ -632,10 +713,189 @@ mod tests {
         let r = check_state(d.path()).unwrap();
         assert_eq!(r.counters.next_index, 7);
         assert!(r.checkpoint.ends_with("checkpoint.old"));
-        // Resuming from it works, and the next save cleans up.
+        // Resuming from it works (once the first session let go of the folder), and the next
+        // save cleans up.
+        drop(s);
         let l2 = setup(d.path(), &cfg);
         let mut s2 = OnlineSession::open(&cfg, l2, &none, (0.5, 0.01), d.path()).unwrap();
         s2.save().unwrap();
         assert!(ck.exists() && !d.path().join("checkpoint.old").exists() && !d.path().join("checkpoint.new").exists());
+    }
+
+    fn city(n: usize, cfg: &Config) -> Vec<Sample> {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 1, n);
+        (0..n).map(|i| Sample::Stereo(seq.stereo(i, cfg.data.width, cfg.data.height))).collect()
+    }
+
+    #[test]
+    fn a_second_session_on_the_same_folder_is_refused_naming_the_holder() {
+        let cfg = Config::tiny();
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let e = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).err().unwrap().to_string();
+        assert!(e.contains("in use") && e.contains(&format!("pid {}", std::process::id())), "{e}");
+        drop(s);
+        assert!(OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).is_ok());
+    }
+
+    #[test]
+    fn a_non_finite_state_is_never_saved_and_never_passes_the_check() {
+        let cfg = Config::tiny();
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        s.save().unwrap();
+        assert!(!check_state(d.path()).unwrap().fresh);
+        let (name, w) = s.learner.vs().variables().into_iter().find(|(_, t)| t.requires_grad()).unwrap();
+        tch::no_grad(|| w.shallow_clone().fill_(f64::NAN));
+        let e = s.save().unwrap_err();
+        assert!(matches!(&e, Error::NonFinite { what } if what.contains(&name)), "{e}");
+        // The last checkpoint is still the finite one, and a roll-back restores it.
+        check_state(d.path()).unwrap();
+        s.rollback().unwrap();
+        assert!(s.learner.vs().variables().values().all(|t| t.isfinite().all().int64_value(&[]) == 1));
+        // A state folder whose model holds a NaN (written behind the learner's back) fails the
+        // check and the start alike, naming the tensor.
+        drop(s);
+        let ck = d.path().join("checkpoint/model.safetensors");
+        let mut tensors = tch::Tensor::read_safetensors(&ck).unwrap();
+        let t = tensors.iter_mut().find(|(n, _)| *n == name).unwrap();
+        t.1 = t.1.full_like(f64::NAN);
+        tch::Tensor::write_safetensors(&tensors, &ck).unwrap();
+        let e = check_state(d.path()).unwrap_err().to_string();
+        assert!(e.contains("model.safetensors") && e.contains("non-finite") && e.contains(&name), "{e}");
+        let e = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).err().unwrap().to_string();
+        assert!(e.contains("non-finite"), "{e}");
+    }
+
+    #[test]
+    fn a_corrupt_replay_sample_is_dropped_and_learning_goes_on() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "rep".into();
+        cfg.online.replay_probability = 1.0;
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let frames = city(4, &cfg);
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let mut rng = crate::rng::SeededRng::new(1);
+        for f in &frames[..2] {
+            s.store.admit(f, &mut rng).unwrap();
+        }
+        s.save().unwrap();
+        // One flipped byte in a stored sample: its checksum no longer matches.
+        let p = s.store.dir().join(&s.store.index.entries[0].file);
+        let mut b = std::fs::read(&p).unwrap();
+        let k = b.len() / 2;
+        b[k] ^= 0x40;
+        std::fs::write(&p, b).unwrap();
+        let r = check_state(d.path()).unwrap();
+        assert_eq!((r.replay_samples, r.replay_unusable.len()), (1, 1), "{r:?}");
+        // Every step replays (probability 1, nothing else to replay from): the bad sample is
+        // drawn sooner or later, dropped, and the steps go on.
+        for f in &frames[2..] {
+            s.step(f, None).unwrap();
+        }
+        for _ in 0..6 {
+            s.step(&frames[3], None).unwrap();
+        }
+        assert_eq!(s.store.len(), 1);
+        assert_eq!(s.state.replay_dropped, 1);
+        s.save().unwrap();
+        let r = check_state(d.path()).unwrap();
+        assert_eq!((r.replay_samples, r.replay_unusable.len()), (1, 0));
+    }
+
+    #[test]
+    fn a_start_without_a_checkpoint_starts_with_an_empty_store() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "prop".into();
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let frames = city(2, &cfg);
+        {
+            // An attempt that stored frames and died before its first checkpoint.
+            let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+            let mut rng = crate::rng::SeededRng::new(1);
+            for f in &frames {
+                s.store.admit(f, &mut rng).unwrap();
+            }
+            assert_eq!(s.store.len(), 2);
+        }
+        assert!(check_state(d.path()).unwrap().fresh);
+        let s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        assert_eq!(s.store.len(), 0, "a fresh start reloaded a dead attempt's stored frames");
+        assert!(!s.store.dir().join("00000000.smp").exists(), "the dead attempt's sample files were not collected");
+    }
+
+    #[test]
+    fn the_check_and_the_start_agree_on_damaged_logs_and_indexes() {
+        let cfg = Config::tiny();
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let src = SyntheticSource::parse("city:1:3", true, cfg.data.width, cfg.data.height).unwrap();
+        let stop = AtomicBool::new(false);
+        run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+        drop(s);
+        // Garbage in the replay index and random bytes in the logs.
+        std::fs::write(d.path().join("replay/index.json"), b"{\"entries\": [garbage").unwrap();
+        let noise: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+        std::fs::write(d.path().join("stream.csv"), &noise).unwrap();
+        std::fs::write(d.path().join("online.csv"), &noise).unwrap();
+        let r = check_state(d.path()).unwrap();
+        assert_eq!(r.steps, 3);
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        assert_eq!(s.state.step, 3);
+        let src = SyntheticSource::parse("city:1:5", true, cfg.data.width, cfg.data.height).unwrap();
+        let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+        assert_eq!(sum.counters.learned, 5);
+        let csv = std::fs::read_to_string(d.path().join("stream.csv")).unwrap();
+        assert!(csv.starts_with(CSV_HEADER), "{csv}");
+    }
+
+    #[test]
+    fn an_output_write_failure_keeps_what_was_learned_and_leaves_no_partial_file() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "ft".into();
+        cfg.stream.save_every = 1000;
+        let d = tempfile::tempdir().unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        // Frame 3's depth cannot be written (a folder stands where its file would go).
+        std::fs::create_dir_all(out.path().join("depth/000003.png")).unwrap();
+        let mut outputs = Outputs { dir: Some(out.path().to_path_buf()), png16: true, color: false, raw: None };
+        let src = SyntheticSource::parse("city:1:6", true, cfg.data.width, cfg.data.height).unwrap();
+        let stop = AtomicBool::new(false);
+        let e = run_stream(&cfg, &mut s, Box::new(src), &mut outputs, &stop, None, &mut |_| {}).unwrap_err().to_string();
+        assert!(e.contains("000003"), "{e}");
+        // The three frames learned before the failure were saved; the failed frame is redone.
+        let r = check_state(d.path()).unwrap();
+        assert_eq!((r.steps, r.counters.next_index), (3, 3), "{r:?}");
+        let names: Vec<String> =
+            std::fs::read_dir(out.path().join("depth")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+        assert!(names.iter().all(|n| !n.contains("partial")), "{names:?}");
+    }
+
+    #[test]
+    fn poisoned_weights_are_rolled_back_and_never_saved() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "ft".into();
+        // A finite learning rate so large that one Adam step overflows float32.
+        cfg.online.lr = 1e39;
+        cfg.stream.save_every = 2;
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let src = SyntheticSource::parse("city:1:6", true, cfg.data.width, cfg.data.height).unwrap();
+        let stop = AtomicBool::new(false);
+        let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+        assert_eq!(sum.counters.learned, 6);
+        assert!(sum.counters.rollbacks >= 1, "{:?}", sum.counters);
+        assert!(s.learner.vs().variables().values().all(|t| t.isfinite().all().int64_value(&[]) == 1));
+        drop(s);
+        let r = check_state(d.path()).unwrap();
+        assert_eq!(r.counters.next_index, 6);
     }
 }

@@ -17,14 +17,22 @@ pub use learner::{Learner, SfmLearner, StereoLearner};
 /// the state being resumed are redone, so they are dropped) and starts afresh when there is none.
 pub(crate) fn open_csv(path: &std::path::Path, header: &str, keep: Option<usize>) -> crate::Result<std::fs::File> {
     use crate::Error;
-    let kept = match keep {
+    // Bytes, not text: a log damaged by a crash or a disk error (not UTF-8) must not stop a
+    // resume. The header is checked; rows are kept as they are.
+    let kept: Vec<u8> = match keep {
         Some(n) if path.exists() => {
-            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-            text.lines().take(n.saturating_add(1)).map(|l| format!("{l}\n")).collect::<String>()
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let lines: Vec<&[u8]> = bytes.split(|&b| b == b'\n').filter(|l| !l.is_empty()).take(n.saturating_add(1)).collect();
+            if lines.first().is_some_and(|h| *h == header.as_bytes()) {
+                lines.iter().flat_map(|l| l.iter().copied().chain([b'\n'])).collect()
+            } else {
+                tracing::warn!("{}: not this log's header; starting the log anew", path.display());
+                Vec::new()
+            }
         }
-        _ => String::new(),
+        _ => Vec::new(),
     };
-    let body = if kept.is_empty() { format!("{header}\n") } else { kept };
+    let body = if kept.is_empty() { format!("{header}\n").into_bytes() } else { kept };
     std::fs::write(path, body).map_err(|e| Error::io(path, e))?;
     std::fs::OpenOptions::new().append(true).open(path).map_err(|e| Error::io(path, e))
 }

@@ -40,6 +40,10 @@ pub struct OnlineState {
     pub skipped: usize,
     /// Whether the stream was consumed.
     pub finished: bool,
+    /// Replay samples dropped from the store because their file was missing, of the wrong size,
+    /// failed its checksum or did not decode (each logged with its file).
+    #[serde(default)]
+    pub replay_dropped: usize,
     /// State of the program driving the session (e.g. `coudepth stream`'s counters), saved in the
     /// same checkpoint.
     #[serde(default)]
@@ -108,6 +112,9 @@ pub enum Update {
     NonFinite,
     /// The loss exceeded the guard: nothing was applied.
     Diverged,
+    /// The update was applied but left non-finite weights (checked under a guard only): the
+    /// caller must roll back.
+    NonFiniteWeights,
 }
 
 impl Update {
@@ -117,6 +124,7 @@ impl Update {
             Update::Applied => "ok",
             Update::NonFinite => "nonfinite",
             Update::Diverged => "diverged",
+            Update::NonFiniteWeights => "nonfinite-weights",
         }
     }
 }
@@ -147,6 +155,7 @@ pub struct OnlineSession<'a> {
     buffers: Vec<Tensor>,
     csv: std::fs::File,
     csv_path: PathBuf,
+    _lock: crate::lock::FolderLock,
 }
 
 impl<'a> OnlineSession<'a> {
@@ -161,11 +170,14 @@ impl<'a> OnlineSession<'a> {
     ) -> Result<Self> {
         let method = Method::parse(&cfg.online.method)?;
         let o = &cfg.online;
-        std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+        // One owner per folder, before anything in it is read or written.
+        let lock = crate::lock::FolderLock::acquire(run_dir)?;
         cfg.save(&run_dir.join("config.toml"))?;
         let mut opt = Adam::new(learner.vs(), o.lr, o.beta1, o.beta2);
         let mut reg = Regularizer::new(learner.vs(), o.gamma);
-        let mut store = ReplayStore::open(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
+        // The store starts empty: its contents are the checkpoint's snapshot when resuming, never
+        // an `index.json` left by an attempt that died before its first checkpoint.
+        let mut store = ReplayStore::fresh(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
         let ck = run_dir.join("checkpoint");
         let resuming = checkpoint::exists(&ck, STATE_FILE);
         let state = if resuming {
@@ -176,14 +188,12 @@ impl<'a> OnlineSession<'a> {
                     format!("{} holds a '{}' run, the config asks for '{}'", run_dir.display(), st.method, method.name()),
                 ));
             }
-            checkpoint::load_model(&ck, learner.vs_mut())?;
-            opt.load_state(checkpoint::load_group(&ck, "optim")?, st.step)?;
-            reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
-            store.restore(st.replay.clone())?;
+            let mut st = load_checkpoint(&ck, &mut learner, &mut opt, &mut reg)?;
+            st.replay_dropped += store.restore(st.replay.clone())?;
             store.collect_garbage()?;
             st
         } else {
-            let _ = store.collect_garbage();
+            store.collect_garbage()?;
             OnlineState {
                 method: method.name().into(),
                 step: 0,
@@ -194,6 +204,7 @@ impl<'a> OnlineSession<'a> {
                 boundaries: Vec::new(),
                 skipped: 0,
                 finished: false,
+                replay_dropped: 0,
                 extra: serde_json::Value::Null,
             }
         };
@@ -215,6 +226,7 @@ impl<'a> OnlineSession<'a> {
             run_dir: run_dir.to_path_buf(),
             csv,
             csv_path,
+            _lock: lock,
         })
     }
 
@@ -230,7 +242,12 @@ impl<'a> OnlineSession<'a> {
 
     /// Writes the whole learner state to `checkpoint/` (replacing the previous checkpoint as a
     /// whole), then deletes replay files no index names any more.
+    /// A state with a non-finite weight, moment, anchor or tracker statistic is refused
+    /// ([`Error::NonFinite`]) and nothing is written: the last checkpoint stays a finite state.
     pub fn save(&mut self) -> Result<()> {
+        if let Some(what) = self.first_non_finite() {
+            return Err(Error::NonFinite { what });
+        }
         self.state.replay = self.store.index.clone();
         self.csv.flush().map_err(|e| Error::io(&self.csv_path, e))?;
         checkpoint::save_parts(
@@ -249,25 +266,53 @@ impl<'a> OnlineSession<'a> {
     /// generator keep their current values, so stored samples are not lost.
     pub fn rollback(&mut self) -> Result<()> {
         let ck = self.run_dir.join("checkpoint");
-        let saved = read_state(&ck)?;
-        checkpoint::load_model(&ck, self.learner.vs_mut())?;
-        self.opt.load_state(checkpoint::load_group(&ck, "optim")?, saved.step)?;
-        self.reg.load_state(&checkpoint::load_group(&ck, "anchor")?)?;
+        let saved = load_checkpoint(&ck, &mut self.learner, &mut self.opt, &mut self.reg)?;
         self.state.tracker = saved.tracker;
         Ok(())
+    }
+
+    /// The first non-finite part of the learner's state (a weight, an Adam moment, the anchor,
+    /// the tracker's statistics), by name.
+    fn first_non_finite(&self) -> Option<String> {
+        let tr = &self.state.tracker;
+        if !(tr.mean.is_finite() && tr.var.is_finite()) {
+            return Some(format!("the loss tracker (mean {}, variance {})", tr.mean, tr.var));
+        }
+        let vars = self.learner.vs().variables();
+        let (opt, anchor) = (self.opt.state_tensors(), self.reg.state_tensors());
+        checkpoint::first_non_finite(vars.iter().map(|(n, t)| (n.as_str(), t)))
+            .map(|n| format!("weight {n}"))
+            .or_else(|| checkpoint::first_non_finite(opt.iter().map(|(n, t)| (n.as_str(), t))).map(|n| format!("Adam moment {n}")))
+            .or_else(|| checkpoint::first_non_finite(anchor.iter().map(|(n, t)| (n.as_str(), t))).map(|n| format!("anchor {n}")))
+    }
+
+    /// A stored sample, or `None` when the store is empty. A sample that cannot be read (missing
+    /// file, checksum mismatch, undecodable) is dropped from the store — logged and counted in
+    /// `state.replay_dropped` — and another one is drawn, so one bad file never stops learning.
+    fn draw_stored(&mut self) -> Result<Option<Sample>> {
+        while !self.store.is_empty() {
+            let i = self.state.rng.below(self.store.len());
+            match self.store.get(i) {
+                Ok(s) => return Ok(Some(s)),
+                Err(e @ (Error::Data { .. } | Error::Io { .. } | Error::Image { .. })) => {
+                    tracing::warn!("replay sample in slot {i} dropped from the store: {e}");
+                    self.store.forget(i)?;
+                    self.state.replay_dropped += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(None)
     }
 
     fn draw(&mut self) -> Result<Option<Sample>> {
         let stored = self.store.len();
         match replay_source(self.method, stored, &mut self.state.rng) {
-            Source::Stored => Ok(Some(self.store.get(self.state.rng.below(stored))?)),
+            Source::Stored => self.draw_stored(),
             Source::Pretrain => {
                 let n = self.pretrain_set.count();
                 if n == 0 {
-                    if stored == 0 {
-                        return Ok(None);
-                    }
-                    return Ok(Some(self.store.get(self.state.rng.below(stored))?));
+                    return self.draw_stored();
                 }
                 Ok(Some(self.pretrain_set.sample(self.state.rng.below(n))?))
             }
@@ -311,7 +356,7 @@ impl<'a> OnlineSession<'a> {
         let mut l_reg = 0.0;
         let mut stored = false;
         let tr = &self.state.tracker;
-        let update = if !l_t.is_finite() {
+        let mut update = if !l_t.is_finite() {
             Update::NonFinite
         } else if guard.is_some_and(|g| l_t > tr.mean + g.sigma_k * tr.var.max(0.0).sqrt() && l_t > g.abs_cap) {
             Update::Diverged
@@ -333,6 +378,15 @@ impl<'a> OnlineSession<'a> {
             }
             if !replay_step && self.method.stores() && d_t > 1.0 {
                 stored = self.store.admit(online, &mut self.state.rng)?.stored;
+            }
+            // Under a guard (deployment), a finite loss whose update still poisoned the weights
+            // is reported, so that the caller rolls back before serving depth from them.
+            if guard.is_some() {
+                let vars = self.learner.vs().trainable_variables();
+                if checkpoint::first_non_finite(vars.iter().map(|t| ("", t))).is_some() {
+                    tracing::warn!("the update at stream position {pos} ({}) left non-finite weights", online.id());
+                    update = Update::NonFiniteWeights;
+                }
             }
         } else {
             tch::no_grad(|| {
@@ -395,6 +449,31 @@ impl<'a> OnlineSession<'a> {
 
 /// The state file of an online checkpoint.
 pub const STATE_FILE: &str = "online_state.json";
+
+/// Loads an online checkpoint `ck` into the learner, Adam and the regulariser's anchor; returns
+/// its state. The one loading path of a resume, a roll-back and `coudepth stream --check`: names
+/// and shapes must match, and a non-finite tensor or tracker statistic is an error naming the
+/// file.
+pub fn load_checkpoint(ck: &Path, learner: &mut Learner, opt: &mut Adam, reg: &mut Regularizer) -> Result<OnlineState> {
+    let st = read_state(ck)?;
+    let cur = checkpoint::current(ck);
+    if !(st.tracker.mean.is_finite() && st.tracker.var.is_finite()) {
+        return Err(Error::data(cur.join(STATE_FILE), "non-finite loss-tracker statistics"));
+    }
+    checkpoint::load_model(ck, learner.vs_mut())?;
+    let vars = learner.vs().variables();
+    if let Some(n) = checkpoint::first_non_finite(vars.iter().map(|(n, t)| (n.as_str(), t))) {
+        return Err(Error::data(cur.join("model.safetensors"), format!("tensor {n} holds non-finite values")));
+    }
+    for g in ["optim", "anchor"] {
+        let t = checkpoint::load_group(ck, g)?;
+        if let Some(n) = checkpoint::first_non_finite(t.iter().map(|(n, t)| (n.as_str(), t))) {
+            return Err(Error::data(cur.join(format!("{g}.safetensors")), format!("tensor {n} holds non-finite values")));
+        }
+        if g == "optim" { opt.load_state(t, st.step)? } else { reg.load_state(&t)? }
+    }
+    Ok(st)
+}
 
 /// Reads the [`OnlineState`] of the checkpoint folder `ck` (or of `ck.old` after an interrupted
 /// save).

@@ -114,7 +114,8 @@ pub fn pretrain(
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<(Learner, State)> {
     let device = crate::device::parse_device(&cfg.runtime.device)?;
-    std::fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+    // One owner per run folder for the whole run (released when this returns).
+    let _lock = crate::lock::FolderLock::acquire(run_dir)?;
     cfg.save(&run_dir.join("config.toml"))?;
     let mut learner = Learner::initial(cfg, device)?;
     let mut opt = Adam::new(learner.vs(), cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
