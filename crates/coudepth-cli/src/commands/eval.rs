@@ -51,7 +51,7 @@ pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, Learner)> {
     if let Some(d) = &args.device {
         cfg.runtime.device = d.clone();
     }
-    coudepth::device::set_threads(args.threads.unwrap_or(cfg.runtime.threads));
+    coudepth::device::set_threads(args.threads.unwrap_or(cfg.runtime.threads))?;
     let device = coudepth::device::parse_device(&cfg.runtime.device)?;
     let mut learner = Learner::new(&cfg, device)?;
     checkpoint::load_model(&run.join("checkpoint"), learner.vs_mut())?;
@@ -64,11 +64,39 @@ pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Grou
     mkdir(out)?;
     let sets: Vec<TestSet> = groups.iter().map(|g| TestSet::load(cfg, *g)).collect::<coudepth::Result<_>>()?;
     let result = suite(cfg, learners, &sets, baselines)?;
-    let title = match cfg.mode {
-        Mode::Stereo => "Stereo depth on the synthetic test sets (metric depth from calibration, no scaling)",
-        Mode::Sfm => "SfM depth on the synthetic test sets (per-frame median scaling)",
+    // Frames left out are said on stderr; an evaluation of 0 frames is an error.
+    if let Some((_, row)) = result.rows.last() {
+        for (set, r) in row {
+            if r.dropped > 0 {
+                eprintln!(
+                    "warning: test set `{set}`: {} of {} frames left out (no ground truth, or no valid ground-truth pixel; RUST_LOG=debug names them)",
+                    r.dropped,
+                    r.dropped + r.frames
+                );
+            }
+            if r.frames == 0 {
+                bail!("test set `{set}`: 0 frames could be evaluated ({} had no usable ground truth)", r.dropped);
+            }
+        }
+    }
+    let what = if cfg.data.dataset == "real" {
+        let names: Vec<&str> = groups
+            .iter()
+            .map(|g| match g {
+                Group::Outdoor => "KITTI",
+                Group::Indoor => "NYU v2",
+                Group::Weather => "Virtual KITTI 2",
+            })
+            .collect();
+        format!("the {} test set", names.join(" and "))
+    } else {
+        "the synthetic test sets".to_string()
     };
-    let mut md = suite_markdown(&result, title);
+    let title = match cfg.mode {
+        Mode::Stereo => format!("Stereo depth on {what} (metric depth from calibration, no scaling)"),
+        Mode::Sfm => format!("SfM depth on {what} (per-frame median scaling)"),
+    };
+    let mut md = suite_markdown(&result, &title);
     if cfg.mode == Mode::Sfm {
         md.push_str("Intrinsics error (mean |predicted − true|, pixels):\n\n| network | test set | fx | fy | cx | cy |\n|---|---|---:|---:|---:|---:|\n");
         // Before and after: the run's own initialisation, then the trained networks.

@@ -86,8 +86,14 @@ fn test_frame(dir: &Path, color: &Path, n: &str, w: u32, h: u32) -> Result<Sampl
     let img = io::load_rgb(&p)?;
     let stem = n.rsplit_once('.').map(|x| x.0).unwrap_or(n);
     let dn = dir.join("depth").join(format!("{stem}.npy"));
-    let gt =
-        if dn.exists() { io::load_depth_npy(&dn)? } else { io::load_depth_png16(&dir.join("depth").join(format!("{stem}.png")), 1000.0)? };
+    let dp = dir.join("depth").join(format!("{stem}.png"));
+    let gt = if dn.exists() {
+        io::load_depth_npy(&dn)?
+    } else if dp.exists() {
+        io::load_depth_png16(&dp, 1000.0)?
+    } else {
+        return Err(Error::data(&p, format!("no depth for this image: neither {} nor {}", dn.display(), dp.display())));
+    };
     if (gt.width, gt.height) != (img.width, img.height) {
         return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
     }
@@ -157,6 +163,11 @@ mod tests {
         // NYU is monocular: a stereo config is told so.
         cfg.mode = Mode::Stereo;
         assert!(split(&cfg, Split::Pretrain).unwrap_err().to_string().contains("monocular"));
+        // A test image without depth names the .npy it looked for, not only the .png.
+        cfg.mode = Mode::Sfm;
+        std::fs::remove_file(t.join("depth/0001.npy")).unwrap();
+        let e = split(&cfg, Split::Test).unwrap_err().to_string();
+        assert!(e.contains("0001.npy") && e.contains("0001.png") && e.contains("neither"), "{e}");
     }
 
     #[test]

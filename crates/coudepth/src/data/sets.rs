@@ -206,6 +206,19 @@ pub fn kitti_split(cfg: &Config, split: Split) -> Result<LazySet> {
             return Err(Error::config("data.kitti_eigen_list", "the KITTI test set is the Eigen split: set this to eigen/test_files.txt"));
         }
         let cat_of = |d: &str| cats.iter().find(|c| c.1 == d).map(|c| c.0.clone()).unwrap_or_else(|| "kitti".into());
+        let missing: Vec<&str> = eigen.iter().filter(|f| !raw.drives.iter().any(|d| d.name == f.drive)).map(|f| f.drive.as_str()).collect();
+        if !missing.is_empty() {
+            let mut drives = missing.clone();
+            drives.dedup();
+            tracing::warn!(
+                "{} of {} Eigen test frames are left out: their drives are not under {} ({}{})",
+                missing.len(),
+                eigen.len(),
+                root.display(),
+                drives.iter().take(3).copied().collect::<Vec<_>>().join(", "),
+                if drives.len() > 3 { ", …" } else { "" }
+            );
+        }
         for f in &eigen {
             let Some(di) = raw.drives.iter().position(|d| d.name == f.drive) else { continue };
             let d = &raw.drives[di];

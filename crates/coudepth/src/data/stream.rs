@@ -77,6 +77,16 @@ pub fn list_images(dir: &Path) -> Result<Vec<String>> {
     Ok(v)
 }
 
+/// Reads a regular file whole; anything else (a FIFO, a socket, a device, a folder) is refused
+/// by name before it is opened, since reading a FIFO blocks until a writer comes.
+pub fn read_regular(p: &Path) -> std::result::Result<Vec<u8>, String> {
+    let m = std::fs::metadata(p).map_err(|e| format!("{}: {e}", p.display()))?;
+    if !m.is_file() {
+        return Err(format!("{}: not a regular file ({:?})", p.display(), m.file_type()));
+    }
+    std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))
+}
+
 /// Decodes one image file for a stream: RGB (or RGBA, alpha dropped) at 8 or 16 bits; grey or
 /// other channel counts, and undecodable bytes, are reasons naming the file.
 pub fn decode_frame(bytes: &[u8], path: &Path) -> std::result::Result<Frame, String> {
@@ -169,7 +179,10 @@ impl FolderSource {
             let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
             let (w, h) = names
                 .iter()
-                .find_map(|n| image::image_dimensions(view.join(n)).ok())
+                .find_map(|n| {
+                    let p = view.join(n);
+                    std::fs::metadata(&p).is_ok_and(|m| m.is_file()).then(|| image::image_dimensions(&p).ok()).flatten()
+                })
                 .ok_or_else(|| Error::data(&view, "no readable image to take the intrinsics' resolution from"))?;
             calib = Some(parse_intrinsics(&text, w, h, p)?);
         }
@@ -191,7 +204,7 @@ impl FolderSource {
             Some(s) => self.dir.join(s).join(name),
             None => self.dir.join(name),
         };
-        let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let bytes = read_regular(&p)?;
         decode_frame(&bytes, &p)
     }
 }
@@ -250,7 +263,11 @@ impl SyntheticSource {
             }
         };
         let seed = num(it.next(), "seed", 0)?;
-        let frames = num(it.next(), "frame count", 100)?.clamp(1, 1_000_000) as usize;
+        let frames = num(it.next(), "frame count", 100)?;
+        if !(1..=1_000_000).contains(&frames) {
+            return Err(Error::config("--input", format!("synthetic frame count {frames}: must be in 1..=1000000")));
+        }
+        let frames = frames as usize;
         Ok(SyntheticSource { seq: Sequence::new(domain, seed, frames), stereo, width, height, next: 0, frames })
     }
 }
@@ -487,6 +504,46 @@ mod tests {
             let e = parse_intrinsics(bad, 10, 10, p).unwrap_err().to_string();
             assert!(e.contains("cam.txt"), "{bad:?}: {e}");
         }
+    }
+
+    #[test]
+    fn a_fifo_among_the_frames_is_skipped_by_name_without_blocking() {
+        let d = tempfile::tempdir().unwrap();
+        for s in ["left", "right"] {
+            std::fs::create_dir_all(d.path().join(s)).unwrap();
+        }
+        for i in 0..3 {
+            write_png(&d.path().join(format!("left/{i:06}.png")), 8, 6, 10);
+            write_png(&d.path().join(format!("right/{i:06}.png")), 8, 6, 10);
+        }
+        std::fs::remove_file(d.path().join("left/000001.png")).unwrap();
+        let fifo = d.path().join("left/000001.png");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        if !made.is_ok_and(|s| s.success()) {
+            eprintln!("skipped: mkfifo is not available here");
+            return;
+        }
+        // Reading the FIFO would block this thread for ever: run the source on another one and
+        // give it a deadline.
+        let dir = d.path().to_path_buf();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut src = FolderSource::open(&dir, true, None).unwrap();
+            let items: Vec<Item> = std::iter::from_fn(|| src.next_item()).collect();
+            let _ = tx.send(items.into_iter().map(|i| i.input.err()).collect::<Vec<_>>());
+        });
+        let errs = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("the source blocked on the FIFO");
+        assert_eq!(errs.len(), 3);
+        assert!(errs[0].is_none() && errs[2].is_none(), "{errs:?}");
+        let e = errs[1].as_ref().unwrap();
+        assert!(e.contains("000001.png") && e.contains("not a regular file"), "{e}");
+    }
+
+    #[test]
+    fn a_synthetic_source_of_zero_frames_is_refused() {
+        let e = SyntheticSource::parse("city:1:0", true, 64, 32).err().unwrap().to_string();
+        assert!(e.contains("frame count 0"), "{e}");
+        assert!(SyntheticSource::parse("city:1:2", true, 64, 32).is_ok());
     }
 
     #[test]

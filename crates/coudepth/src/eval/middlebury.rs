@@ -38,11 +38,21 @@ impl Aloe {
     /// Loads the pair from `dir`.
     pub fn load(dir: &Path) -> Result<Aloe> {
         let left = io::load_rgb(&dir.join("aloeL.jpg"))?;
-        let right = io::load_rgb(&dir.join("aloeR.jpg"))?;
+        let rp = dir.join("aloeR.jpg");
+        let right = io::load_rgb(&rp)?;
+        if (right.width, right.height) != (left.width, left.height) {
+            return Err(Error::data(
+                &rp,
+                format!("{}x{}, the left view aloeL.jpg is {}x{}", right.width, right.height, left.width, left.height),
+            ));
+        }
         let gp = dir.join("aloeGT.png");
         let g = io::load_depth_png16(&gp, 1.0)?;
-        if (g.width, g.height) != (left.width, left.height) || (right.width, right.height) != (left.width, left.height) {
-            return Err(Error::data(&gp, "images and ground truth differ in size"));
+        if (g.width, g.height) != (left.width, left.height) {
+            return Err(Error::data(&gp, format!("{}x{}, the left view aloeL.jpg is {}x{}", g.width, g.height, left.width, left.height)));
+        }
+        if !g.data.iter().any(|&d| d > 0.0) {
+            return Err(Error::data(&gp, "no pixel with known disparity (all 0)"));
         }
         Ok(Aloe { left, right, gt: g.data })
     }

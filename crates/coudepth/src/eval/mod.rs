@@ -22,6 +22,10 @@ pub struct EvalResult {
     pub per_domain: BTreeMap<String, Metrics>,
     /// Frames evaluated.
     pub frames: usize,
+    /// Frames of the set left out: no ground truth (e.g. a missing velodyne scan), or no valid
+    /// ground-truth pixel inside the protocol's range and crop (e.g. an empty scan).
+    #[serde(default)]
+    pub dropped: usize,
 }
 
 /// The protocol for a test group under `cfg` (outdoor caps 80 m with the Garg crop, indoor
@@ -46,18 +50,27 @@ pub fn evaluate(
 ) -> Result<EvalResult> {
     let mut all = Vec::new();
     let mut by_domain: BTreeMap<String, Vec<Metrics>> = BTreeMap::new();
+    let mut dropped = 0;
     for s in samples {
-        let Some(gt) = s.gt(stereo_left) else { continue };
+        let Some(gt) = s.gt(stereo_left) else {
+            tracing::debug!("{}: no ground truth, left out of the evaluation", s.id());
+            dropped += 1;
+            continue;
+        };
         let pred = predict(s)?;
         if let Some((m, _)) = metrics::frame_metrics(&pred, gt, protocol) {
             all.push(m);
             by_domain.entry(s.domain().to_string()).or_default().push(m);
+        } else {
+            tracing::debug!("{}: no valid ground-truth pixel, left out of the evaluation", s.id());
+            dropped += 1;
         }
     }
     Ok(EvalResult {
         mean: Metrics::mean(&all).unwrap_or_default(),
         per_domain: by_domain.into_iter().filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m))).collect(),
         frames: all.len(),
+        dropped,
     })
 }
 

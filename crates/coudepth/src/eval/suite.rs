@@ -7,7 +7,7 @@ use crate::config::{Config, Mode};
 use crate::data::sample::{DepthMap, Sample};
 use crate::data::sets::split_samples;
 use crate::data::splits::{Group, Split};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::train::Learner;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -21,9 +21,21 @@ pub struct TestSet {
 }
 
 impl TestSet {
-    /// The test split of `group` (rendered, or read from disk for real datasets).
+    /// The test split of `group` (rendered, or read from disk for real datasets). A test set of
+    /// 0 frames is an error naming where its frames were looked for, never an evaluation whose
+    /// metrics are all 0.
     pub fn load(cfg: &Config, group: Group) -> Result<TestSet> {
-        Ok(TestSet { group, samples: split_samples(cfg, group, Split::Test)? })
+        let samples = split_samples(cfg, group, Split::Test)?;
+        if samples.is_empty() {
+            let key = match (cfg.data.dataset.as_str(), group) {
+                ("real", Group::Outdoor) => "data.kitti_root / data.kitti_eigen_list",
+                ("real", Group::Indoor) => "data.nyu_root",
+                ("real", Group::Weather) => "data.vkitti_root",
+                _ => "data.test_sequences",
+            };
+            return Err(Error::config(key, format!("the `{}` test set has 0 frames", group.name())));
+        }
+        Ok(TestSet { group, samples })
     }
 }
 
@@ -82,8 +94,10 @@ pub fn suite_markdown(suite: &Suite, title: &str) -> String {
     for set in &sets {
         let rows: Vec<(String, crate::eval::Metrics)> =
             suite.rows.iter().filter_map(|(n, m)| m.get(set).map(|r| (n.clone(), r.mean))).collect();
-        let frames = suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.frames).unwrap_or(0);
-        out.push_str(&format!("### test set `{set}` ({frames} frames)\n\n"));
+        let first = suite.rows.first().and_then(|r| r.1.get(set));
+        let (frames, dropped) = first.map(|r| (r.frames, r.dropped)).unwrap_or((0, 0));
+        let left_out = if dropped > 0 { format!("; {dropped} left out without ground truth") } else { String::new() };
+        out.push_str(&format!("### test set `{set}` ({frames} frames{left_out})\n\n"));
         out.push_str(&crate::report::metrics_table(&rows));
         out.push('\n');
         let domains: Vec<String> =
