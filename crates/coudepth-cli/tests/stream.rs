@@ -274,3 +274,126 @@ fn a_monocular_folder_streams_through_sfm_pairs() {
     assert_eq!(std::fs::read_dir(out_dir.join("depth")).unwrap().count(), 6);
     assert!(!out_dir.join("color").exists());
 }
+
+fn fails<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[S]) -> String {
+    let o = bin().args(args).output().expect("run coudepth");
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "coudepth {args:?} succeeded:\n{}\n{err}", String::from_utf8_lossy(&o.stdout));
+    err
+}
+
+#[test]
+fn two_processes_on_one_state_folder_the_second_is_refused_naming_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    let a = stream_args(&pre, &state, "synthetic:city:4:400", &["--fps", "10", "--threads", "1"]);
+    let mut first = bin().args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    // Wait until the first one holds the folder (its lock file names it).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::fs::read_to_string(state.join(".lock")).unwrap_or_default().trim() != first.id().to_string() {
+        assert!(Instant::now() < deadline, "the first stream never locked its state folder");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let err = fails(&a);
+    assert!(err.contains("in use") && err.contains(&format!("pid {}", first.id())), "{err}");
+    // `online --out` on a locked folder is refused the same way.
+    let err = fails(&["online", "--from", pre.to_str().unwrap(), "--out", state.to_str().unwrap()]);
+    assert!(err.contains("in use"), "{err}");
+    let _ = Command::new("kill").args(["-TERM", &first.id().to_string()]).status();
+    assert!(first.wait().unwrap().success());
+    // Released on exit: the folder continues in a new process, its log has one row per step.
+    let (out, _) = ok(&stream_args(&pre, &state, "synthetic:city:4:400", &["--frames", "3", "--threads", "1"]));
+    assert!(out.contains("finished"), "{out}");
+    let r = check(&state, &pre);
+    let idx: Vec<u64> = rows(&state).iter().map(|r| r.0).collect();
+    let mut uniq = idx.clone();
+    uniq.dedup();
+    assert_eq!(idx, uniq, "duplicated rows in stream.csv");
+    assert_eq!(r["steps"].as_u64().unwrap(), idx.len() as u64);
+}
+
+#[test]
+fn poisoned_settings_are_refused_and_a_flipped_replay_byte_is_dropped() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    for bad in ["online.lr=nan", "online.gamma=inf", "online.lr=-1e-4"] {
+        let err = fails(&stream_args(&pre, &state, "synthetic:city:1:3", &["--set", bad]));
+        assert!(err.contains(bad.split('=').next().unwrap()), "{bad}: {err}");
+    }
+    // Prop. stores hard frames; then one byte of a stored sample is flipped.
+    let a = stream_args(&pre, &state, "synthetic:campus:2:40", &["--method", "prop", "--replay-set", "none", "--threads", "1"]);
+    ok(&a);
+    let r = check(&state, &pre);
+    let stored = r["replay_samples"].as_u64().unwrap();
+    if stored == 0 {
+        eprintln!("skipped the replay half: Prop. stored no frame on this stream");
+        return;
+    }
+    let replay = state.join("replay");
+    let smp = std::fs::read_dir(&replay).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|x| x == "smp")).unwrap();
+    let mut b = std::fs::read(&smp).unwrap();
+    let k = b.len() - 10;
+    b[k] ^= 0x01;
+    std::fs::write(&smp, b).unwrap();
+    let (_, err) = ok(&["stream", "--from", pre.to_str().unwrap(), "--state", state.to_str().unwrap(), "--check"]);
+    assert!(err.contains("will be dropped"), "{err}");
+    // The learner drops it when it draws it and goes on; every restart works.
+    for _ in 0..2 {
+        let (out, _) = ok(&stream_args(
+            &pre,
+            &state,
+            "synthetic:campus:2:80",
+            &["--method", "prop", "--replay-set", "none", "--frames", "20", "--threads", "1"],
+        ));
+        assert!(out.contains("finished"), "{out}");
+    }
+    // The bad sample was dropped when drawn (counted), or it is still listed as unusable (not
+    // drawn yet, or evicted): never both, never neither.
+    let r = check(&state, &pre);
+    let (dropped, unusable) = (r["replay_dropped"].as_u64().unwrap(), r["replay_unusable"].as_array().unwrap().len() as u64);
+    assert_eq!(dropped + unusable, 1, "{r}");
+}
+
+#[test]
+fn a_state_killed_before_its_first_save_checks_as_fresh_and_bad_arguments_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    std::fs::create_dir_all(state.join("replay")).unwrap();
+    let (out, err) = ok(&["stream", "--from", pre.to_str().unwrap(), "--state", state.to_str().unwrap(), "--check"]);
+    assert!(out.contains("\"fresh\": true") && err.contains("no state saved yet"), "{out}\n{err}");
+    ok(&stream_args(&pre, &state, "synthetic:city:1:2", &["--threads", "1"]));
+    for (args, says) in [
+        (vec!["--threads", "100000"], "100000"),
+        (vec!["--preset", "small"], "small"),
+        (vec!["--log", "loud"], "loud"),
+        (vec!["--mode", "sfm"], "is a stereo run"),
+    ] {
+        let err = fails(&stream_args(&pre, &state, "synthetic:city:1:2", &args));
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    let err = fails(&stream_args(&pre, &state, "synthetic:city:1:0", &[]));
+    assert!(err.contains("frame count 0"), "{err}");
+    let err = fails(&stream_args(&pre, &state, "-", &["--raw-size", "1x1"]));
+    assert!(err.contains("1x1"), "{err}");
+    let err = fails(&["online", "--from", pre.to_str().unwrap(), "--mode", "sfm", "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(err.contains("is a stereo run") && !err.contains("tensor"), "{err}");
+    // A corrupt state.json or an empty config.toml in --from is an error naming the file.
+    let sj = pre.join("checkpoint/state.json");
+    let good = std::fs::read(&sj).unwrap();
+    std::fs::write(&sj, b"{\"mode\": ").unwrap();
+    let err = fails(&stream_args(&pre, &dir.path().join("s2"), "synthetic:city:1:2", &[]));
+    assert!(err.contains("state.json"), "{err}");
+    std::fs::write(&sj, good).unwrap();
+    let ct = pre.join("config.toml");
+    let good = std::fs::read(&ct).unwrap();
+    std::fs::write(&ct, b"").unwrap();
+    let err = fails(&stream_args(&pre, &dir.path().join("s3"), "synthetic:city:1:2", &[]));
+    assert!(err.contains("config.toml") && err.contains("empty"), "{err}");
+    std::fs::write(&ct, good).unwrap();
+    // The OS error is said once.
+    let err = fails(&stream_args(&dir.path().join("nowhere"), &state, "synthetic:city:1:2", &[]));
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+}

@@ -60,6 +60,12 @@ pub trait FrameSource: Send {
     fn next_item(&mut self) -> Option<Item>;
     /// Calibration, when the source carries one.
     fn calibration(&self) -> Option<Calibration>;
+    /// Whether frames arrive on their own clock and are lost if not taken (a camera, a pipe on
+    /// standard input). A recording (a folder, a rendered sequence) waits for its reader, so a
+    /// deployment never drops its frames unless it is paced like a camera (`stream.fps`).
+    fn live(&self) -> bool {
+        false
+    }
 }
 
 const IMAGE_EXT: [&str; 5] = ["png", "jpg", "jpeg", "ppm", "pnm"];
@@ -440,6 +446,9 @@ impl FrameSource for RawSource {
             frames.pop().map(Input::Mono).ok_or_else(|| format!("{name}: no frame"))
         };
         Some(Item { index, name, input })
+    }
+    fn live(&self) -> bool {
+        true
     }
     fn calibration(&self) -> Option<Calibration> {
         self.calib

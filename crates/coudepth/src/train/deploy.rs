@@ -3,9 +3,13 @@
 //! A reader thread decodes the source into a bounded queue; the learner thread infers depth for
 //! frames and learns online with the configured method under a real-time policy:
 //! - `every`: infer and learn on every frame; the reader waits when the queue is full;
-//! - `latest`: the reader never waits (a frame arriving at a full queue is dropped); the learner
-//!   infers every queued frame and learns on the newest one only;
+//! - `latest`: the learner infers every queued frame and learns on the newest one only; on a
+//!   live source (standard input) or a recording paced with `stream.fps`, the reader never
+//!   waits and a frame arriving at a full queue is dropped (counted);
 //! - `infer-only`: no learning.
+//!
+//! An unpaced recording (a folder, `synthetic:`) is never dropped from: its reader waits for the
+//! learner under every policy, so every usable frame gets depth.
 //!
 //! Unusable frames are skipped with a warning naming them and counted. Updates whose loss is
 //! non-finite or above the guard (μ + k·σ of the loss tracker and above an absolute cap) are
@@ -161,6 +165,8 @@ pub struct StateReport {
     /// Samples of the index the learner will drop (file, reason): at its start (missing, wrong
     /// size) or when it draws them (checksum, undecodable).
     pub replay_unusable: Vec<(String, String)>,
+    /// Replay samples the learner has dropped so far (unreadable when drawn or restored).
+    pub replay_dropped: usize,
     /// The checkpoint folder loaded (the `.old` one after an interrupted save).
     pub checkpoint: PathBuf,
 }
@@ -192,6 +198,7 @@ pub fn check_state(state_dir: &Path) -> Result<StateReport> {
             replay_samples: 0,
             replay_bytes: 0,
             replay_unusable: Vec::new(),
+            replay_dropped: 0,
             checkpoint: ck,
         });
     }
@@ -211,6 +218,7 @@ pub fn check_state(state_dir: &Path) -> Result<StateReport> {
         replay_samples: ok.len(),
         replay_bytes: ok.iter().map(|e| e.bytes).sum(),
         replay_unusable: bad,
+        replay_dropped: st.replay_dropped,
         checkpoint: checkpoint::current(&ck),
     })
 }
@@ -401,8 +409,10 @@ pub fn run_stream(
     let read = Arc::new(AtomicU64::new(0));
     let dropped = Arc::new(AtomicU64::new(0));
     let reader_stop = Arc::new(AtomicBool::new(false));
-    let blocking = policy == Policy::Every;
     let period = (sc.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / sc.fps));
+    // Frames are dropped only where a camera would lose them: a live source, or a recording
+    // paced at `stream.fps`. An unpaced recording waits for the learner under every policy.
+    let blocking = policy == Policy::Every || (!source.live() && period.is_none());
     let reader = {
         let (read, dropped, reader_stop) = (read.clone(), dropped.clone(), reader_stop.clone());
         std::thread::spawn(move || {
@@ -897,5 +907,33 @@ mod tests {
         drop(s);
         let r = check_state(d.path()).unwrap();
         assert_eq!(r.counters.next_index, 6);
+    }
+
+    #[test]
+    fn an_unpaced_recording_loses_no_frame_under_any_policy_and_a_paced_one_counts_its_drops() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "ft".into();
+        cfg.stream.queue = 1;
+        for policy in ["every", "latest", "infer-only"] {
+            cfg.stream.policy = policy.into();
+            let d = tempfile::tempdir().unwrap();
+            let none: Vec<Sample> = Vec::new();
+            let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+            let src = SyntheticSource::parse("city:1:12", true, cfg.data.width, cfg.data.height).unwrap();
+            let stop = AtomicBool::new(false);
+            let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+            assert_eq!((sum.counters.inferred, sum.counters.dropped), (12, 0), "{policy}: {:?}", sum.counters);
+        }
+        // Paced like a fast camera with a one-frame queue, `latest` drops frames and counts
+        // every one: each frame is inferred or dropped.
+        cfg.stream.policy = "latest".into();
+        cfg.stream.fps = 1000.0;
+        let d = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let src = SyntheticSource::parse("city:1:40", true, cfg.data.width, cfg.data.height).unwrap();
+        let stop = AtomicBool::new(false);
+        let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+        assert_eq!(sum.counters.inferred + sum.counters.dropped, 40, "{:?}", sum.counters);
     }
 }
