@@ -88,7 +88,20 @@ pub fn list_images(dir: &Path) -> Result<Vec<String>> {
 pub fn read_regular(p: &Path) -> std::result::Result<Vec<u8>, String> {
     let m = std::fs::metadata(p).map_err(|e| format!("{}: {e}", p.display()))?;
     if !m.is_file() {
-        return Err(format!("{}: not a regular file ({:?})", p.display(), m.file_type()));
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        let kind = if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_socket() {
+            "a socket"
+        } else if t.is_block_device() || t.is_char_device() {
+            "a device"
+        } else if t.is_dir() {
+            "a folder"
+        } else {
+            "not a file"
+        };
+        return Err(format!("{}: not a regular file ({kind})", p.display()));
     }
     std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))
 }
@@ -545,7 +558,7 @@ mod tests {
         assert_eq!(errs.len(), 3);
         assert!(errs[0].is_none() && errs[2].is_none(), "{errs:?}");
         let e = errs[1].as_ref().unwrap();
-        assert!(e.contains("000001.png") && e.contains("not a regular file"), "{e}");
+        assert!(e.contains("000001.png") && e.contains("not a regular file (a FIFO)"), "{e}");
     }
 
     #[test]
