@@ -200,14 +200,86 @@ fn middlebury_adaptation_lowers_the_self_supervised_loss() {
         root.to_str().unwrap(),
         "--adapt-steps",
         "16",
+        "--size",
+        "320x288",
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(txt.contains("EPE"));
+    assert!(txt.contains("EPE") && txt.contains("Middlebury 2006 Aloe, left disparity at 1282x1110 (network input 320x288"), "{txt}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();
     let (b, a) = (v["loss_before"].as_f64().unwrap(), v["loss_after"].as_f64().unwrap());
     assert!(a < b, "loss {b} -> {a}");
     assert!(v["after"]["epe"].as_f64().unwrap().is_finite());
+}
+
+/// A textured left view and its right view shifted by `d` pixels (x_right = x_left − d), with the
+/// left disparity `d` where the right view sees the point and ∞ (unknown) in the first `d`
+/// columns of the left view, whose points fall outside the right image.
+fn shifted_pair(w: u32, h: u32, d: u32, seed: u32) -> (image::RgbImage, image::RgbImage, Vec<f32>) {
+    let tex = |x: i64, y: i64| -> image::Rgb<u8> {
+        let v = ((x * 37 + y * 101 + seed as i64 * 7919).wrapping_mul(2654435761) >> 7) as u8;
+        image::Rgb([v, v.wrapping_mul(3), v.wrapping_add(90)])
+    };
+    let left = image::RgbImage::from_fn(w, h, |x, y| tex(x as i64, y as i64));
+    let right = image::RgbImage::from_fn(w, h, |x, y| tex(x as i64 + d as i64, y as i64));
+    let gt = (0..h).flat_map(|_| (0..w).map(move |x| if x >= d { d as f32 } else { f32::INFINITY })).collect();
+    (left, right, gt)
+}
+
+#[test]
+fn stereo_benchmarks_in_the_middlebury_2014_and_kitti_2015_layouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let r = run.to_str().unwrap();
+    ok(&["pretrain", "--out", r, "--set", "pretrain.epochs=0"]);
+    // Middlebury 2014: two scene folders (im0, im1, disp0.pfm, calib.txt) in a set folder.
+    let set = dir.path().join("mb2014");
+    for (k, scene) in ["Adirondack-perfect", "Motorcycle-perfect"].iter().enumerate() {
+        let sd = set.join(scene);
+        std::fs::create_dir_all(&sd).unwrap();
+        let (l, rt, gt) = shifted_pair(70, 45, 4, k as u32);
+        l.save(sd.join("im0.png")).unwrap();
+        rt.save(sd.join("im1.png")).unwrap();
+        coudepth::data::io::save_pfm(&sd.join("disp0.pfm"), 70, 45, &gt).unwrap();
+        std::fs::write(
+            sd.join("calib.txt"),
+            "cam0=[80 0 35; 0 80 22; 0 0 1]\ncam1=[80 0 35; 0 80 22; 0 0 1]\ndoffs=0\nbaseline=100\nwidth=70\nheight=45\nndisp=16\n",
+        )
+        .unwrap();
+    }
+    let out = dir.path().join("o");
+    let base = ["eval", "--run", r, "--adapt-steps", "2", "--out", out.to_str().unwrap()];
+    let one = set.join("Motorcycle-perfect");
+    let txt = ok(&[&base[..], &["--dataset", "middlebury", "--root", one.to_str().unwrap()]].concat());
+    // Default input: the native 70x45 rounded to multiples of 32.
+    assert!(txt.contains("Middlebury Motorcycle-perfect, left disparity at 70x45 (network input 64x64, 1 pair(s))"), "{txt}");
+    let txt = ok(&[&base[..], &["--dataset", "middlebury", "--root", set.to_str().unwrap(), "--size", "96x64"]].concat());
+    assert!(txt.contains("Middlebury Adirondack-perfect … (2 pairs)") && txt.contains("network input 96x64"), "{txt}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();
+    // 2 scenes × 45 rows × (70 − 4) matched columns of known disparity.
+    assert_eq!(v["before"]["pixels"].as_u64().unwrap(), 2 * 45 * 66, "{v}");
+    assert!(v["after"]["epe"].as_f64().unwrap().is_finite() && v["after"]["d1"].as_f64().unwrap() >= 0.0);
+    // KITTI 2015: training/{image_2, image_3, disp_occ_0}/NNNNNN_10.png, disparity · 256 in uint16.
+    let kt = dir.path().join("kitti2015/training");
+    for sub in ["image_2", "image_3", "disp_occ_0"] {
+        std::fs::create_dir_all(kt.join(sub)).unwrap();
+    }
+    for i in 0..3u32 {
+        let (l, rt, gt) = shifted_pair(100, 40, 6, 10 + i);
+        l.save(kt.join(format!("image_2/{i:06}_10.png"))).unwrap();
+        rt.save(kt.join(format!("image_3/{i:06}_10.png"))).unwrap();
+        let g: Vec<u16> = gt.iter().map(|&d| if d.is_finite() { (d * 256.0) as u16 } else { 0 }).collect();
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(100, 40, g)
+            .unwrap()
+            .save(kt.join(format!("disp_occ_0/{i:06}_10.png")))
+            .unwrap();
+    }
+    let root = dir.path().join("kitti2015");
+    let txt = ok(&[&base[..], &["--dataset", "kitti2015", "--root", root.to_str().unwrap(), "--pairs", "2"]].concat());
+    assert!(txt.contains("KITTI 2015 000000_10 … (2 pairs), left disparity at 100x40 (network input 96x64"), "{txt}");
+    assert!(txt.contains("| D1 |"), "{txt}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("kitti2015.json")).unwrap()).unwrap();
+    assert_eq!(v["before"]["pixels"].as_u64().unwrap(), 2 * 40 * 94, "{v}");
 }
 
 const SMALL: [&str; 6] = [

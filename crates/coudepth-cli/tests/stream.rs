@@ -167,6 +167,23 @@ fn sigterm_saves_the_state_and_a_restart_continues() {
 }
 
 #[test]
+fn sighup_saves_the_state_like_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = pretrained(dir.path());
+    let state = dir.path().join("state");
+    let a = stream_args(&pre, &state, "synthetic:city:4:400", &["--fps", "15", "--save-every", "1000", "--threads", "1"]);
+    let child = bin().args(&a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    assert!(Command::new("kill").args(["-HUP", &child.id().to_string()]).status().unwrap().success());
+    let o = child.wait_with_output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "SIGHUP killed the stream without a save:\n{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("interrupted (state saved)"), "{out}");
+    let r = check(&state, &pre);
+    assert!(r["counters"]["handled"].as_u64().unwrap() > 0, "{r}");
+}
+
+#[test]
 fn corrupt_frames_are_skipped_and_reported() {
     let dir = tempfile::tempdir().unwrap();
     let pre = pretrained(dir.path());

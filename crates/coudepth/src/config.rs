@@ -524,8 +524,12 @@ impl Config {
     /// Checks values that serde cannot: resolution multiple of 32, positive sizes, known names.
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
-        if d.height == 0 || d.width == 0 || d.height % 32 != 0 || d.width % 32 != 0 {
-            return Err(Error::config("data.height/data.width", format!("{}x{} must be non-zero multiples of 32", d.height, d.width)));
+        let min = crate::model::MIN_INPUT_SIDE;
+        if d.height < min || d.width < min || d.height % 32 != 0 || d.width % 32 != 0 {
+            return Err(Error::config(
+                "data.height/data.width",
+                format!("{}x{} must be multiples of 32, at least {min}", d.height, d.width),
+            ));
         }
         if self.model.encoder_channels.len() != 5 || self.model.encoder_channels.iter().any(|&c| c <= 0) {
             return Err(Error::config("model.encoder_channels", "needs 5 positive channel counts"));
@@ -755,6 +759,9 @@ mod tests {
         }
         let mut c = Config::tiny();
         c.set("runtime.threads=16").unwrap();
+        // 32 pixels is a multiple of 32 but below what the networks can take.
+        let e = c.set("data.height=32").unwrap_err().to_string();
+        assert!(e.contains("data.height") && e.contains("at least 64"), "{e}");
     }
 
     #[test]

@@ -4,7 +4,7 @@ use crate::common::{ConfigArgs, mkdir};
 use anyhow::{Context, Result, bail};
 use coudepth::data::io;
 use coudepth::data::splits::Group;
-use coudepth::eval::middlebury::{Aloe, adapt_and_measure};
+use coudepth::eval::stereo_benchmark::{adapt_and_measure, default_size};
 use coudepth::eval::suite::{TestSet, suite, suite_markdown};
 use coudepth::train::{Learner, checkpoint};
 use coudepth::{Config, Mode};
@@ -18,12 +18,14 @@ pub struct Args {
     run: Option<PathBuf>,
     /// `synthetic` (the run's test sets), `kitti` / `vkitti` / `nyu` (the test split of the real
     /// dataset under --root: KITTI's Eigen frames, vKITTI's last 10 %, NYU's 654 frames),
-    /// `middlebury` (the Aloe pair under --root), or the
+    /// `middlebury` (Middlebury 2006 Aloe, a 2014/2021 scene or a folder of scenes under --root),
+    /// `kitti2015` (KITTI 2015 stereo under --root or --root/training), or the
     /// real-frame geometry checks `kinect`, `iclnuim` (RGB-D with poses) and `kitti-frames`
     /// (consecutive frames `ch8_00000N.png`, no ground truth).
     #[arg(long, default_value = "synthetic")]
     dataset: String,
-    /// Dataset root (middlebury: the folder with aloeL.jpg, aloeR.jpg, aloeGT.png).
+    /// Dataset root (middlebury: aloeL.jpg, aloeR.jpg, aloeGT.png, or im0.png, im1.png, disp0.pfm,
+    /// calib.txt; kitti2015: image_2/, image_3/, disp_occ_0/).
     #[arg(long)]
     root: Option<PathBuf>,
     /// Test groups to evaluate (comma-separated; default: the run's online and other group).
@@ -32,9 +34,16 @@ pub struct Args {
     /// Also evaluate an untrained network and a constant-depth baseline.
     #[arg(long)]
     baselines: bool,
-    /// Middlebury: adaptation steps on the pair.
+    /// Stereo benchmarks: adaptation steps on the pairs.
     #[arg(long, default_value_t = 200)]
     adapt_steps: usize,
+    /// Stereo benchmarks: network input WxH (default: the native resolution rounded to
+    /// multiples of 32).
+    #[arg(long)]
+    size: Option<String>,
+    /// Stereo benchmarks: evaluate at most this many pairs (0 = all).
+    #[arg(long, default_value_t = 0)]
+    pairs: usize,
     /// Output directory (default: RUN/eval).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -143,6 +152,20 @@ pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Grou
     Ok(md)
 }
 
+/// `WxH`, both multiples of 32 (the networks' stride).
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--size '{s}': expected WxH"))?;
+    let (w, h): (u32, u32) = (
+        w.trim().parse().with_context(|| format!("--size '{s}': width"))?,
+        h.trim().parse().with_context(|| format!("--size '{s}': height"))?,
+    );
+    let min = coudepth::model::MIN_INPUT_SIDE;
+    if w < min || h < min || w % 32 != 0 || h % 32 != 0 {
+        bail!("--size '{s}': width and height must be multiples of 32, at least {min}");
+    }
+    Ok((w, h))
+}
+
 fn real_frames(a: &Args) -> Result<()> {
     use coudepth::eval::realframes::{RgbdSequence, no_motion_error, predicted_error};
     let learner = match &a.run {
@@ -217,28 +240,34 @@ pub fn run(a: Args) -> Result<()> {
             println!("{md}");
             println!("wrote {}", out.display());
         }
-        "middlebury" => {
-            let root = a.root.clone().unwrap_or_else(|| PathBuf::from("../shared/data/middlebury2006_aloe"));
-            let aloe = Aloe::load(&root)?;
-            let Learner::Stereo(learner) = &learner else { bail!("the Middlebury check needs a stereo run") };
-            let r = adapt_and_measure(learner, &aloe, 288, 320, a.adapt_steps, cfg.pretrain.lr)?;
-            println!("Middlebury 2006 Aloe, left disparity at 1282x1110 (network input {}x{}):", r.resolution.0, r.resolution.1);
-            println!("| | EPE px | bad-1 | bad-2 | bad-3 | stereo loss |");
-            println!("|---|---:|---:|---:|---:|---:|");
-            println!(
-                "| no adaptation | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |",
-                r.before.epe, r.before.bad1, r.before.bad2, r.before.bad3, r.loss_before
-            );
-            println!(
-                "| after {} steps | {:.2} | {:.3} | {:.3} | {:.3} | {:.4} |",
-                r.steps, r.after.epe, r.after.bad1, r.after.bad2, r.after.bad3, r.loss_after
-            );
+        "middlebury" | "kitti2015" => {
+            let root = match (&a.root, a.dataset.as_str()) {
+                (Some(r), _) => r.clone(),
+                (None, "middlebury") => PathBuf::from("../shared/data/middlebury2006_aloe"),
+                (None, _) => bail!("--dataset kitti2015 needs --root (the folder holding image_2/ or training/)"),
+            };
+            let pairs = coudepth::eval::stereo_benchmark::load(&root, a.pairs)?;
+            let Learner::Stereo(learner) = &learner else { bail!("the stereo benchmarks need a stereo run") };
+            let (nw, nh) = (pairs[0].left.width, pairs[0].left.height);
+            let (w, h) = match &a.size {
+                Some(s) => parse_size(s)?,
+                None => default_size(nw, nh),
+            };
+            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps, cfg.pretrain.lr)?;
+            println!("{}, left disparity at {nw}x{nh} (network input {w}x{h}, {} pair(s)):", r.benchmark, r.pairs);
+            println!("| | EPE px | bad-1 | bad-2 | bad-3 | D1 | stereo loss |");
+            println!("|---|---:|---:|---:|---:|---:|---:|");
+            for (what, e, l) in
+                [("no adaptation".to_string(), &r.before, r.loss_before), (format!("after {} steps", r.steps), &r.after, r.loss_after)]
+            {
+                println!("| {what} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {l:.4} |", e.epe, e.bad1, e.bad2, e.bad3, e.d1);
+            }
             if let Some(out) = &a.out {
                 mkdir(out)?;
-                std::fs::write(out.join("middlebury.json"), serde_json::to_string_pretty(&r)?)?;
+                std::fs::write(out.join(format!("{}.json", a.dataset)), serde_json::to_string_pretty(&r)?)?;
             }
         }
-        d => bail!("unknown --dataset '{d}' (known: synthetic, kitti, vkitti, nyu, middlebury, kinect, iclnuim, kitti-frames)"),
+        d => bail!("unknown --dataset '{d}' (known: synthetic, kitti, vkitti, nyu, middlebury, kitti2015, kinect, iclnuim, kitti-frames)"),
     }
     Ok(())
 }

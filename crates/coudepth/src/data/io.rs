@@ -36,6 +36,75 @@ pub fn save_rgb(frame: &Frame, path: &Path) -> Result<()> {
     }
 }
 
+/// Largest PFM image read, pixels (a 2021 Middlebury view at full size is ~6 M).
+const MAX_PFM_PIXELS: usize = 64 << 20;
+
+/// Reads a PFM image (`Pf` grey or `PF` colour, first channel kept), the Middlebury and
+/// SceneFlow format of float disparities: `(width, height, row-major values top row first)`.
+/// The file stores rows bottom to top, little-endian when its scale is negative. Errors name
+/// the file; a header that promises more data than the file holds is an error, not a panic.
+pub fn load_pfm(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    // Three whitespace-separated header tokens after the magic, then one whitespace byte.
+    let mut pos = 0usize;
+    let mut token = || -> Option<String> {
+        while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        let start = pos;
+        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        (pos > start).then(|| String::from_utf8_lossy(&bytes[start..pos]).to_string())
+    };
+    let magic = token().ok_or_else(|| Error::data(path, "empty PFM file"))?;
+    let channels = match magic.as_str() {
+        "Pf" => 1,
+        "PF" => 3,
+        m => return Err(Error::data(path, format!("not a PFM file (magic '{m}')"))),
+    };
+    let mut num = |what: &str| -> Result<f64> {
+        token().and_then(|t| t.parse::<f64>().ok()).ok_or_else(|| Error::data(path, format!("PFM header: bad {what}")))
+    };
+    let (w, h, scale) = (num("width")?, num("height")?, num("scale")?);
+    if !(w >= 1.0 && h >= 1.0 && w.fract() == 0.0 && h.fract() == 0.0 && (w * h) as usize <= MAX_PFM_PIXELS && scale != 0.0) {
+        return Err(Error::data(path, format!("PFM header: {w}x{h}, scale {scale}")));
+    }
+    let (w, h) = (w as usize, h as usize);
+    let data = &bytes[(pos + 1).min(bytes.len())..];
+    let need = w * h * channels * 4;
+    if data.len() < need {
+        return Err(Error::data(path, format!("PFM data: {} bytes, {w}x{h}x{channels} floats need {need}", data.len())));
+    }
+    let little = scale < 0.0;
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        // File row y is image row h − 1 − y.
+        for x in 0..w {
+            let o = ((y * w + x) * channels) * 4;
+            let b = [data[o], data[o + 1], data[o + 2], data[o + 3]];
+            out[(h - 1 - y) * w + x] = if little { f32::from_le_bytes(b) } else { f32::from_be_bytes(b) };
+        }
+    }
+    Ok((w as u32, h as u32, out))
+}
+
+/// Writes a grey PFM (`Pf`, little-endian, rows bottom to top) of `values` (row-major, top row
+/// first): the inverse of [`load_pfm`], for fixtures and exports.
+pub fn save_pfm(path: &Path, width: u32, height: u32, values: &[f32]) -> Result<()> {
+    let (w, h) = (width as usize, height as usize);
+    if values.len() != w * h {
+        return Err(Error::data(path, format!("{} values for a {w}x{h} PFM", values.len())));
+    }
+    let mut out = format!("Pf\n{w} {h}\n-1.0\n").into_bytes();
+    for y in (0..h).rev() {
+        for v in &values[y * w..(y + 1) * w] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(path, out).map_err(|e| Error::io(path, e))
+}
+
 /// Saves depth as a 16-bit PNG with `value = round(depth_m · scale)` (0 = invalid; values above
 /// 65535 are saturated). KITTI uses scale 256, ICL-NUIM 5000, Kinect data 1000.
 pub fn save_depth_png16(depth: &DepthMap, scale: f32, path: &Path) -> Result<()> {
@@ -172,6 +241,31 @@ pub fn contact_sheet(frames: &[Frame], cols: usize) -> Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pfm_round_trip_orientation_and_bad_headers() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("disp0.pfm");
+        // 3×2, top row 1 2 3, bottom row 4 5 inf (inf = unknown in Middlebury's files).
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0, f32::INFINITY];
+        save_pfm(&p, 3, 2, &v).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        // The file's first stored row is the image's bottom row: 4.0 little-endian.
+        let header = b"Pf\n3 2\n-1.0\n".len();
+        assert_eq!(&bytes[header..header + 4], &4.0f32.to_le_bytes());
+        assert_eq!(load_pfm(&p).unwrap(), (3, 2, v.to_vec()));
+        // Big-endian (positive scale), written by hand.
+        let mut be = b"Pf\n1 2\n1.0\n".to_vec();
+        for x in [7.5f32, -2.0] {
+            be.extend_from_slice(&x.to_be_bytes());
+        }
+        std::fs::write(&p, &be).unwrap();
+        assert_eq!(load_pfm(&p).unwrap(), (1, 2, vec![-2.0, 7.5]));
+        for bad in [&b"P6\n1 1\n255\n"[..], b"Pf\n0 2\n-1\n", b"Pf\n4 4\n-1\n\0\0\0\0", b"Pf\nx 2\n-1\n", b""] {
+            std::fs::write(&p, bad).unwrap();
+            assert!(load_pfm(&p).unwrap_err().to_string().contains("disp0.pfm"));
+        }
+    }
 
     #[test]
     fn png16_and_npy_round_trip() {

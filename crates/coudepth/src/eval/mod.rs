@@ -1,8 +1,8 @@
 //! Evaluation: metrics, the protocol (caps, crop, clamp, scaling), and per-domain results.
 
 pub mod metrics;
-pub mod middlebury;
 pub mod realframes;
+pub mod stereo_benchmark;
 pub mod suite;
 
 pub use metrics::{Metrics, Protocol};

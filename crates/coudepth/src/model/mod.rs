@@ -14,6 +14,10 @@ use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use tch::{Tensor, nn};
 
+/// The smallest input side, pixels: the encoder downsamples by 32 and the decoder's reflection
+/// padding needs at least 2 pixels at the coarsest scale (a 32-pixel side fails in libtorch).
+pub const MIN_INPUT_SIDE: u32 = 64;
+
 /// The disparity generator (`model.network`): encoder + decoder + sigmoid head.
 #[derive(Debug)]
 pub enum DispNet {
