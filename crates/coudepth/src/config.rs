@@ -53,7 +53,9 @@ pub struct Config {
 #[serde(deny_unknown_fields)]
 pub struct StreamConfig {
     /// `every` (learn on every frame; the input waits), `latest` (infer every frame, learn on the
-    /// newest one, drop the rest) or `infer-only`.
+    /// newest one), `infer-only`, or `async` (inference on its own thread from the latest
+    /// published weights, never waiting for a learning step; the learner trains on the newest
+    /// frame meanwhile). Frames are dropped only from live or `fps`-paced sources.
     pub policy: String,
     /// Decoded frames buffered between the reader thread and the learner.
     pub queue: usize,
@@ -69,11 +71,28 @@ pub struct StreamConfig {
     pub guard_cap: f64,
     /// After this many refused updates in a row, roll back to the last saved state.
     pub rollback_after: usize,
+    /// Policy `async`: publish the learner's weights to the inference thread every this many
+    /// learning steps.
+    #[serde(default = "one_step")]
+    pub publish_every: usize,
+}
+
+fn one_step() -> usize {
+    1
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig { policy: "every".into(), queue: 8, fps: 0.0, save_every: 50, guard_sigma: 6.0, guard_cap: 1.0, rollback_after: 5 }
+        StreamConfig {
+            policy: "every".into(),
+            queue: 8,
+            fps: 0.0,
+            save_every: 50,
+            guard_sigma: 6.0,
+            guard_cap: 1.0,
+            rollback_after: 5,
+            publish_every: 1,
+        }
     }
 }
 
@@ -628,8 +647,8 @@ impl Config {
         if !["synthetic", "real"].contains(&self.data.dataset.as_str()) {
             return Err(Error::config("data.dataset", format!("'{}' is not one of synthetic, real", self.data.dataset)));
         }
-        if !["every", "latest", "infer-only"].contains(&self.stream.policy.as_str()) {
-            return Err(Error::config("stream.policy", format!("'{}' is not one of every, latest, infer-only", self.stream.policy)));
+        if !["every", "latest", "infer-only", "async"].contains(&self.stream.policy.as_str()) {
+            return Err(Error::config("stream.policy", format!("'{}' is not one of every, latest, infer-only, async", self.stream.policy)));
         }
         if self.stream.queue == 0 {
             return Err(Error::config("stream.queue", "must be at least 1"));

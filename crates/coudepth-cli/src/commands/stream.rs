@@ -34,7 +34,9 @@ pub struct Args {
     /// ft, comoda, reg, rep or prop (overrides online.method).
     #[arg(long)]
     method: Option<String>,
-    /// every, latest or infer-only (overrides stream.policy).
+    /// every, latest, infer-only or async (overrides stream.policy). `async` infers every frame on
+    /// its own thread from the latest published weights while the learner trains meanwhile: for a
+    /// camera whose frames must all get depth at its rate.
     #[arg(long)]
     policy: Option<String>,
     /// Pace the source at this many frames per second (overrides stream.fps; 0 = unpaced).
@@ -179,7 +181,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let c = &summary.counters;
     let text = format!(
-        "stream ({}, {}): {} {} in {:.1} s — input {:.2} fps, inference {:.2} fps (median {:.1} ms), learning {:.2} fps (median {:.1} ms); \
+        "stream ({}, {}): {} {} in {:.1} s — input {:.2} fps, inference {:.2} fps (median {:.1} ms; latency p50 {:.1} ms, p99 {:.1} ms), learning {:.2} fps (median {:.1} ms{}); \
          totals: {} handled, {} inferred, {} learning steps, {} not learned, {} dropped, {} skipped, {} refused, {} rollbacks; \
          replay {} frames; state in {}",
         cfg.online.method,
@@ -190,8 +192,11 @@ pub fn run(a: Args) -> Result<()> {
         summary.input_fps,
         summary.infer_fps,
         summary.infer_ms,
+        summary.latency_p50_ms,
+        summary.latency_p99_ms,
         summary.learn_fps,
         summary.learn_ms,
+        if summary.published > 0 { format!(", {} weight publications", summary.published) } else { String::new() },
         c.handled,
         c.inferred,
         c.learned,

@@ -6,7 +6,12 @@
 //! - `latest`: the learner infers every queued frame and learns on the newest one only; on a
 //!   live source (standard input) or a recording paced with `stream.fps`, the reader never
 //!   waits and a frame arriving at a full queue is dropped (counted);
-//! - `infer-only`: no learning.
+//! - `infer-only`: no learning;
+//! - `async`: an inference thread answers every frame from the most recently published weights
+//!   (its own copy of the networks) and never waits for a learning step; the learner trains on
+//!   the newest frame on the calling thread and publishes its weights every
+//!   `stream.publish_every` steps (a copy sent whole: no torn weights). Use it where depth must
+//!   keep camera rate while learning goes on; which frames are learned on depends on timing.
 //!
 //! An unpaced recording (a folder, `synthetic:`) is never dropped from: its reader waits for the
 //! learner under every policy, so every usable frame gets depth.
@@ -37,7 +42,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError, TrySendError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, TrySendError};
+use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// The real-time policy.
@@ -49,6 +55,9 @@ pub enum Policy {
     Latest,
     /// Inference only.
     InferOnly,
+    /// Infer every frame on one thread from the latest published weights; learn on the newest
+    /// frame on another, publishing every `stream.publish_every` steps.
+    Async,
 }
 
 impl Policy {
@@ -58,7 +67,8 @@ impl Policy {
             "every" => Ok(Policy::Every),
             "latest" => Ok(Policy::Latest),
             "infer-only" => Ok(Policy::InferOnly),
-            _ => Err(Error::Unknown { what: "stream policy", name: s.into(), known: "every, latest, infer-only".into() }),
+            "async" => Ok(Policy::Async),
+            _ => Err(Error::Unknown { what: "stream policy", name: s.into(), known: "every, latest, infer-only, async".into() }),
         }
     }
 }
@@ -147,6 +157,12 @@ pub struct Summary {
     pub infer_ms: f64,
     /// Median learning-step time, ms.
     pub learn_ms: f64,
+    /// Median latency from a frame's arrival (read from the source) to its depth written, ms.
+    pub latency_p50_ms: f64,
+    /// 99th-percentile latency, ms.
+    pub latency_p99_ms: f64,
+    /// Weight publications to the inference thread (policy `async`).
+    pub published: u64,
 }
 
 /// What a state folder holds, as checked by [`check_state`].
@@ -318,11 +334,17 @@ impl Prep {
 }
 
 fn median(v: &mut [f64]) -> f64 {
+    percentile(v, 0.5)
+}
+
+/// The `q`-quantile of `v` (nearest rank, the upper middle for the median); 0 when empty.
+fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
     v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    let i = ((v.len() as f64 * q).floor() as usize).min(v.len() - 1);
+    v[i]
 }
 
 /// Writes `path` through `write` on a temporary name in the same folder, then renames it: a
@@ -376,11 +398,10 @@ pub fn run_stream(
 ) -> Result<Summary> {
     let sc = &cfg.stream;
     let policy = Policy::parse(&sc.policy)?;
-    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
     if cfg.mode == Mode::Sfm && !cfg.model.learn_intrinsics && source.calibration().is_none() {
         return Err(Error::config("model.learn_intrinsics", "false, but the stream has no intrinsics (pass an intrinsics file)"));
     }
-    let mut c = counters_of(&session.state, &session.run_dir().join("checkpoint"))?;
+    let c = counters_of(&session.state, &session.run_dir().join("checkpoint"))?;
     if let Some(d) = &outputs.dir {
         for (on, sub) in [(outputs.png16, "depth"), (outputs.color, "color")] {
             if on {
@@ -390,7 +411,7 @@ pub fn run_stream(
     }
     // stream.csv: rows after the saved state are redone; drop them.
     let csv_path = session.run_dir().join("stream.csv");
-    let mut csv = super::open_csv(&csv_path, CSV_HEADER, Some(c.csv_rows as usize))?;
+    let csv = super::open_csv(&csv_path, CSV_HEADER, Some(c.csv_rows as usize))?;
 
     if !source.seek(c.next_index) {
         tracing::info!("{} cannot seek: continuing with its next frame as position {}", source.describe(), c.next_index);
@@ -401,200 +422,42 @@ pub fn run_stream(
         session.state.extra = serde_json::to_value(&c).map_err(|e| Error::Training(e.to_string()))?;
         session.save()?;
     }
-    let mut prep =
+    let prep =
         Prep { mode: cfg.mode, width: cfg.data.width, height: cfg.data.height, native: None, calib: source.calibration(), prev: None };
-
-    // The reader thread.
-    let (tx, rx) = mpsc::sync_channel::<Item>(sc.queue);
-    let read = Arc::new(AtomicU64::new(0));
-    let dropped = Arc::new(AtomicU64::new(0));
-    let reader_stop = Arc::new(AtomicBool::new(false));
     let period = (sc.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / sc.fps));
     // Frames are dropped only where a camera would lose them: a live source, or a recording
     // paced at `stream.fps`. An unpaced recording waits for the learner under every policy.
     let blocking = policy == Policy::Every || (!source.live() && period.is_none());
-    let reader = {
-        let (read, dropped, reader_stop) = (read.clone(), dropped.clone(), reader_stop.clone());
-        std::thread::spawn(move || {
-            let mut tick = Instant::now();
-            let mut n = 0u64;
-            while !reader_stop.load(Ordering::Relaxed) && max_items.is_none_or(|m| n < m) {
-                if let Some(p) = period {
-                    let now = Instant::now();
-                    if tick > now {
-                        std::thread::sleep(tick - now);
-                    }
-                    tick += p;
-                }
-                let Some(item) = source.next_item() else { break };
-                n += 1;
-                read.fetch_add(1, Ordering::Relaxed);
-                if blocking {
-                    if tx.send(item).is_err() {
-                        break;
-                    }
-                } else {
-                    match tx.try_send(item) {
-                        Ok(()) => {}
-                        Err(TrySendError::Full(_)) => {
-                            dropped.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(TrySendError::Disconnected(_)) => break,
-                    }
-                }
-            }
-        })
-    };
-
+    let (rx, reader) = Reader::spawn(source, sc.queue, blocking, period, max_items);
     let t_start = Instant::now();
-    let (mut last_tick, mut last_read, mut last_inf, mut last_learn) = (Instant::now(), 0u64, 0u64, 0u64);
-    let (inf0, learn0) = (c.inferred, c.learned);
     let dropped0 = c.dropped;
-    let mut infer_ms = Vec::new();
-    let mut learn_ms = Vec::new();
-    let mut live = Live::default();
-    let mut consecutive_refused = 0usize;
-    let mut since_save = 0usize;
+    let (inf0, learn0) = (c.inferred, c.learned);
+    let mut run = Run {
+        c,
+        csv,
+        csv_path,
+        prep,
+        dropped0,
+        infer_ms: Vec::new(),
+        learn_ms: Vec::new(),
+        latency_ms: Vec::new(),
+        published: 0,
+        live: Live::default(),
+    };
     let mut interrupted = false;
-    let result: Result<()> = (|| {
-        loop {
-            if stop.load(Ordering::Relaxed) {
-                interrupted = true;
-                break;
-            }
-            let first = match rx.recv_timeout(Duration::from_millis(100)) {
-                Ok(i) => i,
-                Err(RecvTimeoutError::Timeout) => continue,
-                Err(RecvTimeoutError::Disconnected) => break,
-            };
-            let mut batch = vec![first];
-            if policy == Policy::Latest {
-                while let Ok(i) = rx.try_recv() {
-                    batch.push(i);
-                }
-            }
-            let queued_now = batch.len() - 1;
-            let mut ready = Vec::new();
-            for item in batch {
-                c.next_index = item.index + 1;
-                c.handled += 1;
-                let name = item.name.clone();
-                match prep.prepare(item) {
-                    Ok(r) => ready.push(r),
-                    Err(reason) => {
-                        c.skipped_frames += 1;
-                        tracing::warn!("skipped frame: {reason}");
-                        writeln!(csv, "{},{},skipped,,,,,{queued_now},,,,", c.next_index - 1, name.replace(',', ";"))
-                            .map_err(|e| Error::io(&csv_path, e))?;
-                        c.csv_rows += 1;
-                    }
-                }
-            }
-            let n_ready = ready.len();
-            for (k, r) in ready.into_iter().enumerate() {
-                let t0 = Instant::now();
-                let stereo_left = true;
-                let depth = session.learner.predict_depth(&r.infer, stereo_left)?;
-                if let Err(e) = write_outputs(outputs, r.index, &depth) {
-                    // This frame and the rest of the batch are redone after a restart.
-                    c.next_index = r.index;
-                    return Err(e);
-                }
-                let ims = t0.elapsed().as_secs_f64() * 1e3;
-                infer_ms.push(ims);
-                c.inferred += 1;
-                let learn_this = match policy {
-                    Policy::Every => true,
-                    Policy::Latest => k + 1 == n_ready,
-                    Policy::InferOnly => false,
-                };
-                let mut row = (String::new(), String::new(), String::new());
-                let mut status = "inferred";
-                match (&r.learn, learn_this) {
-                    (Some(s), true) => {
-                        let t1 = Instant::now();
-                        let rec = session.step(s, Some(&guard))?;
-                        let lms = t1.elapsed().as_secs_f64() * 1e3;
-                        learn_ms.push(lms);
-                        c.learned += 1;
-                        since_save += 1;
-                        status = "learned";
-                        row = (format!("{lms:.2}"), format!("{:.6}", rec.loss), rec.update.name().to_string());
-                        if rec.update == Update::Applied {
-                            consecutive_refused = 0;
-                        } else if rec.update == Update::NonFiniteWeights {
-                            // Never serve depth from poisoned weights: back to the last saved
-                            // (always finite) state at once.
-                            c.refused_updates += 1;
-                            tracing::warn!("non-finite weights after an update: rolling back to the last saved state");
-                            session.rollback()?;
-                            c.rollbacks += 1;
-                            consecutive_refused = 0;
-                        } else {
-                            c.refused_updates += 1;
-                            consecutive_refused += 1;
-                            if consecutive_refused >= sc.rollback_after.max(1) {
-                                tracing::warn!("{consecutive_refused} refused updates in a row: rolling back to the last saved state");
-                                session.rollback()?;
-                                c.rollbacks += 1;
-                                consecutive_refused = 0;
-                            }
-                        }
-                    }
-                    (Some(_), false) if policy == Policy::Latest => c.not_learned += 1,
-                    _ => {}
-                }
-                c.dropped = dropped0 + dropped.load(Ordering::Relaxed);
-                writeln!(
-                    csv,
-                    "{},{},{status},{ims:.2},{},{},{},{queued_now},{:.2},{:.2},{:.2},{}",
-                    r.index,
-                    r.name.replace(',', ";"),
-                    row.0,
-                    row.1,
-                    row.2,
-                    live.input_fps,
-                    live.infer_fps,
-                    live.learn_fps,
-                    c.dropped
-                )
-                .map_err(|e| Error::io(&csv_path, e))?;
-                c.csv_rows += 1;
-            }
-            c.dropped = dropped0 + dropped.load(Ordering::Relaxed);
-            let dt = last_tick.elapsed().as_secs_f64();
-            if dt >= 1.0 {
-                let r = read.load(Ordering::Relaxed);
-                live = Live {
-                    counters: c.clone(),
-                    input_fps: (r - last_read) as f64 / dt,
-                    infer_fps: (c.inferred - last_inf) as f64 / dt,
-                    learn_fps: (c.learned - last_learn) as f64 / dt,
-                    queued: queued_now,
-                };
-                (last_tick, last_read, last_inf, last_learn) = (Instant::now(), r, c.inferred, c.learned);
-                on_live(&live);
-            }
-            if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
-                csv.flush().map_err(|e| Error::io(&csv_path, e))?;
-                save_or_roll_back(session, &mut c)?;
-                since_save = 0;
-            }
-        }
-        Ok(())
-    })();
-    reader_stop.store(true, Ordering::Relaxed);
-    drop(rx);
-    if !interrupted {
-        // The source ended (or failed): the reader is done or about to be.
-        if reader.join().is_err() {
-            tracing::error!("the frame reader thread panicked");
-        }
-    }
-    c.dropped = dropped0 + dropped.load(Ordering::Relaxed);
+    let result = if policy == Policy::Async {
+        run_async(cfg, session, rx, &reader, outputs, stop, on_live, &mut run, &mut interrupted)
+    } else {
+        let r = run_sync(cfg, policy, session, &rx, &reader, outputs, stop, on_live, &mut run, &mut interrupted);
+        drop(rx);
+        r
+    };
+    let mut c = run.c.clone();
+    c.dropped = dropped0 + reader_dropped(&reader);
+    let read = reader.finish(interrupted);
     // Saved in every case, also after an error (a full output disk, a failed step): what was
     // learned so far is kept, and the error is returned after the save.
-    let saved = csv.flush().map_err(|e| Error::io(&csv_path, e)).and_then(|()| save_or_roll_back(session, &mut c));
+    let saved = run.csv.flush().map_err(|e| Error::io(&run.csv_path, e)).and_then(|()| save_or_roll_back(session, &mut c));
     match (result, saved) {
         (Err(e), Err(s)) => {
             tracing::error!("saving the state after the error failed too: {s}");
@@ -606,14 +469,479 @@ pub fn run_stream(
     }
     let wall = t_start.elapsed().as_secs_f64().max(1e-9);
     Ok(Summary {
-        input_fps: read.load(Ordering::Relaxed) as f64 / wall,
+        input_fps: read as f64 / wall,
         infer_fps: (c.inferred - inf0) as f64 / wall,
         learn_fps: (c.learned - learn0) as f64 / wall,
-        infer_ms: median(&mut infer_ms),
-        learn_ms: median(&mut learn_ms),
+        infer_ms: median(&mut run.infer_ms),
+        learn_ms: median(&mut run.learn_ms),
+        latency_p50_ms: percentile(&mut run.latency_ms, 0.5),
+        latency_p99_ms: percentile(&mut run.latency_ms, 0.99),
+        published: run.published,
         counters: c,
         interrupted,
         wall_s: wall,
+    })
+}
+
+/// The reader thread: decodes the source into a bounded queue, each item with the instant it was
+/// read (for latencies). `blocking`: wait at a full queue (else drop the item, counted). The
+/// queue's receiving end goes to the one thread that consumes it.
+struct Reader {
+    read: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<()>,
+}
+
+impl Reader {
+    fn spawn(
+        mut source: Box<dyn FrameSource>,
+        queue: usize,
+        blocking: bool,
+        period: Option<Duration>,
+        max_items: Option<u64>,
+    ) -> (Receiver<(Item, Instant)>, Reader) {
+        let (tx, rx) = mpsc::sync_channel::<(Item, Instant)>(queue);
+        let read = Arc::new(AtomicU64::new(0));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let handle = {
+            let (read, dropped, stop) = (read.clone(), dropped.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut tick = Instant::now();
+                let mut n = 0u64;
+                while !stop.load(Ordering::Relaxed) && max_items.is_none_or(|m| n < m) {
+                    if let Some(p) = period {
+                        let now = Instant::now();
+                        if tick > now {
+                            std::thread::sleep(tick - now);
+                        }
+                        tick += p;
+                    }
+                    let Some(item) = source.next_item() else { break };
+                    n += 1;
+                    read.fetch_add(1, Ordering::Relaxed);
+                    let msg = (item, Instant::now());
+                    if blocking {
+                        if tx.send(msg).is_err() {
+                            break;
+                        }
+                    } else {
+                        match tx.try_send(msg) {
+                            Ok(()) => {}
+                            Err(TrySendError::Full(_)) => {
+                                dropped.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Err(TrySendError::Disconnected(_)) => break,
+                        }
+                    }
+                }
+            })
+        };
+        (rx, Reader { read, dropped, stop, handle })
+    }
+
+    /// Stops the reader (its queue's receiver must be dropped already); waits for it when the
+    /// source ended by itself (an interrupted reader may be blocked in a read and is left to the
+    /// process's exit). Returns the items read.
+    fn finish(self, interrupted: bool) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        let Reader { read, handle, .. } = self;
+        if !interrupted && handle.join().is_err() {
+            tracing::error!("the frame reader thread panicked");
+        }
+        read.load(Ordering::Relaxed)
+    }
+}
+
+fn reader_dropped(r: &Reader) -> u64 {
+    r.dropped.load(Ordering::Relaxed)
+}
+
+/// What a stream run accumulates: counters, the log, frame preparation and timings.
+struct Run {
+    c: Counters,
+    csv: std::fs::File,
+    csv_path: PathBuf,
+    prep: Prep,
+    dropped0: u64,
+    infer_ms: Vec<f64>,
+    learn_ms: Vec<f64>,
+    latency_ms: Vec<f64>,
+    published: u64,
+    live: Live,
+}
+
+impl Run {
+    fn skipped_row(&mut self, index: u64, name: &str, reason: &str, queued: usize) -> Result<()> {
+        self.c.skipped_frames += 1;
+        tracing::warn!("skipped frame: {reason}");
+        writeln!(self.csv, "{index},{},skipped,,,,,{queued},,,,", name.replace(',', ";")).map_err(|e| Error::io(&self.csv_path, e))?;
+        self.c.csv_rows += 1;
+        Ok(())
+    }
+
+    fn frame_row(&mut self, index: u64, name: &str, status: &str, ims: f64, learn: &(String, String, String), queued: usize) -> Result<()> {
+        let l = &self.live;
+        writeln!(
+            self.csv,
+            "{index},{},{status},{ims:.2},{},{},{},{queued},{:.2},{:.2},{:.2},{}",
+            name.replace(',', ";"),
+            learn.0,
+            learn.1,
+            learn.2,
+            l.input_fps,
+            l.infer_fps,
+            l.learn_fps,
+            self.c.dropped
+        )
+        .map_err(|e| Error::io(&self.csv_path, e))?;
+        self.c.csv_rows += 1;
+        Ok(())
+    }
+}
+
+/// Live-rate bookkeeping, about once a second.
+struct Ticker {
+    at: Instant,
+    read: u64,
+    inferred: u64,
+    learned: u64,
+}
+
+impl Ticker {
+    fn new(c: &Counters) -> Ticker {
+        Ticker { at: Instant::now(), read: 0, inferred: c.inferred, learned: c.learned }
+    }
+
+    /// The live rates when a second has passed since the last ones.
+    fn tick(&mut self, c: &Counters, read: u64, queued: usize) -> Option<Live> {
+        let dt = self.at.elapsed().as_secs_f64();
+        if dt < 1.0 {
+            return None;
+        }
+        let live = Live {
+            counters: c.clone(),
+            input_fps: (read - self.read) as f64 / dt,
+            infer_fps: (c.inferred - self.inferred) as f64 / dt,
+            learn_fps: (c.learned - self.learned) as f64 / dt,
+            queued,
+        };
+        *self = Ticker { at: Instant::now(), read, inferred: c.inferred, learned: c.learned };
+        Some(live)
+    }
+}
+
+/// One guarded learning step and what follows from its outcome: a refused update counts, a
+/// poisoned one rolls back at once, `rollback_after` refusals in a row roll back. Returns the
+/// step's record and whether the model was rolled back.
+fn learn_step(
+    session: &mut OnlineSession,
+    s: &Sample,
+    guard: &Guard,
+    c: &mut Counters,
+    consecutive_refused: &mut usize,
+    rollback_after: usize,
+) -> Result<(super::online::StepRecord, bool)> {
+    let rec = session.step(s, Some(guard))?;
+    c.learned += 1;
+    let mut rolled_back = false;
+    match rec.update {
+        Update::Applied => *consecutive_refused = 0,
+        Update::NonFiniteWeights => {
+            // Never serve depth from poisoned weights: back to the last saved (always finite)
+            // state at once.
+            c.refused_updates += 1;
+            tracing::warn!("non-finite weights after an update: rolling back to the last saved state");
+            session.rollback()?;
+            c.rollbacks += 1;
+            *consecutive_refused = 0;
+            rolled_back = true;
+        }
+        _ => {
+            c.refused_updates += 1;
+            *consecutive_refused += 1;
+            if *consecutive_refused >= rollback_after.max(1) {
+                tracing::warn!("{consecutive_refused} refused updates in a row: rolling back to the last saved state");
+                session.rollback()?;
+                c.rollbacks += 1;
+                *consecutive_refused = 0;
+                rolled_back = true;
+            }
+        }
+    }
+    Ok((rec, rolled_back))
+}
+
+/// The synchronous policies: one thread infers and learns in turn.
+#[allow(clippy::too_many_arguments)]
+fn run_sync(
+    cfg: &Config,
+    policy: Policy,
+    session: &mut OnlineSession,
+    rx: &Receiver<(Item, Instant)>,
+    reader: &Reader,
+    outputs: &mut Outputs,
+    stop: &AtomicBool,
+    on_live: &mut dyn FnMut(&Live),
+    run: &mut Run,
+    interrupted: &mut bool,
+) -> Result<()> {
+    let sc = &cfg.stream;
+    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
+    let mut ticker = Ticker::new(&run.c);
+    let mut consecutive_refused = 0usize;
+    let mut since_save = 0usize;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            *interrupted = true;
+            break;
+        }
+        let first = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(i) => i,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let mut batch = vec![first];
+        if policy == Policy::Latest {
+            while let Ok(i) = rx.try_recv() {
+                batch.push(i);
+            }
+        }
+        let queued_now = batch.len() - 1;
+        let mut ready = Vec::new();
+        for (item, t_read) in batch {
+            run.c.next_index = item.index + 1;
+            run.c.handled += 1;
+            let (index, name) = (item.index, item.name.clone());
+            match run.prep.prepare(item) {
+                Ok(r) => ready.push((r, t_read)),
+                Err(reason) => run.skipped_row(index, &name, &reason, queued_now)?,
+            }
+        }
+        let n_ready = ready.len();
+        for (k, (r, t_read)) in ready.into_iter().enumerate() {
+            let t0 = Instant::now();
+            let depth = session.learner.predict_depth(&r.infer, true)?;
+            if let Err(e) = write_outputs(outputs, r.index, &depth) {
+                // This frame and the rest of the batch are redone after a restart.
+                run.c.next_index = r.index;
+                return Err(e);
+            }
+            let ims = t0.elapsed().as_secs_f64() * 1e3;
+            run.infer_ms.push(ims);
+            run.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
+            run.c.inferred += 1;
+            let learn_this = match policy {
+                Policy::Every => true,
+                Policy::Latest => k + 1 == n_ready,
+                Policy::InferOnly | Policy::Async => false,
+            };
+            let mut row = (String::new(), String::new(), String::new());
+            let mut status = "inferred";
+            match (&r.learn, learn_this) {
+                (Some(s), true) => {
+                    let t1 = Instant::now();
+                    let (rec, _) = learn_step(session, s, &guard, &mut run.c, &mut consecutive_refused, sc.rollback_after)?;
+                    let lms = t1.elapsed().as_secs_f64() * 1e3;
+                    run.learn_ms.push(lms);
+                    since_save += 1;
+                    status = "learned";
+                    row = (format!("{lms:.2}"), format!("{:.6}", rec.loss), rec.update.name().to_string());
+                }
+                (Some(_), false) if policy == Policy::Latest => run.c.not_learned += 1,
+                _ => {}
+            }
+            run.c.dropped = run.dropped0 + reader_dropped(reader);
+            run.frame_row(r.index, &r.name, status, ims, &row, queued_now)?;
+        }
+        run.c.dropped = run.dropped0 + reader_dropped(reader);
+        if let Some(live) = ticker.tick(&run.c, reader.read.load(Ordering::Relaxed), queued_now) {
+            on_live(&live);
+            run.live = live;
+        }
+        if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
+            run.csv.flush().map_err(|e| Error::io(&run.csv_path, e))?;
+            save_or_roll_back(session, &mut run.c)?;
+            since_save = 0;
+        }
+    }
+    Ok(())
+}
+
+/// A copy of every variable of the learner's networks (weights and BN statistics), to publish.
+fn snapshot(learner: &Learner) -> Vec<(String, tch::Tensor)> {
+    tch::no_grad(|| learner.vs().variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect())
+}
+
+/// Copies a published snapshot into `learner`'s variables (names must match).
+fn load_snapshot(learner: &Learner, snap: &[(String, tch::Tensor)]) -> Result<()> {
+    let vars = learner.vs().variables();
+    tch::no_grad(|| {
+        for (n, t) in snap {
+            let v = vars.get(n).ok_or_else(|| Error::Training(format!("published weights name an unknown variable {n}")))?;
+            v.shallow_clone().copy_(t);
+        }
+        Ok(())
+    })
+}
+
+fn locked<'m, T>(m: &'m Mutex<T>) -> Result<std::sync::MutexGuard<'m, T>> {
+    m.lock().map_err(|_| Error::Training("a stream thread panicked while holding the stream's state".into()))
+}
+
+/// The asynchronous policy: an inference thread answers every frame from the most recently
+/// published weights (its own copy of the networks), and hands the newest learnable sample to
+/// the learner, which trains on this thread and publishes its weights every
+/// `stream.publish_every` steps. The learner's steps, saves and roll-backs are those of the
+/// synchronous policies; which frames it learns on depends on timing.
+#[allow(clippy::too_many_arguments)]
+fn run_async(
+    cfg: &Config,
+    session: &mut OnlineSession,
+    rx: Receiver<(Item, Instant)>,
+    reader: &Reader,
+    outputs: &mut Outputs,
+    stop: &AtomicBool,
+    on_live: &mut dyn FnMut(&Live),
+    run: &mut Run,
+    interrupted: &mut bool,
+) -> Result<()> {
+    let sc = &cfg.stream;
+    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
+    let shared = Mutex::new(run);
+    let mailbox: Mutex<Option<Sample>> = Mutex::new(None);
+    let wake = Condvar::new();
+    let quit = AtomicBool::new(false);
+    let infer_done = AtomicBool::new(false);
+    let (snap_tx, snap_rx) = mpsc::channel::<Vec<(String, tch::Tensor)>>();
+    snap_tx.send(snapshot(&session.learner)).map_err(|_| Error::Training("the inference thread is gone".into()))?;
+    std::thread::scope(|scope| {
+        let (shared, mailbox, wake, quit, infer_done) = (&shared, &mailbox, &wake, &quit, &infer_done);
+        let outputs = &mut *outputs;
+        let inference = scope.spawn(move || -> Result<()> {
+            let r = (|| -> Result<()> {
+                let device = crate::device::parse_device(&cfg.runtime.device)?;
+                let net = Learner::new(cfg, device)?;
+                loop {
+                    if stop.load(Ordering::Relaxed) || quit.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let mut newest = None;
+                    while let Ok(s) = snap_rx.try_recv() {
+                        newest = Some(s);
+                    }
+                    if let Some(s) = newest {
+                        load_snapshot(&net, &s)?;
+                    }
+                    let (item, t_read) = match rx.recv_timeout(Duration::from_millis(100)) {
+                        Ok(i) => i,
+                        Err(RecvTimeoutError::Timeout) => continue,
+                        Err(RecvTimeoutError::Disconnected) => break,
+                    };
+                    let (index, name) = (item.index, item.name.clone());
+                    let ready = {
+                        let mut g = locked(shared)?;
+                        g.c.next_index = index + 1;
+                        g.c.handled += 1;
+                        match g.prep.prepare(item) {
+                            Ok(r) => r,
+                            Err(reason) => {
+                                g.skipped_row(index, &name, &reason, 0)?;
+                                continue;
+                            }
+                        }
+                    };
+                    let t0 = Instant::now();
+                    let depth = net.predict_depth(&ready.infer, true)?;
+                    let written = write_outputs(outputs, ready.index, &depth);
+                    let ims = t0.elapsed().as_secs_f64() * 1e3;
+                    let mut g = locked(shared)?;
+                    if let Err(e) = written {
+                        g.c.next_index = ready.index;
+                        return Err(e);
+                    }
+                    g.c.inferred += 1;
+                    g.infer_ms.push(ims);
+                    g.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
+                    g.c.dropped = g.dropped0 + reader_dropped(reader);
+                    g.frame_row(ready.index, &ready.name, "inferred", ims, &Default::default(), 0)?;
+                    if let Some(s) = ready.learn
+                        && locked(mailbox)?.replace(s).is_some()
+                    {
+                        g.c.not_learned += 1;
+                    }
+                    wake.notify_one();
+                }
+                Ok(())
+            })();
+            infer_done.store(true, Ordering::Relaxed);
+            wake.notify_one();
+            r
+        });
+        let learned = (|| -> Result<()> {
+            let mut ticker = Ticker::new(&locked(&shared)?.c);
+            let mut consecutive_refused = 0usize;
+            let (mut since_save, mut since_publish) = (0usize, 0usize);
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    *interrupted = true;
+                    break;
+                }
+                let next = {
+                    let mut m = locked(&mailbox)?;
+                    if m.is_none() {
+                        if infer_done.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        m = wake
+                            .wait_timeout(m, Duration::from_millis(100))
+                            .map_err(|_| Error::Training("the inference thread panicked".into()))?
+                            .0;
+                    }
+                    m.take()
+                };
+                let Some(s) = next else { continue };
+                let t1 = Instant::now();
+                let mut c = locked(&shared)?.c.clone();
+                let (_, rolled_back) = learn_step(session, &s, &guard, &mut c, &mut consecutive_refused, sc.rollback_after)?;
+                let lms = t1.elapsed().as_secs_f64() * 1e3;
+                since_save += 1;
+                since_publish += 1;
+                if rolled_back || since_publish >= sc.publish_every.max(1) {
+                    // A failed send means the inference thread ended: nothing to publish to.
+                    let _ = snap_tx.send(snapshot(&session.learner));
+                    since_publish = 0;
+                    locked(&shared)?.published += 1;
+                }
+                let mut g = locked(&shared)?;
+                g.learn_ms.push(lms);
+                (g.c.learned, g.c.refused_updates, g.c.rollbacks) = (c.learned, c.refused_updates, c.rollbacks);
+                if let Some(live) = ticker.tick(&g.c, reader.read.load(Ordering::Relaxed), 0) {
+                    on_live(&live);
+                    g.live = live;
+                }
+                if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
+                    // The log and the counters are taken together, then saved without holding
+                    // them: inference goes on meanwhile, and rows after the taken count are redone
+                    // after a restart.
+                    g.csv.flush().map_err(|e| Error::io(&g.csv_path, e))?;
+                    let mut c = g.c.clone();
+                    drop(g);
+                    let before = c.rollbacks;
+                    save_or_roll_back(session, &mut c)?;
+                    if c.rollbacks > before {
+                        locked(&shared)?.c.rollbacks += c.rollbacks - before;
+                        let _ = snap_tx.send(snapshot(&session.learner));
+                    }
+                    since_save = 0;
+                }
+            }
+            Ok(())
+        })();
+        quit.store(true, Ordering::Relaxed);
+        let inferred = inference.join().unwrap_or_else(|_| Err(Error::Training("the inference thread panicked".into())));
+        learned.and(inferred)
     })
 }
 
@@ -758,7 +1086,7 @@ mod tests {
         s.save().unwrap();
         assert!(!check_state(d.path()).unwrap().fresh);
         let (name, w) = s.learner.vs().variables().into_iter().find(|(_, t)| t.requires_grad()).unwrap();
-        tch::no_grad(|| w.shallow_clone().fill_(f64::NAN));
+        let _ = tch::no_grad(|| w.shallow_clone().fill_(f64::NAN));
         let e = s.save().unwrap_err();
         assert!(matches!(&e, Error::NonFinite { what } if what.contains(&name)), "{e}");
         // The last checkpoint is still the finite one, and a roll-back restores it.
@@ -935,5 +1263,43 @@ mod tests {
         let stop = AtomicBool::new(false);
         let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
         assert_eq!(sum.counters.inferred + sum.counters.dropped, 40, "{:?}", sum.counters);
+    }
+
+    #[test]
+    fn the_async_policy_answers_every_frame_learns_meanwhile_and_resumes() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "prop".into();
+        cfg.stream.policy = "async".into();
+        cfg.stream.save_every = 3;
+        let d = tempfile::tempdir().unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let none: Vec<Sample> = Vec::new();
+        let before = params(&setup(d.path(), &cfg));
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let src = SyntheticSource::parse("city:1:12", true, cfg.data.width, cfg.data.height).unwrap();
+        let stop = AtomicBool::new(false);
+        let mut outputs = Outputs { dir: Some(out.path().to_path_buf()), png16: true, color: false, raw: None };
+        let sum = run_stream(&cfg, &mut s, Box::new(src), &mut outputs, &stop, None, &mut |_| {}).unwrap();
+        let c = &sum.counters;
+        // Every frame of the (unpaced) recording has depth; learning went on meanwhile, on the
+        // frames the inference thread handed over, and its weights were published.
+        assert_eq!((c.inferred, c.dropped, c.handled), (12, 0, 12), "{c:?}");
+        assert!(c.learned >= 1 && c.learned + c.not_learned <= 12, "{c:?}");
+        assert!(sum.published >= 1, "{sum:?}");
+        assert!(sum.latency_p99_ms >= sum.latency_p50_ms && sum.latency_p50_ms > 0.0, "{sum:?}");
+        for i in 0..12 {
+            assert!(out.path().join(format!("depth/{i:06}.png")).exists(), "frame {i} has no depth");
+        }
+        assert!(before.iter().zip(params(&s.learner)).any(|((_, a), (_, b))| !a.equal(&b)), "the learner did not learn");
+        let rows = std::fs::read_to_string(d.path().join("stream.csv")).unwrap().lines().count() - 1;
+        assert_eq!(rows as u64, c.csv_rows);
+        drop(s);
+        // The saved state is the learner's, and a restart continues at the next frame.
+        let r = check_state(d.path()).unwrap();
+        assert_eq!((r.steps as u64, r.counters.next_index), (c.learned, 12));
+        let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
+        let src = SyntheticSource::parse("city:1:15", true, cfg.data.width, cfg.data.height).unwrap();
+        let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+        assert_eq!((sum.counters.inferred, sum.counters.next_index), (15, 15), "{:?}", sum.counters);
     }
 }
