@@ -139,25 +139,32 @@ fn sigkill_at_random_moments_never_breaks_the_state() {
     assert!(r["replay_samples"].as_u64().unwrap() > 0, "nothing was stored: the replay check proves little");
 }
 
-#[test]
-fn sigterm_saves_the_state_and_a_restart_continues() {
-    let dir = tempfile::tempdir().unwrap();
-    let pre = pretrained(dir.path());
-    let state = dir.path().join("state");
+/// Streams a long paced sequence, sends `signal` after 2.5 s, and checks that the stream saved
+/// and said so. Returns (the pre-trained run, the state, the stream's arguments, frames handled).
+fn signal_saves(dir: &Path, signal: &str) -> (PathBuf, PathBuf, Vec<String>, u64) {
+    let pre = pretrained(dir);
+    let state = dir.join("state");
     let a = stream_args(&pre, &state, "synthetic:city:4:400", &["--fps", "15", "--save-every", "1000", "--threads", "1"]);
     let child = bin().args(&a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     std::thread::sleep(Duration::from_millis(2500));
-    let st = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    let st = Command::new("kill").args([signal, &child.id().to_string()]).status().unwrap();
     assert!(st.success());
     let o = child.wait_with_output().unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{signal}: {out}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.contains("interrupted (state saved)"), "{out}");
     // No periodic save happened: everything done was saved by the signal handler.
     let r = check(&state, &pre);
     let handled = r["counters"]["handled"].as_u64().unwrap();
     assert!(handled > 0 && handled < 400);
     assert_eq!(r["steps"].as_u64().unwrap(), rows(&state).len() as u64);
+    (pre, state, a, handled)
+}
+
+#[test]
+fn sigterm_saves_the_state_and_a_restart_continues() {
+    let dir = tempfile::tempdir().unwrap();
+    let (pre, state, a, handled) = signal_saves(dir.path(), "-TERM");
     // A restart continues from there.
     let (out, err) = ok(&[&a[..], &["--frames".to_string(), "5".to_string()]].concat());
     assert!(err.contains("continuing"), "{err}");
@@ -169,18 +176,7 @@ fn sigterm_saves_the_state_and_a_restart_continues() {
 #[test]
 fn sighup_saves_the_state_like_sigterm() {
     let dir = tempfile::tempdir().unwrap();
-    let pre = pretrained(dir.path());
-    let state = dir.path().join("state");
-    let a = stream_args(&pre, &state, "synthetic:city:4:400", &["--fps", "15", "--save-every", "1000", "--threads", "1"]);
-    let child = bin().args(&a).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    std::thread::sleep(Duration::from_millis(2500));
-    assert!(Command::new("kill").args(["-HUP", &child.id().to_string()]).status().unwrap().success());
-    let o = child.wait_with_output().unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "SIGHUP killed the stream without a save:\n{out}\n{}", String::from_utf8_lossy(&o.stderr));
-    assert!(out.contains("interrupted (state saved)"), "{out}");
-    let r = check(&state, &pre);
-    assert!(r["counters"]["handled"].as_u64().unwrap() > 0, "{r}");
+    signal_saves(dir.path(), "-HUP");
 }
 
 #[test]

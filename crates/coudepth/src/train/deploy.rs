@@ -444,14 +444,16 @@ pub fn run_stream(
         published: 0,
         live: Live::default(),
     };
-    let mut interrupted = false;
+    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
+    let mut env = Env { cfg, policy, reader: &reader, stop, on_live, guard, interrupted: false };
     let result = if policy == Policy::Async {
-        run_async(cfg, session, rx, &reader, outputs, stop, on_live, &mut run, &mut interrupted)
+        run_async(&mut env, session, rx, outputs, &mut run)
     } else {
-        let r = run_sync(cfg, policy, session, &rx, &reader, outputs, stop, on_live, &mut run, &mut interrupted);
+        let r = run_sync(&mut env, session, &rx, outputs, &mut run);
         drop(rx);
         r
     };
+    let interrupted = env.interrupted;
     let mut c = run.c.clone();
     c.dropped = dropped0 + reader_dropped(&reader);
     let read = reader.finish(interrupted);
@@ -673,28 +675,33 @@ fn learn_step(
     Ok((rec, rolled_back))
 }
 
-/// The synchronous policies: one thread infers and learns in turn.
-#[allow(clippy::too_many_arguments)]
-fn run_sync(
-    cfg: &Config,
+/// What the loops of a stream run share: the settings, the reader, the stop request, the
+/// progress callback; `interrupted` says whether a stop request ended the loop.
+struct Env<'a> {
+    cfg: &'a Config,
     policy: Policy,
+    reader: &'a Reader,
+    stop: &'a AtomicBool,
+    on_live: &'a mut dyn FnMut(&Live),
+    guard: Guard,
+    interrupted: bool,
+}
+
+/// The synchronous policies: one thread infers and learns in turn.
+fn run_sync(
+    env: &mut Env,
     session: &mut OnlineSession,
     rx: &Receiver<(Item, Instant)>,
-    reader: &Reader,
     outputs: &mut Outputs,
-    stop: &AtomicBool,
-    on_live: &mut dyn FnMut(&Live),
     run: &mut Run,
-    interrupted: &mut bool,
 ) -> Result<()> {
-    let sc = &cfg.stream;
-    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
+    let (sc, policy, reader, guard) = (&env.cfg.stream, env.policy, env.reader, env.guard);
     let mut ticker = Ticker::new(&run.c);
     let mut consecutive_refused = 0usize;
     let mut since_save = 0usize;
     loop {
-        if stop.load(Ordering::Relaxed) {
-            *interrupted = true;
+        if env.stop.load(Ordering::Relaxed) {
+            env.interrupted = true;
             break;
         }
         let first = match rx.recv_timeout(Duration::from_millis(100)) {
@@ -757,7 +764,7 @@ fn run_sync(
         }
         run.c.dropped = run.dropped0 + reader_dropped(reader);
         if let Some(live) = ticker.tick(&run.c, reader.read.load(Ordering::Relaxed), queued_now) {
-            on_live(&live);
+            (env.on_live)(&live);
             run.live = live;
         }
         if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
@@ -795,20 +802,15 @@ fn locked<'m, T>(m: &'m Mutex<T>) -> Result<std::sync::MutexGuard<'m, T>> {
 /// the learner, which trains on this thread and publishes its weights every
 /// `stream.publish_every` steps. The learner's steps, saves and roll-backs are those of the
 /// synchronous policies; which frames it learns on depends on timing.
-#[allow(clippy::too_many_arguments)]
 fn run_async(
-    cfg: &Config,
+    env: &mut Env,
     session: &mut OnlineSession,
     rx: Receiver<(Item, Instant)>,
-    reader: &Reader,
     outputs: &mut Outputs,
-    stop: &AtomicBool,
-    on_live: &mut dyn FnMut(&Live),
     run: &mut Run,
-    interrupted: &mut bool,
 ) -> Result<()> {
+    let (cfg, reader, stop, guard) = (env.cfg, env.reader, env.stop, env.guard);
     let sc = &cfg.stream;
-    let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
     let shared = Mutex::new(run);
     let mailbox: Mutex<Option<Sample>> = Mutex::new(None);
     let wake = Condvar::new();
@@ -885,7 +887,7 @@ fn run_async(
             let (mut since_save, mut since_publish) = (0usize, 0usize);
             loop {
                 if stop.load(Ordering::Relaxed) {
-                    *interrupted = true;
+                    env.interrupted = true;
                     break;
                 }
                 let next = {
@@ -918,7 +920,7 @@ fn run_async(
                 g.learn_ms.push(lms);
                 (g.c.learned, g.c.refused_updates, g.c.rollbacks) = (c.learned, c.refused_updates, c.rollbacks);
                 if let Some(live) = ticker.tick(&g.c, reader.read.load(Ordering::Relaxed), 0) {
-                    on_live(&live);
+                    (env.on_live)(&live);
                     g.live = live;
                 }
                 if sc.save_every > 0 && since_save >= sc.save_every && consecutive_refused == 0 {
