@@ -138,8 +138,10 @@ pub struct DataConfig {
     /// KITTI test set and are excluded from training.
     #[serde(default)]
     pub kitti_eigen_list: String,
-    /// Precomputed KITTI ground truth (`<dir>/<drive>/<frame>.npy|.png`) instead of projecting
-    /// the velodyne scans.
+    /// Precomputed KITTI ground truth instead of projecting the velodyne scans, per camera:
+    /// `<dir>/<drive>/proj_depth/groundtruth/image_0N/<frame>.png` (KITTI depth) or
+    /// `<dir>/<drive>/image_0N/<frame>.npy|.png`; `<dir>/<drive>/<frame>.npy|.png` is camera 2's.
+    /// A camera without its own file keeps its scan projection.
     #[serde(default)]
     pub kitti_gt: String,
     /// SC-SfMLearner dump of KITTI (`<drive>_02/*.jpg` + `cam.txt`) for SfM training frames.
@@ -345,7 +347,10 @@ pub struct EvalConfig {
     pub crop: String,
     /// Clamp predictions to [min_depth, max_depth].
     pub clamp: bool,
-    /// Evaluate stereo against the left camera's ground truth (the authors' convention).
+    /// Evaluate the left camera instead of the right one: its disparity is predicted on the left
+    /// grid (the network run on the mirrored, swapped pair) and scored against the left camera's
+    /// ground truth. Both sides are then the same camera; this is not the authors' scoring of the
+    /// right-grid prediction against left ground truth, which coudepth does not offer.
     pub stereo_left_gt: bool,
 }
 

@@ -305,15 +305,23 @@ impl KittiRaw {
         Ok(f)
     }
 
-    /// Ground-truth depth of camera 2 (`cam3 = false`) or 3 at the raw resolution from the
-    /// frame's velodyne scan, or from `gt_dir/<drive>/<frame>.npy|.png` (precomputed: float
-    /// metres, or KITTI depth PNG16 = metres · 256) when given. `None` without either.
+    /// Ground-truth depth of camera 2 (`cam3 = false`) or 3 at the raw resolution, from
+    /// precomputed files under `gt_dir` when given (float metres `.npy`, or KITTI depth PNG16 =
+    /// metres · 256) — `<drive>/proj_depth/groundtruth/image_0N/<frame>.png` (KITTI depth),
+    /// `<drive>/image_0N/<frame>.npy|.png`, and for camera 2 only `<drive>/<frame>.npy|.png` —
+    /// else from the frame's velodyne scan projected into that camera. A camera's file is never
+    /// used for the other camera. `None` without any.
     pub fn ground_truth(&self, d: &Drive, frame: &str, cam3: bool, gt_dir: Option<&Path>) -> Result<Option<DepthMap>> {
         let c = self.calib(d)?;
         let (w, h) = c.size;
         if let Some(g) = gt_dir {
-            let base = g.join(&d.name).join(frame);
-            for (ext, npy) in [("npy", true), ("png", false)] {
+            let cam = if cam3 { "image_03" } else { "image_02" };
+            let drive = g.join(&d.name);
+            let mut bases = vec![drive.join("proj_depth").join("groundtruth").join(cam).join(frame), drive.join(cam).join(frame)];
+            if !cam3 {
+                bases.push(drive.join(frame));
+            }
+            for (base, (ext, npy)) in bases.iter().flat_map(|b| [(b, ("npy", true)), (b, ("png", false))]) {
                 let p = base.with_extension(ext);
                 if p.exists() {
                     let m = if npy { io::load_depth_npy(&p)? } else { io::load_depth_png16(&p, 256.0)? };

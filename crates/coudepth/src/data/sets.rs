@@ -382,6 +382,21 @@ mod tests {
         let test = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap();
         for s in &test {
             assert_eq!(s.gt(true).unwrap().get(3, 3), 7.0);
+            // The per-drive files are the left camera's: the right camera keeps its own scan
+            // projection, never the left camera's file.
+            let right = s.gt(false).unwrap();
+            assert!(right.data.iter().all(|&x| x != 7.0), "the right camera was given the left camera's ground truth");
+        }
+        // The right camera's own precomputed files (KITTI depth's layout) are used for it.
+        let nine = crate::data::DepthMap { width: w, height: h, data: vec![9.0; (w * h) as usize] };
+        let r3 = g.join("2011_09_26_drive_0002_sync/proj_depth/groundtruth/image_03");
+        std::fs::create_dir_all(&r3).unwrap();
+        for f in ["0000000000", "0000000002"] {
+            crate::data::io::save_depth_png16(&nine, 256.0, &r3.join(format!("{f}.png"))).unwrap();
+        }
+        let test = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap();
+        for s in &test {
+            assert_eq!((s.gt(true).unwrap().get(3, 3), s.gt(false).unwrap().get(3, 3)), (7.0, 9.0));
         }
         std::fs::write(g.join("2011_09_26_drive_0002_sync/0000000000.npy"), b"junk").unwrap();
         let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();

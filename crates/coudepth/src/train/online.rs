@@ -569,3 +569,53 @@ pub fn boundary_spikes(csv: &Path, boundaries: &[usize], window: usize) -> Resul
         })
         .collect())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synthetic::{Domain, Sequence};
+
+    fn frames(domain: &str, n: usize, cfg: &Config) -> Vec<Sample> {
+        let seq = Sequence::new(Domain::parse(domain).unwrap_or_else(|e| panic!("{e}")), 2, n);
+        (0..n).map(|i| Sample::Stereo(seq.stereo(i, cfg.data.width, cfg.data.height))).collect()
+    }
+
+    #[test]
+    fn a_step_keeps_the_methods_invariants() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = "prop".into();
+        crate::rng::seed_torch(4);
+        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        let pre = frames("highway", 4, &cfg);
+        // Online frames of two domains, and a tracker started far below their loss, so that
+        // frames are novel and admissions happen.
+        let mut online = frames("city", 20, &cfg);
+        online.extend(frames("rooms", 20, &cfg));
+        let d = tempfile::tempdir().unwrap();
+        let mut s = OnlineSession::open(&cfg, learner, &pre, (0.05, 0.001), d.path()).unwrap();
+        let (mut replays, mut stored) = (0, 0);
+        for (k, x) in online.iter().enumerate() {
+            let before = s.state.tracker.clone();
+            let rec = s.step(x, None).unwrap();
+            // D_t is the distance of this step's loss under the pre-step statistics…
+            assert_eq!(rec.d_t, before.distance(rec.loss), "step {k}");
+            // …and the tracker then moves by exactly one update with that loss (it sees replay
+            // steps too under the default `tracker_on_replay`).
+            let mut expected = before.clone();
+            expected.update(rec.loss);
+            assert_eq!(s.state.tracker, expected, "step {k}");
+            // A stored frame was an online step with D_t > 1.
+            if rec.stored {
+                assert!(!rec.replay && rec.d_t > 1.0, "step {k}: stored a replay step or a frame with D_t {}", rec.d_t);
+                stored += 1;
+            }
+            replays += rec.replay as usize;
+            assert_eq!((rec.position, rec.step), (k, k as i64 + 1));
+        }
+        // Coin mixing at p = 0.5: about half the steps replay (40 steps: 20 ± 3.2 expected;
+        // the seed is fixed, and 10..=30 is more than ±3 standard deviations).
+        assert!((10..=30).contains(&replays), "{replays} replay steps of 40");
+        assert!(stored > 0, "no frame was stored although the tracker started far below the loss");
+        assert_eq!(stored, s.store.len(), "the memory (unbounded here) holds every stored frame");
+    }
+}
