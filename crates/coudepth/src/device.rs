@@ -37,6 +37,57 @@ pub fn set_threads(threads: usize) -> Result<()> {
     Ok(())
 }
 
+/// The CPU a run is on, for benchmark reports: its model name and the instruction-set features
+/// that decide which kernels libtorch can use.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct CpuInfo {
+    /// Model name (`AMD EPYC`, `Intel(R) Xeon(R) …`), or `unknown`.
+    pub model: String,
+    /// Logical CPUs available to this process.
+    pub logical_cpus: usize,
+    /// Of [`CPU_FEATURES`], those the CPU has.
+    pub features: Vec<String>,
+}
+
+/// The features [`CpuInfo`] reports: vector widths and native bf16 (AVX512-BF16, AMX).
+pub const CPU_FEATURES: [&str; 6] = ["avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"];
+
+impl CpuInfo {
+    /// Parses `/proc/cpuinfo` text (the first processor's `model name` and `flags`).
+    pub fn parse(cpuinfo: &str) -> CpuInfo {
+        let field = |key: &str| {
+            cpuinfo.lines().find_map(|l| {
+                let (k, v) = l.split_once(':')?;
+                (k.trim() == key).then(|| v.trim().to_string())
+            })
+        };
+        let flags = field("flags").unwrap_or_default();
+        let have: std::collections::HashSet<&str> = flags.split_whitespace().collect();
+        CpuInfo {
+            model: field("model name").unwrap_or_else(|| "unknown".into()),
+            logical_cpus: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            features: CPU_FEATURES.iter().filter(|f| have.contains(**f)).map(|f| f.to_string()).collect(),
+        }
+    }
+
+    /// This machine's CPU (`unknown` where `/proc/cpuinfo` cannot be read).
+    pub fn this_machine() -> CpuInfo {
+        CpuInfo::parse(&std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default())
+    }
+
+    /// Whether bf16 matrix arithmetic is native (AVX512-BF16 or AMX); elsewhere libtorch
+    /// emulates it, measured 18× slower than fp32 on an AVX2 CPU.
+    pub fn native_bf16(&self) -> bool {
+        self.features.iter().any(|f| f == "avx512_bf16" || f == "amx_bf16")
+    }
+
+    /// One line: `AMD EPYC, 2 logical CPUs; has avx2 fma; lacks avx512f avx512_bf16 …`.
+    pub fn line(&self) -> String {
+        let lacks: Vec<&str> = CPU_FEATURES.iter().copied().filter(|f| !self.features.iter().any(|x| x == f)).collect();
+        format!("{}, {} logical CPUs; has {}; lacks {}", self.model, self.logical_cpus, self.features.join(" "), lacks.join(" "))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -49,6 +100,18 @@ mod tests {
             let e = parse_device("cuda:0").unwrap_err().to_string();
             assert!(e.contains("CUDA is not available"), "{e}");
         }
+    }
+
+    #[test]
+    fn cpu_model_and_features_from_cpuinfo() {
+        let text = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx fma avx2 bmi2\n\nprocessor\t: 1\nmodel name\t: AMD EPYC\n";
+        let c = CpuInfo::parse(text);
+        assert_eq!((c.model.as_str(), c.features.clone()), ("AMD EPYC", vec!["avx2".to_string(), "fma".to_string()]));
+        assert!(!c.native_bf16());
+        assert!(c.line().contains("lacks avx512f avx512_bf16 amx_bf16 amx_tile"), "{}", c.line());
+        let amx = CpuInfo::parse("model name : Intel(R) Xeon(R) Platinum\nflags : avx2 avx512f amx_bf16 amx_tile\n");
+        assert!(amx.native_bf16() && amx.model.starts_with("Intel"));
+        assert_eq!(CpuInfo::parse("").model, "unknown");
     }
 
     #[test]

@@ -304,6 +304,13 @@ pub fn run(a: Args) -> Result<()> {
     }
     let device = coudepth::device::parse_device(&a.device)?;
     let mut results: Vec<serde_json::Value> = Vec::new();
+    // Timings mean little without the machine: say which CPU and which of its features.
+    let cpu = coudepth::device::CpuInfo::this_machine();
+    println!("CPU: {}; libtorch threads {}", cpu.line(), tch::get_num_threads());
+    if !cpu.native_bf16() && a.precisions.contains("bf16") {
+        println!("note: this CPU has no native bf16 (avx512_bf16 / amx_bf16): libtorch emulates bf16, expect it far slower than fp32");
+    }
+    results.push(json!({"what": "cpu", "value": cpu}));
     println!("| what | preset | median ms | min ms | max ms | per second |");
     println!("|---|---|---:|---:|---:|---:|");
     let report = |results: &mut Vec<serde_json::Value>, what: &str, preset: &str, (med, lo, hi): (f64, f64, f64)| {
