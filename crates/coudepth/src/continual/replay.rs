@@ -199,17 +199,23 @@ pub fn decode_sample(bytes: &[u8], path: &Path) -> Result<Sample> {
 /// recorded size and checksum that decodes as a sample; returns the number of samples verified.
 pub fn verify_index(dir: &Path, index: &Index) -> Result<usize> {
     for e in &index.entries {
-        let p = dir.join(&e.file);
-        let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
-        if b.len() as u64 != e.bytes {
-            return Err(Error::data(&p, format!("{} bytes, the index says {}", b.len(), e.bytes)));
-        }
-        if fnv1a(&b) != e.checksum {
-            return Err(Error::data(&p, "checksum mismatch"));
-        }
-        decode_sample(&b, &p)?;
+        read_entry(dir, e)?;
     }
     Ok(index.entries.len())
+}
+
+/// Reads and decodes an entry's sample, checking the file's size and checksum against the entry
+/// first; errors name the file.
+fn read_entry(dir: &Path, e: &Entry) -> Result<Sample> {
+    let p = dir.join(&e.file);
+    let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
+    if b.len() as u64 != e.bytes {
+        return Err(Error::data(&p, format!("{} bytes, the index says {}", b.len(), e.bytes)));
+    }
+    if fnv1a(&b) != e.checksum {
+        return Err(Error::data(&p, "checksum mismatch"));
+    }
+    decode_sample(&b, &p)
 }
 
 /// Whether an entry's file exists with its recorded size; the reason names the file.
@@ -225,14 +231,7 @@ fn usable(dir: &Path, e: &Entry) -> Result<()> {
 /// The entries of `index` that a learner would drop: at its start (file missing or of the wrong
 /// size) or when drawing them (checksum mismatch, undecodable), each with the reason.
 pub fn unusable_entries(dir: &Path, index: &Index) -> Vec<(String, String)> {
-    index
-        .entries
-        .iter()
-        .filter_map(|e| {
-            let one = Index { entries: vec![e.clone()], next_id: index.next_id };
-            verify_index(dir, &one).err().map(|why| (e.file.clone(), why.to_string()))
-        })
-        .collect()
+    index.entries.iter().filter_map(|e| read_entry(dir, e).err().map(|why| (e.file.clone(), why.to_string()))).collect()
 }
 
 impl ReplayStore {
@@ -339,15 +338,7 @@ impl ReplayStore {
     pub fn get(&self, i: usize) -> Result<Sample> {
         let e =
             self.index.entries.get(i).ok_or_else(|| Error::data(&self.dir, format!("replay slot {i} out of range ({})", self.len())))?;
-        let p = self.dir.join(&e.file);
-        let b = std::fs::read(&p).map_err(|x| Error::io(&p, x))?;
-        if b.len() as u64 != e.bytes {
-            return Err(Error::data(&p, format!("{} bytes, the index says {}", b.len(), e.bytes)));
-        }
-        if fnv1a(&b) != e.checksum {
-            return Err(Error::data(&p, "checksum mismatch"));
-        }
-        decode_sample(&b, &p)
+        read_entry(&self.dir, e)
     }
 
     /// Removes slot `i` from the index (its file is deleted by the next

@@ -910,13 +910,14 @@ fn run_async(
                 let lms = t1.elapsed().as_secs_f64() * 1e3;
                 since_save += 1;
                 since_publish += 1;
-                if rolled_back || since_publish >= sc.publish_every.max(1) {
+                let publish = rolled_back || since_publish >= sc.publish_every.max(1);
+                if publish {
                     // A failed send means the inference thread ended: nothing to publish to.
                     let _ = snap_tx.send(snapshot(&session.learner));
                     since_publish = 0;
-                    locked(&shared)?.published += 1;
                 }
                 let mut g = locked(&shared)?;
+                g.published += publish as u64;
                 g.learn_ms.push(lms);
                 (g.c.learned, g.c.refused_updates, g.c.rollbacks) = (c.learned, c.refused_updates, c.rollbacks);
                 if let Some(live) = ticker.tick(&g.c, reader.read.load(Ordering::Relaxed), 0) {
