@@ -90,15 +90,9 @@ pub fn config_of_run(from: &std::path::Path, a: &ConfigArgs) -> Result<Config> {
 
 /// `--mode` of a command that starts from a run must be the run's own mode (its networks were
 /// built for it): a clear error naming both, instead of a missing-tensor message from loading.
-pub fn check_mode(from: &std::path::Path, cfg: &Config, mode: Option<&str>) -> Result<()> {
+pub fn check_mode(from: &std::path::Path, cfg: &Config, mode: Option<coudepth::Mode>) -> Result<()> {
     let Some(m) = mode else { return Ok(()) };
-    let have = match cfg.mode {
-        coudepth::Mode::Stereo => "stereo",
-        coudepth::Mode::Sfm => "sfm",
-    };
-    if !["stereo", "sfm"].contains(&m) {
-        anyhow::bail!("--mode {m}: expected stereo or sfm");
-    }
+    let have = cfg.mode;
     if m != have {
         anyhow::bail!("--mode {m}, but {} is a {have} run (its networks are {have} networks)", from.display());
     }
@@ -139,32 +133,38 @@ pub struct RunOptions {
 /// Points `cfg` at a real dataset on disk: `kitti` (KITTI raw; the Eigen split file defaults to
 /// `ROOT/eigen_test_files.txt` or `ROOT/splits/eigen/test_files.txt` when present), `vkitti`
 /// (Virtual KITTI 2) or `nyu` (rectified NYU v2). Returns the group it plays.
-pub fn use_real_dataset(cfg: &mut Config, dataset: &str, root: &std::path::Path) -> Result<coudepth::data::splits::Group> {
-    use coudepth::data::splits::Group;
-    let r = root.display().to_string();
+pub fn use_real_dataset(cfg: &mut Config, dataset: RealDataset, root: &std::path::Path) -> coudepth::config::Group {
+    use coudepth::config::Group;
+    let r = Some(root.to_path_buf());
     let g = match dataset {
-        "kitti" => {
+        RealDataset::Kitti => {
             cfg.data.kitti_root = r;
-            if cfg.data.kitti_eigen_list.is_empty() {
-                for c in [root.join("eigen_test_files.txt"), root.join("splits/eigen/test_files.txt")] {
-                    if c.exists() {
-                        cfg.data.kitti_eigen_list = c.display().to_string();
-                        break;
-                    }
-                }
+            if cfg.data.kitti_eigen_list.is_none() {
+                cfg.data.kitti_eigen_list =
+                    [root.join("eigen_test_files.txt"), root.join("splits/eigen/test_files.txt")].into_iter().find(|c| c.exists());
             }
             Group::Outdoor
         }
-        "vkitti" => {
+        RealDataset::Vkitti => {
             cfg.data.vkitti_root = r;
             Group::Weather
         }
-        "nyu" => {
+        RealDataset::Nyu => {
             cfg.data.nyu_root = r;
             Group::Indoor
         }
-        d => anyhow::bail!("unknown real dataset '{d}' (known: kitti, vkitti, nyu)"),
     };
-    cfg.data.dataset = "real".into();
-    Ok(g)
+    cfg.data.dataset = coudepth::config::Dataset::Real;
+    g
+}
+
+/// A real dataset read from its standard layout under `--root`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RealDataset {
+    /// KITTI raw (the `outdoor` group).
+    Kitti,
+    /// Virtual KITTI 2 (the `weather` group).
+    Vkitti,
+    /// Rectified NYU v2 (the `indoor` group).
+    Nyu,
 }

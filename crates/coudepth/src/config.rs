@@ -1,23 +1,21 @@
 //! Configuration: serde structs loaded from TOML (unknown keys rejected), the `paper` and `tiny`
 //! presets, and dotted command-line overrides (`--set train.lr=1e-4`).
 
+mod choices;
+pub(crate) use choices::choice;
+
 use crate::error::{Error, Result};
+pub use choices::{Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, SmoothEdges};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The smallest input side, pixels: the encoder downsamples by 32 and the decoder's reflection
+/// padding needs at least 2 pixels at the coarsest scale (a 32-pixel side fails in libtorch).
+pub const MIN_INPUT_SIDE: u32 = 64;
 
 /// The most CPU threads `runtime.threads` may ask for: beyond this libgomp fails to spawn them
 /// (100000 was seen to die after 678), and no 2026 machine has more cores.
 pub const MAX_THREADS: usize = 1024;
-
-/// Which half of the method: stereo pairs or structure-from-motion on monocular video.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// Rectified stereo pairs.
-    Stereo,
-    /// Monocular video (structure from motion).
-    Sfm,
-}
 
 /// The whole configuration of a run.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -56,7 +54,7 @@ pub struct StreamConfig {
     /// newest one), `infer-only`, or `async` (inference on its own thread from the latest
     /// published weights, never waiting for a learning step; the learner trains on the newest
     /// frame meanwhile). Frames are dropped only from live or `fps`-paced sources.
-    pub policy: String,
+    pub policy: Policy,
     /// Decoded frames buffered between the reader thread and the learner.
     pub queue: usize,
     /// Pace a recorded source at this many frames per second like a camera (0 = as fast as the
@@ -84,7 +82,7 @@ fn one_step() -> usize {
 impl Default for StreamConfig {
     fn default() -> Self {
         StreamConfig {
-            policy: "every".into(),
+            policy: Policy::Every,
             queue: 8,
             fps: 0.0,
             save_every: 50,
@@ -102,7 +100,7 @@ impl Default for StreamConfig {
 pub struct DataConfig {
     /// `synthetic` (the embedded world) or `real` (the groups read KITTI / NYU / virtual KITTI 2
     /// from `kitti_root`, `nyu_root`, `vkitti_root`).
-    pub dataset: String,
+    pub dataset: Dataset,
     /// Network input height, pixels (multiple of 32).
     pub height: u32,
     /// Network input width, pixels (multiple of 32).
@@ -128,51 +126,47 @@ pub struct DataConfig {
     #[serde(default)]
     pub camera_shake: f64,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
-    pub online_group: String,
+    pub online_group: Group,
     /// The other pre-training group (NDP is measured on it).
-    pub other_group: String,
+    pub other_group: Group,
     /// With `dataset = "real"`: KITTI raw root (the `outdoor` group).
-    #[serde(default)]
-    pub kitti_root: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub kitti_root: Option<PathBuf>,
     /// The Eigen test split file (monodepth2's `splits/eigen/test_files.txt`): its frames are the
     /// KITTI test set and are excluded from training.
-    #[serde(default)]
-    pub kitti_eigen_list: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub kitti_eigen_list: Option<PathBuf>,
     /// Precomputed KITTI ground truth instead of projecting the velodyne scans, per camera:
     /// `<dir>/<drive>/proj_depth/groundtruth/image_0N/<frame>.png` (KITTI depth) or
     /// `<dir>/<drive>/image_0N/<frame>.npy|.png`; `<dir>/<drive>/<frame>.npy|.png` is camera 2's.
     /// A camera without its own file keeps its scan projection.
-    #[serde(default)]
-    pub kitti_gt: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub kitti_gt: Option<PathBuf>,
     /// SC-SfMLearner dump of KITTI (`<drive>_02/*.jpg` + `cam.txt`) for SfM training frames.
-    #[serde(default)]
-    pub kitti_sfm_root: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub kitti_sfm_root: Option<PathBuf>,
     /// A category list in the shipped format (empty = the shipped list).
-    #[serde(default)]
-    pub kitti_categories: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub kitti_categories: Option<PathBuf>,
     /// Virtual KITTI 2 root (the `weather` group).
-    #[serde(default)]
-    pub vkitti_root: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub vkitti_root: Option<PathBuf>,
     /// Rectified NYU v2 root (the `indoor` group): `train/<scene>/` folders and `test/`.
-    #[serde(default)]
-    pub nyu_root: String,
+    #[serde(default, with = "choices::optional_path")]
+    pub nyu_root: Option<PathBuf>,
     /// Use at most this many frames per drive / sequence of a real dataset (0 = all).
     #[serde(default)]
     pub max_frames_per_sequence: usize,
 }
 
-fn default_precision() -> String {
-    "fp32".into()
+fn default_precision() -> Precision {
+    Precision::Fp32
 }
 
 impl ModelConfig {
-    /// Whether convolutions run in bf16 (`precision`); an unknown value is an error naming the key.
-    pub fn bf16(&self) -> Result<bool> {
-        match self.precision.as_str() {
-            "fp32" => Ok(false),
-            "bf16" => Ok(true),
-            p => Err(Error::config("model.precision", format!("'{p}' is not one of fp32, bf16"))),
-        }
+    /// Whether convolutions run in bf16 (`precision`).
+    pub fn bf16(&self) -> bool {
+        self.precision == Precision::Bf16
     }
 }
 
@@ -182,7 +176,7 @@ impl ModelConfig {
 pub struct ModelConfig {
     /// `resnet18` (the proposed network) or `diffnet` (HRNet encoder + DiffNet decoder, pose
     /// network with CBAM blocks; the paper's comparison network, METHOD.md §1.3).
-    pub network: String,
+    pub network: Network,
     /// Shape of the HRNet encoder when `network = "diffnet"`.
     #[serde(default)]
     pub hrnet: HrnetConfig,
@@ -197,11 +191,12 @@ pub struct ModelConfig {
     /// `fp32`, or `bf16`: convolutions in bfloat16 with fp32 master weights (autocast-style;
     /// fast on CPUs with AMX / AVX512-BF16 and on GPUs).
     #[serde(default = "default_precision")]
-    pub precision: String,
+    pub precision: Precision,
     /// Maximum stereo disparity as a fraction of the width (paper: 0.3).
     pub stereo_max_disp: f64,
     /// Optional ImageNet ResNet18 weights (`.safetensors`, torchvision names); empty = none.
-    pub imagenet_weights: String,
+    #[serde(with = "choices::optional_path")]
+    pub imagenet_weights: Option<PathBuf>,
     /// Width of the pose network's head (paper: 256).
     pub pose_head_channels: i64,
     /// SfM: learn the intrinsics (Gordon et al.); false = use the dataset's.
@@ -252,7 +247,7 @@ pub struct LossConfig {
     pub smooth_weight: f64,
     /// Which image gives the stereo smoothness edge weights: `left` (METHOD.md) or `target`
     /// (the reconstructed view, on whose grid the disparity lives).
-    pub stereo_smooth_edges: String,
+    pub stereo_smooth_edges: SmoothEdges,
     /// SfM smoothness weight β_s in pre-training (paper: 0.001).
     pub sfm_smooth_pretrain: f64,
     /// SfM smoothness weight β_s online (paper: 0.1).
@@ -296,13 +291,13 @@ pub struct PretrainConfig {
 #[serde(deny_unknown_fields)]
 pub struct OnlineConfig {
     /// `ft`, `comoda`, `reg`, `rep` or `prop`.
-    pub method: String,
+    pub method: Method,
     /// Seed of the online run's generator (replay draws, coin flips, evictions); the scenes
     /// depend on the top-level `seed` only, so runs with different online seeds see the same data.
     pub seed: u64,
     /// `coin` (a coin flip picks the online or a replay sample; authors' code) or `batch`
     /// (the online sample plus `replay_k` replay samples in one batch).
-    pub mixing: String,
+    pub mixing: Mixing,
     /// Probability of a replay step under coin-flip mixing (0.5).
     pub replay_probability: f64,
     /// Replay samples per step under batch mixing.
@@ -326,7 +321,7 @@ pub struct OnlineConfig {
     /// Replay memory budget in frames (0 = bytes only).
     pub memory_frames: usize,
     /// Stored frame codec: `png` or `jpeg`.
-    pub codec: String,
+    pub codec: FrameCodec,
     /// JPEG quality when `codec = "jpeg"`.
     pub jpeg_quality: u8,
     /// Also checkpoint every this many steps (0 = at domain changes and the end only).
@@ -344,7 +339,7 @@ pub struct EvalConfig {
     /// Maximum valid depth indoors, metres.
     pub max_depth_indoor: f64,
     /// `garg` (Garg/Eigen crop for outdoor data) or `none`.
-    pub crop: String,
+    pub crop: Crop,
     /// Clamp predictions to [min_depth, max_depth].
     pub clamp: bool,
     /// Evaluate the left camera instead of the right one: its disparity is predicted on the left
@@ -372,7 +367,7 @@ impl Config {
             seed: 0,
             mode: Mode::Stereo,
             data: DataConfig {
-                dataset: "synthetic".into(),
+                dataset: Dataset::Synthetic,
                 height: 256,
                 width: 320,
                 frames_per_sequence: 200,
@@ -383,27 +378,27 @@ impl Config {
                 frame_gap: 1,
                 frame_gap_indoor: 1,
                 camera_shake: 0.0,
-                online_group: "outdoor".into(),
-                other_group: "indoor".into(),
-                kitti_root: String::new(),
-                kitti_eigen_list: String::new(),
-                kitti_gt: String::new(),
-                kitti_sfm_root: String::new(),
-                kitti_categories: String::new(),
-                vkitti_root: String::new(),
-                nyu_root: String::new(),
+                online_group: Group::Outdoor,
+                other_group: Group::Indoor,
+                kitti_root: None,
+                kitti_eigen_list: None,
+                kitti_gt: None,
+                kitti_sfm_root: None,
+                kitti_categories: None,
+                vkitti_root: None,
+                nyu_root: None,
                 max_frames_per_sequence: 0,
             },
             model: ModelConfig {
-                network: "resnet18".into(),
+                network: Network::Resnet18,
                 hrnet: HrnetConfig::default(),
                 encoder_channels: vec![64, 64, 128, 256, 512],
                 encoder_blocks: vec![2, 2, 2, 2],
                 decoder_channels: vec![16, 32, 64, 128, 256],
                 unused_heads: false,
-                precision: "fp32".into(),
+                precision: Precision::Fp32,
                 stereo_max_disp: 0.3,
-                imagenet_weights: String::new(),
+                imagenet_weights: None,
                 pose_head_channels: 256,
                 learn_intrinsics: true,
                 intrinsics_scale: 1.0,
@@ -412,7 +407,7 @@ impl Config {
                 l1_weight: 0.15,
                 ssim_weight: 0.85,
                 smooth_weight: 0.1,
-                stereo_smooth_edges: "left".into(),
+                stereo_smooth_edges: SmoothEdges::Left,
                 sfm_smooth_pretrain: 0.001,
                 sfm_smooth_online: 0.1,
                 sfm_smooth_on_depth: false,
@@ -421,9 +416,9 @@ impl Config {
             },
             pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
             online: OnlineConfig {
-                method: "prop".into(),
+                method: Method::Prop,
                 seed: 0,
-                mixing: "coin".into(),
+                mixing: Mixing::Coin,
                 replay_probability: 0.5,
                 replay_k: 1,
                 lr: 1e-4,
@@ -435,7 +430,7 @@ impl Config {
                 tracker_on_replay: true,
                 memory_bytes: 1_500_000_000,
                 memory_frames: 0,
-                codec: "png".into(),
+                codec: FrameCodec::Png,
                 jpeg_quality: 90,
                 checkpoint_every: 0,
             },
@@ -443,7 +438,7 @@ impl Config {
                 min_depth: 1e-3,
                 max_depth_outdoor: 80.0,
                 max_depth_indoor: 10.0,
-                crop: "garg".into(),
+                crop: Crop::Garg,
                 clamp: true,
                 stereo_left_gt: false,
             },
@@ -548,7 +543,7 @@ impl Config {
     /// Checks values that serde cannot: resolution multiple of 32, positive sizes, known names.
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
-        let min = crate::model::MIN_INPUT_SIDE;
+        let min = MIN_INPUT_SIDE;
         if d.height < min || d.width < min || d.height % 32 != 0 || d.width % 32 != 0 {
             return Err(Error::config(
                 "data.height/data.width",
@@ -564,18 +559,14 @@ impl Config {
         if self.model.encoder_blocks.len() != 4 || self.model.encoder_blocks.contains(&0) {
             return Err(Error::config("model.encoder_blocks", "needs 4 positive block counts"));
         }
-        match self.model.network.as_str() {
-            "resnet18" => {}
-            "diffnet" => {
-                let h = &self.model.hrnet;
-                if h.width <= 0 || h.stem <= 0 || h.blocks == 0 || h.modules.len() != 3 || h.modules.contains(&0) {
-                    return Err(Error::config("model.hrnet", "needs positive width, stem, blocks and 3 positive module counts"));
-                }
-                if !self.model.imagenet_weights.is_empty() {
-                    return Err(Error::config("model.imagenet_weights", "ImageNet weights are for the resnet18 network only"));
-                }
+        if self.model.network == Network::Diffnet {
+            let h = &self.model.hrnet;
+            if h.width <= 0 || h.stem <= 0 || h.blocks == 0 || h.modules.len() != 3 || h.modules.contains(&0) {
+                return Err(Error::config("model.hrnet", "needs positive width, stem, blocks and 3 positive module counts"));
             }
-            n => return Err(Error::config("model.network", format!("'{n}' is not available (known: resnet18, diffnet)"))),
+            if self.model.imagenet_weights.is_some() {
+                return Err(Error::config("model.imagenet_weights", "ImageNet weights are for the resnet18 network only"));
+            }
         }
         if !(0.0..=0.5).contains(&self.data.camera_shake) {
             return Err(Error::config("data.camera_shake", "must be between 0 and 0.5 radians"));
@@ -648,31 +639,11 @@ impl Config {
                 format!("{} threads: at most {MAX_THREADS} (0 = all cores)", self.runtime.threads),
             ));
         }
-        self.model.bf16()?;
-        if !["synthetic", "real"].contains(&self.data.dataset.as_str()) {
-            return Err(Error::config("data.dataset", format!("'{}' is not one of synthetic, real", self.data.dataset)));
-        }
-        if !["every", "latest", "infer-only", "async"].contains(&self.stream.policy.as_str()) {
-            return Err(Error::config("stream.policy", format!("'{}' is not one of every, latest, infer-only, async", self.stream.policy)));
-        }
         if self.stream.queue == 0 {
             return Err(Error::config("stream.queue", "must be at least 1"));
         }
         if !(self.stream.fps >= 0.0) || !self.stream.fps.is_finite() {
             return Err(Error::config("stream.fps", "must be a finite number ≥ 0"));
-        }
-        if !["garg", "none"].contains(&self.eval.crop.as_str()) {
-            return Err(Error::config("eval.crop", format!("'{}' is not one of garg, none", self.eval.crop)));
-        }
-        if !["left", "target"].contains(&self.loss.stereo_smooth_edges.as_str()) {
-            return Err(Error::config("loss.stereo_smooth_edges", "must be left or target"));
-        }
-        crate::continual::Method::parse(&self.online.method).map_err(|e| Error::config("online.method", e.to_string()))?;
-        if !["coin", "batch"].contains(&self.online.mixing.as_str()) {
-            return Err(Error::config("online.mixing", "must be coin or batch"));
-        }
-        if !["png", "jpeg"].contains(&self.online.codec.as_str()) {
-            return Err(Error::config("online.codec", "must be png or jpeg"));
         }
         if !(0.0..=1.0).contains(&self.online.replay_probability) {
             return Err(Error::config("online.replay_probability", "must be in [0, 1]"));
@@ -681,9 +652,6 @@ impl Config {
         if self.data.test_stride == 0 || self.data.frame_gap == 0 || self.data.frame_gap_indoor == 0 || self.data.frames_per_sequence <= gap
         {
             return Err(Error::config("data", "test_stride and frame_gap must be ≥ 1 and frames_per_sequence > frame_gap"));
-        }
-        for (k, g) in [("data.online_group", &self.data.online_group), ("data.other_group", &self.data.other_group)] {
-            crate::data::splits::Group::parse(g).map_err(|e| Error::config(k, e.to_string()))?;
         }
         Ok(())
     }
@@ -746,7 +714,7 @@ mod tests {
         c.set("pretrain.lr=1").unwrap();
         assert_eq!(c.pretrain.lr, 1.0);
         c.set("eval.crop=none").unwrap();
-        assert_eq!(c.eval.crop, "none");
+        assert_eq!(c.eval.crop, Crop::None);
         c.set("mode=sfm").unwrap();
         assert_eq!(c.mode, Mode::Sfm);
         let e = c.set("pretrain.lrr=1").unwrap_err().to_string();
@@ -757,6 +725,18 @@ mod tests {
         assert!(e.contains("pretrain.epochs"), "{e}");
         let e = c.set("mode=mono").unwrap_err().to_string();
         assert!(e.contains("mode"), "{e}");
+        // Choice fields and paths are typed; errors still name the key and the known names.
+        c.set("stream.policy=infer-only").unwrap();
+        assert_eq!(c.stream.policy, Policy::InferOnly);
+        let e = c.set("online.method=best").unwrap_err().to_string();
+        assert!(e.contains("online.method") && e.contains("prop"), "{e}");
+        let e = c.set("data.online_group=city").unwrap_err().to_string();
+        assert!(e.contains("data.online_group") && e.contains("weather"), "{e}");
+        assert_eq!(c.data.kitti_root, None);
+        c.set("data.kitti_root=/data/kitti").unwrap();
+        assert_eq!(c.data.kitti_root.as_deref(), Some(Path::new("/data/kitti")));
+        c.set("data.kitti_root=''").unwrap();
+        assert_eq!(c.data.kitti_root, None);
     }
 
     #[test]

@@ -4,10 +4,8 @@
 //! domain change of the stream (forgetting curves). Cells are cached: a finished one is not
 //! recomputed.
 
-use crate::config::Config;
-use crate::continual::Method;
+use crate::config::{Config, Group, Method, Mode, Network};
 use crate::data::sets::{SampleSet, online_data};
-use crate::data::splits::Group;
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
@@ -24,15 +22,15 @@ pub struct Spec {
     /// Name (the table it reproduces).
     pub name: String,
     /// `stereo` or `sfm`.
-    pub mode: String,
+    pub mode: Mode,
     /// `tiny` or `paper`.
     pub preset: String,
     /// The group trained online (TDP).
-    pub online_group: String,
+    pub online_group: Group,
     /// The other pre-training group (NDP).
-    pub other_group: String,
+    pub other_group: Group,
     /// Methods, in table order.
-    pub methods: Vec<String>,
+    pub methods: Vec<Method>,
     /// Online seeds (FT runs with the first only).
     pub seeds: Vec<u64>,
     /// Config overrides `key=value`.
@@ -42,11 +40,11 @@ pub struct Spec {
     /// method — the paper's tables have rows for both. With more than one, network N runs in
     /// `<out>/N/` (see [`run_networks`]).
     #[serde(default = "default_networks")]
-    pub networks: Vec<String>,
+    pub networks: Vec<Network>,
 }
 
-fn default_networks() -> Vec<String> {
-    vec!["resnet18".into()]
+fn default_networks() -> Vec<Network> {
+    vec![Network::Resnet18]
 }
 
 impl Spec {
@@ -57,26 +55,24 @@ impl Spec {
         if s.seeds.is_empty() || s.methods.is_empty() || s.networks.is_empty() {
             return Err(Error::config(path.display().to_string(), "methods, seeds and networks must not be empty"));
         }
-        for m in &s.methods {
-            Method::parse(m)?;
-        }
         Ok(s)
     }
 
     /// The same experiment for network `n` only.
-    pub fn for_network(&self, n: &str) -> Spec {
-        Spec { networks: vec![n.to_string()], ..self.clone() }
+    pub fn for_network(&self, n: Network) -> Spec {
+        Spec { networks: vec![n], ..self.clone() }
     }
 
     /// The experiment's base config (for its first network).
     pub fn config(&self) -> Result<Config> {
         let mut c = Config::preset(&self.preset)?;
-        c.set(&format!("mode={}", self.mode))?;
-        if let Some(n) = self.networks.first() {
-            c.set(&format!("model.network={n}"))?;
+        c.mode = self.mode;
+        if let Some(&n) = self.networks.first() {
+            c.model.network = n;
         }
-        c.set(&format!("data.online_group={}", self.online_group))?;
-        c.set(&format!("data.other_group={}", self.other_group))?;
+        c.data.online_group = self.online_group;
+        c.data.other_group = self.other_group;
+        c.validate()?;
         for s in &self.set {
             c.set(s)?;
         }
@@ -87,8 +83,8 @@ impl Spec {
 /// Results of one (method, seed) cell.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Cell {
-    /// Method name.
-    pub method: String,
+    /// Method.
+    pub method: Method,
     /// Online seed.
     pub seed: u64,
     /// Final model on the online group's test set.
@@ -141,13 +137,13 @@ fn load_learner(cfg: &Config, model: &Path) -> Result<Learner> {
 
 /// The two test sets of an experiment: (TDP, NDP).
 pub fn test_sets(cfg: &Config) -> Result<[TestSet; 2]> {
-    Ok([TestSet::load(cfg, Group::parse(&cfg.data.online_group)?)?, TestSet::load(cfg, Group::parse(&cfg.data.other_group)?)?])
+    Ok([TestSet::load(cfg, cfg.data.online_group)?, TestSet::load(cfg, cfg.data.other_group)?])
 }
 
 fn eval_pair(cfg: &Config, l: &Learner, sets: &[TestSet; 2]) -> Result<(EvalResult, EvalResult)> {
     let r = eval_rows(cfg, l, sets)?;
-    let get = |g: &str| r.get(g).cloned().ok_or_else(|| Error::Training(format!("no result for test set {g}")));
-    Ok((get(&cfg.data.online_group)?, get(&cfg.data.other_group)?))
+    let get = |g: Group| r.get(g.name()).cloned().ok_or_else(|| Error::Training(format!("no result for test set {g}")));
+    Ok((get(cfg.data.online_group)?, get(cfg.data.other_group)?))
 }
 
 /// Runs (or resumes) an experiment into `out`: `pretrain/`, `online/<method>-s<seed>/` (each
@@ -165,8 +161,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     drop(learner);
     let mut data: Option<(Box<dyn SampleSet>, Box<dyn SampleSet>)> = None;
     let mut cells = Vec::new();
-    for m in &spec.methods {
-        let method = Method::parse(m)?;
+    for &method in &spec.methods {
         let seeds: Vec<u64> = if method == Method::Ft { spec.seeds[..1].to_vec() } else { spec.seeds.clone() };
         for seed in seeds {
             let dir = out.join("online").join(format!("{}-s{seed}", method.name()));
@@ -183,7 +178,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             }
             let Some((stream, pre)) = data.as_ref() else { continue };
             let mut c = cfg.clone();
-            c.online.method = method.name().into();
+            c.online.method = method;
             c.online.seed = seed;
             let l = load_learner(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
             on_event(Event::CellStart(method.name(), seed, stream.count()));
@@ -211,7 +206,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             }
             let mean_step_ms = if ms.is_empty() { f64::NAN } else { ms.iter().sum::<f64>() / ms.len() as f64 };
             let cell = Cell {
-                method: method.name().into(),
+                method,
                 seed,
                 tdp,
                 ndp,
@@ -238,7 +233,8 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
 pub fn run_networks(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<Vec<(Spec, PathBuf, Outcome)>> {
     let mut all = Vec::new();
     for n in &spec.networks {
-        let (s, dir) = if spec.networks.len() == 1 { (spec.clone(), out.to_path_buf()) } else { (spec.for_network(n), out.join(n)) };
+        let (s, dir) =
+            if spec.networks.len() == 1 { (spec.clone(), out.to_path_buf()) } else { (spec.for_network(*n), out.join(n.name())) };
         let o = run(&s, &dir, on_event)?;
         all.push((s, dir, o));
     }
@@ -286,7 +282,7 @@ pub fn table_rows(o: &Outcome) -> Vec<(String, Metrics, Metrics, Metrics, Metric
         }
         let (tm, ts) = mean_std(&cells.iter().map(|c| &c.tdp.mean).collect::<Vec<_>>());
         let (nm, ns) = mean_std(&cells.iter().map(|c| &c.ndp.mean).collect::<Vec<_>>());
-        let label = Method::parse(m).map(|x| x.label().to_string()).unwrap_or_else(|_| m.clone());
+        let label = m.label().to_string();
         rows.push((label, tm, ts, nm, ns, cells.len()));
     }
     rows
@@ -311,7 +307,7 @@ pub fn per_domain(o: &Outcome, ndp: bool) -> (Vec<String>, Vec<(String, Vec<f64>
                 cells.iter().filter_map(|c| if ndp { &c.ndp } else { &c.tdp }.per_domain.get(d).map(|m| m.abs_rel)).collect();
             v.push(if xs.is_empty() { f64::NAN } else { xs.iter().sum::<f64>() / xs.len() as f64 });
         }
-        let label = Method::parse(m).map(|x| x.label().to_string()).unwrap_or_else(|_| m.clone());
+        let label = m.label().to_string();
         rows.push((label, v));
     }
     (domains, rows)
@@ -331,11 +327,11 @@ mod tests {
                 if p.extension().is_some_and(|x| x == "toml") {
                     let spec = Spec::load(&p).unwrap();
                     for net in &spec.networks {
-                        let c = spec.for_network(net).config().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                        let c = spec.for_network(*net).config().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
                         assert_eq!(&c.model.network, net, "{}", p.display());
                         if dir.ends_with("real") {
-                            assert_eq!(c.data.dataset, "real", "{}", p.display());
-                            assert!(!c.data.kitti_root.is_empty(), "{}", p.display());
+                            assert_eq!(c.data.dataset, crate::config::Dataset::Real, "{}", p.display());
+                            assert!(c.data.kitti_root.is_some(), "{}", p.display());
                         }
                     }
                     n += 1;

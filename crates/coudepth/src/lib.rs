@@ -18,6 +18,7 @@ pub mod loss;
 pub mod model;
 pub mod report;
 pub mod rng;
+pub mod stats;
 pub mod train;
 
 pub use config::{Config, Mode};

@@ -12,7 +12,7 @@ fn cfg(method: &str) -> Config {
     c.data.frames_per_sequence = 5;
     c.data.pretrain_sequences = 1;
     c.runtime.threads = 1;
-    c.online.method = method.into();
+    c.online.method = coudepth::config::Method::parse(method).unwrap();
     c
 }
 

@@ -7,7 +7,7 @@ fn small() -> Config {
     let mut c = Config::tiny();
     c.data.frames_per_sequence = 5;
     c.data.pretrain_sequences = 1;
-    c.data.other_group = "indoor".into();
+    c.data.other_group = coudepth::config::Group::Indoor;
     c.pretrain.batch_size = 2;
     c.runtime.threads = 1;
     c

@@ -2,8 +2,10 @@
 //! renderer, the stereo training step (forward + backward + Adam) and inference, at the `tiny`
 //! and `paper` presets. Prints a table and writes JSON.
 
+use crate::common::Preset;
 use anyhow::Result;
 use coudepth::Config;
+use coudepth::config::{Mode, Network, Precision};
 use coudepth::data::Sample;
 use coudepth::data::synthetic::{Domain, SceneKind, Sequence};
 use coudepth::data::tensor;
@@ -16,15 +18,15 @@ use std::time::Instant;
 #[derive(clap::Args)]
 pub struct Args {
     /// Presets to time (comma-separated).
-    #[arg(long, default_value = "tiny,paper")]
-    presets: String,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "tiny,paper")]
+    presets: Vec<Preset>,
     /// Convolution precisions to time (comma-separated: fp32, bf16).
-    #[arg(long, default_value = "fp32")]
-    precisions: String,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "fp32")]
+    precisions: Vec<Precision>,
     /// Networks to time (comma-separated: resnet18 = the proposed one, diffnet = the paper's
     /// comparison network).
-    #[arg(long, default_value = "resnet18")]
-    networks: String,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "resnet18")]
+    networks: Vec<Network>,
     /// Skip the renderer timings.
     #[arg(long)]
     no_render: bool,
@@ -58,17 +60,17 @@ pub struct Args {
     #[arg(long, hide = true)]
     worker: Option<PathBuf>,
     /// Modes compared with the reference (comma-separated: stereo, sfm).
-    #[arg(long, default_value = "stereo,sfm")]
-    modes: String,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "stereo,sfm")]
+    modes: Vec<Mode>,
 }
 
 /// The coudepth side of `--against-reference`: the Prop. online step on the paper preset from
 /// the weights and input in `dir`; prints one JSON line (loss of the first forward, step times,
 /// peak RSS of this process).
-fn worker(dir: &std::path::Path, precision: &str, steps: usize, mode: &str) -> Result<()> {
+fn worker(dir: &std::path::Path, precision: Precision, steps: usize, mode: Mode) -> Result<()> {
     let mut cfg = Config::paper();
-    cfg.model.precision = precision.into();
-    cfg.set(&format!("mode={mode}"))?;
+    cfg.model.precision = precision;
+    cfg.mode = mode;
     let mut learner = Learner::new(&cfg, tch::Device::Cpu)?;
     learner.vs_mut().load(dir.join("weights.safetensors"))?;
     let sample = reference_sample(&cfg)?;
@@ -117,7 +119,7 @@ fn against_reference(a: &Args) -> Result<()> {
         anyhow::bail!("{} not found: run `make bench-reference` (a venv with torch==2.13.0 for the reference)", a.python.display());
     }
     let mut all = serde_json::Map::new();
-    for mode in a.modes.split(',').map(str::trim) {
+    for &mode in &a.modes {
         all.insert(mode.to_string(), compare_mode(a, mode)?);
     }
     if let Some(p) = &a.json {
@@ -126,10 +128,10 @@ fn against_reference(a: &Args) -> Result<()> {
     Ok(())
 }
 
-fn compare_mode(a: &Args, mode: &str) -> Result<serde_json::Value> {
+fn compare_mode(a: &Args, mode: Mode) -> Result<serde_json::Value> {
     let dir = tempfile::tempdir()?;
     let mut cfg = Config::paper();
-    cfg.set(&format!("mode={mode}"))?;
+    cfg.mode = mode;
     let (h, w) = (cfg.data.height, cfg.data.width);
     coudepth::rng::seed_torch(0);
     let learner = Learner::new(&cfg, tch::Device::Cpu)?;
@@ -151,7 +153,7 @@ fn compare_mode(a: &Args, mode: &str) -> Result<serde_json::Value> {
             py.arg(&a.reference)
                 .args(["--weights", &dir.path().join("weights.safetensors").display().to_string()])
                 .args(["--inputs", &dir.path().join("inputs.safetensors").display().to_string()])
-                .args(["--steps", &steps, "--threads", &threads, "--mode", mode]);
+                .args(["--steps", &steps, "--threads", &threads, "--mode", mode.name()]);
             if bf16 {
                 py.arg("--bf16");
             }
@@ -169,7 +171,7 @@ fn compare_mode(a: &Args, mode: &str) -> Result<serde_json::Value> {
                 "--threads",
                 &threads,
             ])
-            .args(["--modes", mode]);
+            .args(["--modes", mode.name()]);
             let c = child_json(&mut me)?;
             eprintln!(
                 "{mode} round {round} {prec}: reference {:.1} ms, coudepth {:.1} ms",
@@ -297,7 +299,8 @@ fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads)?;
     if let Some(dir) = &a.worker {
-        return worker(dir, a.precisions.split(',').next().unwrap_or("fp32"), a.reps.max(1), a.modes.split(',').next().unwrap_or("stereo"));
+        let precision = a.precisions.first().copied().unwrap_or(Precision::Fp32);
+        return worker(dir, precision, a.reps.max(1), a.modes.first().copied().unwrap_or(Mode::Stereo));
     }
     if a.against_reference {
         return against_reference(&a);
@@ -307,7 +310,7 @@ pub fn run(a: Args) -> Result<()> {
     // Timings mean little without the machine: say which CPU and which of its features.
     let cpu = coudepth::device::CpuInfo::this_machine();
     println!("CPU: {}; libtorch threads {}", cpu.line(), tch::get_num_threads());
-    if !cpu.native_bf16() && a.precisions.contains("bf16") {
+    if !cpu.native_bf16() && a.precisions.contains(&Precision::Bf16) {
         println!("note: this CPU has no native bf16 (avx512_bf16 / amx_bf16): libtorch emulates bf16, expect it far slower than fp32");
     }
     results.push(json!({"what": "cpu", "value": cpu}));
@@ -328,22 +331,21 @@ pub fn run(a: Args) -> Result<()> {
         });
         report(&mut results, &format!("render 320x256 view+depth ({})", k.name()), "-", t);
     }
-    let list = |s: &str| s.split(',').map(|x| x.trim().to_string()).filter(|x| !x.is_empty()).collect::<Vec<_>>();
     let mut combos = Vec::new();
-    for p in list(&a.presets) {
-        for n in list(&a.networks) {
-            for q in list(&a.precisions) {
-                combos.push((p.clone(), n.clone(), q));
+    for p in &a.presets {
+        for n in &a.networks {
+            for q in &a.precisions {
+                combos.push((p.name(), *n, *q));
             }
         }
     }
-    for (preset, network, precision) in &combos {
+    for &(preset, network, precision) in &combos {
         let mut cfg = Config::preset(preset)?;
         cfg.runtime.device = a.device.clone();
-        cfg.model.precision = precision.clone();
-        cfg.model.network = network.clone();
+        cfg.model.precision = precision;
+        cfg.model.network = network;
         cfg.validate()?;
-        let label = if network == "resnet18" { format!("{preset} {precision}") } else { format!("{preset} {precision} {network}") };
+        let label = if network == Network::Resnet18 { format!("{preset} {precision}") } else { format!("{preset} {precision} {network}") };
         let p = label.as_str();
         let (h, w) = (cfg.data.height, cfg.data.width);
         let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);

@@ -19,9 +19,9 @@ pub struct Args {
     /// Online seeds for COMODA and Prop. (FT runs once).
     #[arg(long, default_value_t = 1)]
     seeds: u64,
-    /// Which halves to run: stereo, sfm or both.
-    #[arg(long, default_value = "both")]
-    only: String,
+    /// Run one half only: stereo or sfm (default: both).
+    #[arg(long, value_enum)]
+    only: Option<coudepth::Mode>,
     #[command(flatten)]
     opts: RunOptions,
 }
@@ -53,10 +53,11 @@ pub fn run(a: Args) -> Result<()> {
     let mut report = String::from(
         "# coudepth demo\n\nSynthetic world: `world.png` (scene families, image and depth), `looks.png` (appearance variants).\n\n",
     );
-    for (name, text) in [("stereo", STEREO), ("sfm", SFM)] {
-        if a.only != "both" && a.only != name {
+    for (mode, text) in [(coudepth::Mode::Stereo, STEREO), (coudepth::Mode::Sfm, SFM)] {
+        if a.only.is_some_and(|m| m != mode) {
             continue;
         }
+        let name = mode.name();
         let mut spec: Spec = toml::from_str(text)?;
         spec.seeds = (0..a.seeds.max(1)).collect();
         spec.set.extend(a.opts.overrides.iter().cloned());

@@ -1,14 +1,63 @@
 //! `coudepth eval`: evaluate a run's checkpoint on the test sets, or run the Middlebury check.
 
-use crate::common::{ConfigArgs, mkdir};
+use crate::common::{ConfigArgs, RealDataset, mkdir};
 use anyhow::{Context, Result, bail};
+use coudepth::config::Group;
 use coudepth::data::io;
-use coudepth::data::splits::Group;
 use coudepth::eval::stereo_benchmark::{adapt_and_measure, default_size};
-use coudepth::eval::suite::{TestSet, suite, suite_markdown};
+use coudepth::eval::suite::{TestSet, suite};
+use coudepth::report::suite_markdown;
 use coudepth::train::{Learner, checkpoint};
 use coudepth::{Config, Mode};
 use std::path::{Path, PathBuf};
+
+/// What `coudepth eval` measures on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EvalDataset {
+    /// The run's synthetic test sets.
+    #[value(name = "synthetic")]
+    Synthetic,
+    /// KITTI raw's Eigen test frames under --root.
+    #[value(name = "kitti")]
+    Kitti,
+    /// Virtual KITTI 2's test split under --root.
+    #[value(name = "vkitti")]
+    Vkitti,
+    /// NYU v2's 654 test frames under --root.
+    #[value(name = "nyu")]
+    Nyu,
+    /// Middlebury stereo (2006 Aloe, a 2014/2021 scene or a folder of scenes).
+    #[value(name = "middlebury")]
+    Middlebury,
+    /// KITTI 2015 stereo.
+    #[value(name = "kitti2015")]
+    Kitti2015,
+    /// RGB-D frames with poses from a Kinect (TUM layout).
+    #[value(name = "kinect")]
+    Kinect,
+    /// RGB-D frames with poses from ICL-NUIM.
+    #[value(name = "iclnuim")]
+    Iclnuim,
+    /// Consecutive KITTI frames `ch8_00000N.png`, no ground truth.
+    #[value(name = "kitti-frames")]
+    KittiFrames,
+}
+
+impl EvalDataset {
+    fn name(self) -> &'static str {
+        match self {
+            EvalDataset::Synthetic => "synthetic",
+            EvalDataset::Kitti => "kitti",
+            EvalDataset::Vkitti => "vkitti",
+            EvalDataset::Nyu => "nyu",
+            EvalDataset::Middlebury => "middlebury",
+            EvalDataset::Kitti2015 => "kitti2015",
+            EvalDataset::Kinect => "kinect",
+            EvalDataset::Iclnuim => "iclnuim",
+            EvalDataset::KittiFrames => "kitti-frames",
+        }
+    }
+}
 
 /// Arguments of `coudepth eval`.
 #[derive(clap::Args)]
@@ -22,15 +71,15 @@ pub struct Args {
     /// `kitti2015` (KITTI 2015 stereo under --root or --root/training), or the
     /// real-frame geometry checks `kinect`, `iclnuim` (RGB-D with poses) and `kitti-frames`
     /// (consecutive frames `ch8_00000N.png`, no ground truth).
-    #[arg(long, default_value = "synthetic")]
-    dataset: String,
+    #[arg(long, value_enum, default_value_t = EvalDataset::Synthetic)]
+    dataset: EvalDataset,
     /// Dataset root (middlebury: aloeL.jpg, aloeR.jpg, aloeGT.png, or im0.png, im1.png, disp0.pfm,
     /// calib.txt; kitti2015: image_2/, image_3/, disp_occ_0/).
     #[arg(long)]
     root: Option<PathBuf>,
     /// Test groups to evaluate (comma-separated; default: the run's online and other group).
-    #[arg(long)]
-    groups: Option<String>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    groups: Vec<Group>,
     /// Also evaluate an untrained network and a constant-depth baseline.
     #[arg(long)]
     baselines: bool,
@@ -88,7 +137,7 @@ pub fn evaluate_into(cfg: &Config, learners: &[(&str, &Learner)], groups: &[Grou
             }
         }
     }
-    let what = if cfg.data.dataset == "real" {
+    let what = if cfg.data.dataset == coudepth::config::Dataset::Real {
         let names: Vec<&str> = groups
             .iter()
             .map(|g| match g {
@@ -167,7 +216,7 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 }
 
 fn real_frames(a: &Args) -> Result<()> {
-    use coudepth::eval::realframes::{RgbdSequence, no_motion_error, predicted_error};
+    use coudepth::eval::realframes::{RgbdCamera, RgbdSequence, no_motion_error, predicted_error};
     let learner = match &a.run {
         Some(run) => Some(load_run(run, &a.cfg)?),
         None => None,
@@ -178,9 +227,9 @@ fn real_frames(a: &Args) -> Result<()> {
         None => None,
     };
     let root = a.root.clone().ok_or_else(|| anyhow::anyhow!("--root DIR is required"))?;
-    let rows = match a.dataset.as_str() {
-        "kinect" => RgbdSequence::load(&root, 1000.0, [518.0, 519.0, 325.5, 253.5])?.pair_errors(sfm)?,
-        "iclnuim" => RgbdSequence::load(&root, 5000.0, [481.2, -480.0, 319.5, 239.5])?.pair_errors(sfm)?,
+    let rows = match a.dataset {
+        EvalDataset::Kinect => RgbdSequence::load(&root, &RgbdCamera::KINECT)?.pair_errors(sfm)?,
+        EvalDataset::Iclnuim => RgbdSequence::load(&root, &RgbdCamera::ICL_NUIM)?.pair_errors(sfm)?,
         _ => {
             let frames: Vec<_> = (1..=5).map(|i| io::load_rgb(&root.join(format!("ch8_{i:06}.png")))).collect::<Result<_, _>>()?;
             let mut v = Vec::new();
@@ -200,7 +249,7 @@ fn real_frames(a: &Args) -> Result<()> {
             v
         }
     };
-    println!("Photometric error of warping frame j into frame i (mean |I_i - warp(I_j)|, 0..255), {}:", a.dataset);
+    println!("Photometric error of warping frame j into frame i (mean |I_i - warp(I_j)|, 0..255), {}:", a.dataset.name());
     println!("| pair | GT depth + pose | coverage | no motion | predicted depth + pose + K |");
     println!("|---|---:|---:|---:|---:|");
     let f = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
@@ -209,41 +258,45 @@ fn real_frames(a: &Args) -> Result<()> {
     }
     if let Some(out) = &a.out {
         mkdir(out)?;
-        std::fs::write(out.join(format!("{}.json", a.dataset)), serde_json::to_string_pretty(&rows)?)?;
+        std::fs::write(out.join(format!("{}.json", a.dataset.name())), serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
-    if ["kinect", "iclnuim", "kitti-frames"].contains(&a.dataset.as_str()) {
+    if matches!(a.dataset, EvalDataset::Kinect | EvalDataset::Iclnuim | EvalDataset::KittiFrames) {
         return real_frames(&a);
     }
     let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
     let (mut cfg, learner) = load_run(run, &a.cfg)?;
-    match a.dataset.as_str() {
-        "kitti" | "vkitti" | "nyu" => {
-            let Some(root) = &a.root else { bail!("--dataset {} needs --root DATASET_ROOT", a.dataset) };
-            let g = crate::common::use_real_dataset(&mut cfg, &a.dataset, root)?;
-            let out = a.out.clone().unwrap_or_else(|| run.join("eval").join(&a.dataset));
+    let real = match a.dataset {
+        EvalDataset::Kitti => Some(RealDataset::Kitti),
+        EvalDataset::Vkitti => Some(RealDataset::Vkitti),
+        EvalDataset::Nyu => Some(RealDataset::Nyu),
+        _ => None,
+    };
+    match a.dataset {
+        EvalDataset::Kitti | EvalDataset::Vkitti | EvalDataset::Nyu => {
+            let Some(root) = &a.root else { bail!("--dataset {} needs --root DATASET_ROOT", a.dataset.name()) };
+            let Some(d) = real else { bail!("--dataset {} is not a real depth dataset", a.dataset.name()) };
+            let g = crate::common::use_real_dataset(&mut cfg, d, root);
+            let out = a.out.clone().unwrap_or_else(|| run.join("eval").join(a.dataset.name()));
             let md = evaluate_into(&cfg, &[("pretrained", &learner)], &[g], a.baselines, &out)?;
             println!("{md}");
             println!("wrote {}", out.display());
         }
-        "synthetic" => {
-            let groups: Vec<Group> = match &a.groups {
-                Some(g) => g.split(',').map(|s| Group::parse(s.trim())).collect::<Result<_, _>>()?,
-                None => vec![Group::parse(&cfg.data.online_group)?, Group::parse(&cfg.data.other_group)?],
-            };
+        EvalDataset::Synthetic => {
+            let groups: Vec<Group> = if a.groups.is_empty() { vec![cfg.data.online_group, cfg.data.other_group] } else { a.groups.clone() };
             let out = a.out.clone().unwrap_or_else(|| run.join("eval"));
             let md = evaluate_into(&cfg, &[("pretrained", &learner)], &groups, a.baselines, &out)?;
             println!("{md}");
             println!("wrote {}", out.display());
         }
-        "middlebury" | "kitti2015" => {
-            let root = match (&a.root, a.dataset.as_str()) {
+        EvalDataset::Middlebury | EvalDataset::Kitti2015 => {
+            let root = match (&a.root, a.dataset) {
                 (Some(r), _) => r.clone(),
-                (None, "middlebury") => PathBuf::from("../shared/data/middlebury2006_aloe"),
+                (None, EvalDataset::Middlebury) => PathBuf::from("../shared/data/middlebury2006_aloe"),
                 (None, _) => bail!("--dataset kitti2015 needs --root (the folder holding image_2/ or training/)"),
             };
             let pairs = coudepth::eval::stereo_benchmark::load(&root, a.pairs)?;
@@ -264,10 +317,10 @@ pub fn run(a: Args) -> Result<()> {
             }
             if let Some(out) = &a.out {
                 mkdir(out)?;
-                std::fs::write(out.join(format!("{}.json", a.dataset)), serde_json::to_string_pretty(&r)?)?;
+                std::fs::write(out.join(format!("{}.json", a.dataset.name())), serde_json::to_string_pretty(&r)?)?;
             }
         }
-        d => bail!("unknown --dataset '{d}' (known: synthetic, kitti, vkitti, nyu, middlebury, kitti2015, kinect, iclnuim, kitti-frames)"),
+        EvalDataset::Kinect | EvalDataset::Iclnuim | EvalDataset::KittiFrames => return real_frames(&a),
     }
     Ok(())
 }

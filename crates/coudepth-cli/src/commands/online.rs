@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use coudepth::Config;
 use coudepth::data::sets::{SampleSet, online_data};
 use coudepth::data::splits::Group;
-use coudepth::train::online::{OnlineInputs, boundary_spikes, run_online};
+use coudepth::eval::boundaries::boundary_spikes;
+use coudepth::train::online::{OnlineInputs, read_log, run_online};
 use coudepth::train::{Learner, checkpoint};
 use std::path::{Path, PathBuf};
 
@@ -18,13 +19,13 @@ pub struct Args {
     from: PathBuf,
     /// stereo or sfm (must match the pre-training run).
     #[arg(long)]
-    mode: Option<String>,
+    mode: Option<coudepth::Mode>,
     /// ft, comoda, reg, rep or prop (overrides online.method).
     #[arg(long)]
-    method: Option<String>,
+    method: Option<coudepth::config::Method>,
     /// Learn online on a real dataset instead: kitti, vkitti or nyu (with --root).
     #[arg(long)]
-    dataset: Option<String>,
+    dataset: Option<crate::common::RealDataset>,
     /// Root folder of --dataset.
     #[arg(long)]
     root: Option<PathBuf>,
@@ -62,7 +63,7 @@ pub fn run_with_bar(
     pre: &dyn SampleSet,
     out: &Path,
 ) -> Result<(Learner, coudepth::train::online::OnlineState)> {
-    let pb = bar(stream.count() as u64, &p.cfg.online.method);
+    let pb = bar(stream.count() as u64, p.cfg.online.method.name());
     let inputs = OnlineInputs { stream, pretrain_set: pre, tracker_init: p.tracker_init, stop_after: None };
     let r = run_online(&p.cfg, p.learner, &inputs, out, &mut |r| {
         pb.set_position(r.position as u64 + 1);
@@ -75,16 +76,16 @@ pub fn run_with_bar(
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     let mut cfg = crate::common::config_of_run(&a.from, &a.cfg)?;
-    crate::common::check_mode(&a.from, &cfg, a.mode.as_deref())?;
-    if let Some(m) = &a.method {
-        cfg.set(&format!("online.method={m}"))?;
+    crate::common::check_mode(&a.from, &cfg, a.mode)?;
+    if let Some(m) = a.method {
+        cfg.online.method = m;
     }
-    if let Some(d) = &a.dataset {
-        let Some(root) = &a.root else { anyhow::bail!("--dataset {d} needs --root DATASET_ROOT") };
-        let g = crate::common::use_real_dataset(&mut cfg, d, root)?;
-        cfg.data.online_group = g.name().into();
+    if let Some(d) = a.dataset {
+        let Some(root) = &a.root else { anyhow::bail!("--dataset {d:?} needs --root DATASET_ROOT") };
+        let g = crate::common::use_real_dataset(&mut cfg, d, root);
+        cfg.data.online_group = g;
         if cfg.data.other_group == cfg.data.online_group {
-            cfg.data.other_group = if g == Group::Outdoor { "weather".into() } else { "outdoor".into() };
+            cfg.data.other_group = if g == Group::Outdoor { Group::Weather } else { Group::Outdoor };
         }
     }
     let p = prepare(cfg.clone(), &a.from)?;
@@ -100,7 +101,7 @@ pub fn run(a: Args) -> Result<()> {
         state.replay.bytes(),
         a.out.display()
     );
-    let spikes = boundary_spikes(&a.out.join("online.csv"), &state.boundaries, 5)?;
+    let spikes = boundary_spikes(&read_log(&a.out.join("online.csv"))?, &state.boundaries, 5);
     if !spikes.is_empty() {
         println!("\n| true boundary (stream position) | new domain | max D_t in next 5 frames | median D_t | rank of that D_t |");
         println!("|---:|---|---:|---:|---:|");

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 pub struct Args {
     /// stereo or sfm (overrides `mode`).
     #[arg(long)]
-    mode: Option<String>,
+    mode: Option<coudepth::Mode>,
     /// Run directory (config.toml, pretrain.csv, checkpoint/); an existing one is resumed.
     #[arg(long, default_value = "runs/pretrain")]
     out: PathBuf,
@@ -21,8 +21,8 @@ pub struct Args {
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     let mut cfg = a.cfg.resolve()?;
-    if let Some(m) = &a.mode {
-        cfg.set(&format!("mode={m}"))?;
+    if let Some(m) = a.mode {
+        cfg.mode = m;
     }
     let pb = bar(1, "pretrain");
     let (_, state) = pretrain(&cfg, &a.out, None, &mut |p| {

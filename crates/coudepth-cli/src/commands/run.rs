@@ -64,7 +64,8 @@ pub fn run_spec(mut spec: Spec, out: &Path, device: Option<&str>, threads: usize
     if outcomes.len() == 1 {
         return Ok(mds.remove(0));
     }
-    let named: Vec<(String, &coudepth::experiment::Outcome)> = outcomes.iter().map(|(s, _, o)| (s.networks[0].clone(), o)).collect();
+    let named: Vec<(String, &coudepth::experiment::Outcome)> =
+        outcomes.iter().map(|(s, _, o)| (s.networks[0].name().to_string(), o)).collect();
     Ok(coudepth::report::experiment::write_comparison(&name, &named, out)?)
 }
 

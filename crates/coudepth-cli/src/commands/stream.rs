@@ -5,7 +5,7 @@
 use crate::commands::online::prepare;
 use crate::common::{ConfigArgs, config_of_run};
 use anyhow::{Context, Result, bail};
-use coudepth::data::splits::{Group, Split};
+use coudepth::data::splits::Split;
 use coudepth::data::stream::{RawFormat, open_source};
 use coudepth::train::deploy::{Outputs, check_state, run_stream};
 use coudepth::train::online::{OnlineSession, SampleSet};
@@ -14,6 +14,26 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
+
+/// Which depth images `--out` gets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Format {
+    /// 16-bit depth PNGs (value = depth · 256).
+    Png16,
+    /// Colour-mapped depth PNGs.
+    Color,
+    /// Both.
+    Both,
+}
+
+/// The replay source besides the stored hard samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ReplaySet {
+    /// The pre-training split of the --from run, rendered on demand.
+    Synthetic,
+    /// None: stored samples only.
+    None,
+}
 
 /// Arguments of `coudepth stream`.
 #[derive(clap::Args)]
@@ -30,15 +50,15 @@ pub struct Args {
     input: Option<String>,
     /// stereo or sfm (must match the run in --from).
     #[arg(long)]
-    mode: Option<String>,
+    mode: Option<coudepth::Mode>,
     /// ft, comoda, reg, rep or prop (overrides online.method).
     #[arg(long)]
-    method: Option<String>,
+    method: Option<coudepth::config::Method>,
     /// every, latest, infer-only or async (overrides stream.policy). `async` infers every frame on
     /// its own thread from the latest published weights while the learner trains meanwhile: for a
     /// camera whose frames must all get depth at its rate.
     #[arg(long)]
-    policy: Option<String>,
+    policy: Option<coudepth::config::Policy>,
     /// Pace the source at this many frames per second (overrides stream.fps; 0 = unpaced).
     #[arg(long)]
     fps: Option<f64>,
@@ -49,8 +69,8 @@ pub struct Args {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Which outputs to write into --out: png16, color or both.
-    #[arg(long, default_value = "both")]
-    format: String,
+    #[arg(long, value_enum, default_value_t = Format::Both)]
+    format: Format,
     /// Also write raw depth to standard output: per frame H·W little-endian f32 (network size).
     #[arg(long)]
     stdout: bool,
@@ -58,8 +78,8 @@ pub struct Args {
     #[arg(long)]
     raw_size: Option<String>,
     /// Pixel format of raw input: rgb24 or rgbf32 (f32 in [0, 1]).
-    #[arg(long, default_value = "rgb24")]
-    raw_format: String,
+    #[arg(long, value_enum, default_value_t = RawFormat::Rgb24)]
+    raw_format: RawFormat,
     /// Intrinsics file: `fx fy cx cy [baseline]` or a 3×3 K [+ baseline], at the source's size.
     #[arg(long)]
     intrinsics: Option<PathBuf>,
@@ -68,8 +88,8 @@ pub struct Args {
     frames: Option<u64>,
     /// Replay source besides the stored hard samples: `synthetic` (the pre-training split of the
     /// --from run, rendered on demand) or `none`.
-    #[arg(long, default_value = "synthetic")]
-    replay_set: String,
+    #[arg(long, value_enum, default_value_t = ReplaySet::Synthetic)]
+    replay_set: ReplaySet,
     /// Only verify the state folder (checkpoint, tensors, replay checksums) and print it.
     #[arg(long)]
     check: bool,
@@ -110,13 +130,14 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     let mut cfg = config_of_run(&a.from, &a.cfg)?;
-    crate::common::check_mode(&a.from, &cfg, a.mode.as_deref())?;
-    for (key, v) in [
-        ("online.method", a.method.clone()),
-        ("stream.policy", a.policy.clone()),
-        ("stream.fps", a.fps.map(|x| x.to_string())),
-        ("stream.save_every", a.save_every.map(|x| x.to_string())),
-    ] {
+    crate::common::check_mode(&a.from, &cfg, a.mode)?;
+    if let Some(m) = a.method {
+        cfg.online.method = m;
+    }
+    if let Some(p) = a.policy {
+        cfg.stream.policy = p;
+    }
+    for (key, v) in [("stream.fps", a.fps.map(|x| x.to_string())), ("stream.save_every", a.save_every.map(|x| x.to_string()))] {
         if let Some(v) = v {
             cfg.set(&format!("{key}={v}"))?;
         }
@@ -125,7 +146,7 @@ pub fn run(a: Args) -> Result<()> {
     let raw = match &a.raw_size {
         Some(s) => {
             let (w, h) = parse_size(s)?;
-            Some((w, h, RawFormat::parse(&a.raw_format)?))
+            Some((w, h, a.raw_format))
         }
         None => None,
     };
@@ -133,27 +154,24 @@ pub fn run(a: Args) -> Result<()> {
     let source = open_source(&input, stereo, cfg.data.width, cfg.data.height, raw, a.intrinsics.as_deref())
         .with_context(|| format!("opening --input {input}"))?;
     let p = prepare(cfg.clone(), &a.from)?;
-    let replay: Box<dyn SampleSet> = match a.replay_set.as_str() {
-        "synthetic" => {
-            let mut groups = vec![Group::parse(&cfg.data.online_group)?];
-            let other = Group::parse(&cfg.data.other_group)?;
-            if !groups.contains(&other) {
-                groups.push(other);
+    let replay: Box<dyn SampleSet> = match a.replay_set {
+        ReplaySet::Synthetic => {
+            let mut groups = vec![cfg.data.online_group];
+            if !groups.contains(&cfg.data.other_group) {
+                groups.push(cfg.data.other_group);
             }
             Box::new(SyntheticSet::new(&cfg, &groups, Split::Pretrain))
         }
-        "none" => Box::new(Vec::new()),
-        s => bail!("--replay-set '{s}': expected synthetic or none"),
+        ReplaySet::None => Box::new(Vec::new()),
     };
     let mut session = OnlineSession::open(&cfg, p.learner, replay.as_ref(), p.tracker_init, &a.state)?;
     if session.resumed() {
         eprintln!("continuing the state in {} (step {})", a.state.display(), session.state.step);
     }
-    let (png16, color) = match a.format.as_str() {
-        "both" => (true, true),
-        "png16" => (true, false),
-        "color" => (false, true),
-        f => bail!("--format '{f}': expected png16, color or both"),
+    let (png16, color) = match a.format {
+        Format::Both => (true, true),
+        Format::Png16 => (true, false),
+        Format::Color => (false, true),
     };
     let mut outputs = Outputs {
         dir: a.out.clone(),

@@ -3,7 +3,7 @@
 //! statistics excluded), added as `γ·D_t·L_reg`. The anchor is the parameters one optimiser step
 //! earlier: one extra copy, updated in place, no extra forward or backward pass.
 
-use crate::train::adam::trainable;
+use crate::model::trainable;
 use tch::{Kind, Tensor, nn};
 
 /// The anchor copy and the penalty.

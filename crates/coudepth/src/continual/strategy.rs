@@ -1,45 +1,8 @@
 //! The methods compared in every table (METHOD.md §3.4) and how a step chooses its data.
 
-use crate::error::{Error, Result};
-use serde::{Deserialize, Serialize};
-
-/// A continual-learning method.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Fine-tuning: every online frame once, plain Adam.
-    Ft,
-    /// CoMoDA as the paper re-implements it: replay of the pre-training set only, coin flip.
-    Comoda,
-    /// Regulariser only (ablation).
-    Reg,
-    /// Replay only (ablation).
-    Rep,
-    /// The proposed method: replay + regulariser.
-    Prop,
-}
+pub use crate::config::Method;
 
 impl Method {
-    /// All methods in table order.
-    pub const ALL: [Method; 5] = [Method::Ft, Method::Comoda, Method::Reg, Method::Rep, Method::Prop];
-    /// Parses `ft`, `comoda`, `reg`, `rep`, `prop`.
-    pub fn parse(s: &str) -> Result<Method> {
-        Method::ALL.iter().copied().find(|m| m.name() == s.to_ascii_lowercase()).ok_or_else(|| Error::Unknown {
-            what: "method",
-            name: s.into(),
-            known: "ft, comoda, reg, rep, prop".into(),
-        })
-    }
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Ft => "ft",
-            Method::Comoda => "comoda",
-            Method::Reg => "reg",
-            Method::Rep => "rep",
-            Method::Prop => "prop",
-        }
-    }
     /// Table label.
     pub fn label(self) -> &'static str {
         match self {

@@ -38,13 +38,12 @@ pub fn default_intrinsics() -> Intrinsics {
 /// The paper's split of NYU under `cfg.data.nyu_root`, read when asked for. Only SfM uses NYU (a
 /// stereo config asks for a stereo dataset).
 pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
-    if cfg.data.nyu_root.is_empty() {
+    let Some(root) = cfg.data.nyu_root.as_deref() else {
         return Err(Error::config("data.nyu_root", "is empty: set it to the rectified NYU v2 root"));
-    }
+    };
     if cfg.mode != Mode::Sfm {
         return Err(Error::config("data.other_group", "NYU v2 is monocular: the indoor group is for --mode sfm"));
     }
-    let root = Path::new(&cfg.data.nyu_root);
     let (w, h) = (cfg.data.width, cfg.data.height);
     if split == Split::Test {
         return test_set(&root.join("test"), w, h);
@@ -145,8 +144,8 @@ mod tests {
         }
         let mut cfg = Config::tiny();
         cfg.mode = Mode::Sfm;
-        cfg.data.dataset = "real".into();
-        cfg.data.nyu_root = d.path().display().to_string();
+        cfg.data.dataset = crate::config::Dataset::Real;
+        cfg.data.nyu_root = Some(d.path().to_path_buf());
         cfg.data.frame_gap_indoor = 1;
         let pre = split(&cfg, Split::Pretrain).unwrap();
         assert_eq!(pre.len(), 2 + 3);

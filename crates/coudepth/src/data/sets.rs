@@ -10,7 +10,7 @@ use super::kitti::{self, KittiRaw, TestFrame};
 use super::sample::{Sample, VideoSample};
 use super::splits::{Group, Split, render_split};
 use super::{nyu, vkitti};
-use crate::config::{Config, Mode};
+use crate::config::{Config, Dataset, Mode};
 use crate::error::{Error, Result};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -117,14 +117,13 @@ impl SampleSet for Chain {
 /// The samples of `split` of `group` under `cfg` (mode, resolution, dataset roots), in order:
 /// rendered into memory for the synthetic world, listed lazily for real datasets.
 pub fn split_set(cfg: &Config, group: Group, split: Split) -> Result<Box<dyn SampleSet>> {
-    match cfg.data.dataset.as_str() {
-        "synthetic" => Ok(Box::new(render_split(cfg, group, split, &mut || {}))),
-        "real" => Ok(Box::new(match group {
+    match cfg.data.dataset {
+        Dataset::Synthetic => Ok(Box::new(render_split(cfg, group, split, &mut || {}))),
+        Dataset::Real => Ok(Box::new(match group {
             Group::Outdoor => kitti_split(cfg, split)?,
             Group::Weather => vkitti::split(cfg, split)?,
             Group::Indoor => nyu::split(cfg, split)?,
         })),
-        d => Err(Error::config("data.dataset", format!("'{d}' is not one of synthetic, real"))),
     }
 }
 
@@ -142,8 +141,7 @@ pub fn split_samples(cfg: &Config, group: Group, split: Split) -> Result<Vec<Sam
 /// the pre-training splits of the online group and — when its dataset is available — of the other
 /// group.
 pub fn online_data(cfg: &Config) -> Result<(Box<dyn SampleSet>, Box<dyn SampleSet>)> {
-    let online = Group::parse(&cfg.data.online_group)?;
-    let other = Group::parse(&cfg.data.other_group)?;
+    let (online, other) = (cfg.data.online_group, cfg.data.other_group);
     let stream = split_set(cfg, online, Split::Online)?;
     let mut pre = vec![split_set(cfg, online, Split::Pretrain)?];
     if available(cfg, other) {
@@ -157,27 +155,24 @@ pub fn online_data(cfg: &Config) -> Result<(Box<dyn SampleSet>, Box<dyn SampleSe
 /// Whether the dataset of `group` is available under `cfg` (always for the synthetic world; a
 /// configured root for real data).
 pub fn available(cfg: &Config, group: Group) -> bool {
-    cfg.data.dataset == "synthetic"
-        || !match group {
+    cfg.data.dataset == Dataset::Synthetic
+        || match group {
             Group::Outdoor => &cfg.data.kitti_root,
             Group::Weather => &cfg.data.vkitti_root,
             Group::Indoor => &cfg.data.nyu_root,
         }
-        .is_empty()
+        .is_some()
 }
 
-fn required<'a>(v: &'a str, key: &str) -> Result<&'a Path> {
-    if v.is_empty() {
-        return Err(Error::config(key, "is empty: set it to the dataset's root folder"));
-    }
-    Ok(Path::new(v))
+/// The path of an optional root, or an error naming its key.
+pub fn required<'a>(v: &'a Option<PathBuf>, key: &str) -> Result<&'a Path> {
+    v.as_deref().ok_or_else(|| Error::config(key, "is empty: set it to the dataset's root folder"))
 }
 
 fn eigen_frames(cfg: &Config) -> Result<Vec<TestFrame>> {
-    if cfg.data.kitti_eigen_list.is_empty() {
+    let Some(p) = cfg.data.kitti_eigen_list.as_deref() else {
         return Ok(Vec::new());
-    }
-    let p = Path::new(&cfg.data.kitti_eigen_list);
+    };
     kitti::parse_split_file(&kitti::read_bounded(p, 16 << 20)?, p)
 }
 
@@ -191,14 +186,12 @@ fn cap(n: usize, cfg: &Config) -> usize {
 pub fn kitti_split(cfg: &Config, split: Split) -> Result<LazySet> {
     let root = required(&cfg.data.kitti_root, "data.kitti_root")?;
     let raw = Arc::new(KittiRaw::open(root)?);
-    let cats = if cfg.data.kitti_categories.is_empty() {
-        kitti::parse_categories(kitti::CATEGORIES, Path::new("kitti_categories.txt"))?
-    } else {
-        let p = Path::new(&cfg.data.kitti_categories);
-        kitti::parse_categories(&kitti::read_bounded(p, 1 << 20)?, p)?
+    let cats = match cfg.data.kitti_categories.as_deref() {
+        None => kitti::parse_categories(kitti::CATEGORIES, Path::new("kitti_categories.txt"))?,
+        Some(p) => kitti::parse_categories(&kitti::read_bounded(p, 1 << 20)?, p)?,
     };
     let eigen = eigen_frames(cfg)?;
-    let gt_dir: Option<PathBuf> = (!cfg.data.kitti_gt.is_empty()).then(|| PathBuf::from(&cfg.data.kitti_gt));
+    let gt_dir: Option<PathBuf> = cfg.data.kitti_gt.clone();
     let (w, h, mode) = (cfg.data.width, cfg.data.height, cfg.mode);
     let mut out = LazySet::default();
     if split == Split::Test {
@@ -250,8 +243,8 @@ pub fn kitti_split(cfg: &Config, split: Split) -> Result<LazySet> {
     let gap = cfg.data.frame_gap.max(1);
     let mut found = 0;
     for (cat, name) in &drives {
-        if cfg.mode == Mode::Sfm && !cfg.data.kitti_sfm_root.is_empty() {
-            let dump = Path::new(&cfg.data.kitti_sfm_root).join(format!("{name}_02"));
+        if let (Mode::Sfm, Some(sfm_root)) = (cfg.mode, &cfg.data.kitti_sfm_root) {
+            let dump = sfm_root.join(format!("{name}_02"));
             if dump.is_dir() {
                 found += 1;
                 out.extend(dump_pairs(&dump, gap, w, h, cat, cfg)?);
@@ -338,9 +331,9 @@ mod tests {
         let (w, h) = (160u32, 48u32);
         let list = kitti::fixture::write(d.path(), w, h, 4).unwrap();
         let mut cfg = Config::tiny();
-        cfg.data.dataset = "real".into();
-        cfg.data.kitti_root = d.path().display().to_string();
-        cfg.data.kitti_eigen_list = list.display().to_string();
+        cfg.data.dataset = crate::config::Dataset::Real;
+        cfg.data.kitti_root = Some(d.path().to_path_buf());
+        cfg.data.kitti_eigen_list = Some(list.to_path_buf());
         let pre = split_samples(&cfg, Group::Outdoor, Split::Pretrain).unwrap();
         let online = split_samples(&cfg, Group::Outdoor, Split::Online).unwrap();
         let test = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap();
@@ -378,7 +371,7 @@ mod tests {
         let seven = crate::data::DepthMap { width: w, height: h, data: vec![7.0; (w * h) as usize] };
         crate::data::io::save_depth_npy(&seven, &g.join("2011_09_26_drive_0002_sync/0000000000.npy")).unwrap();
         crate::data::io::save_depth_png16(&seven, 256.0, &g.join("2011_09_26_drive_0002_sync/0000000002.png")).unwrap();
-        cfg.data.kitti_gt = g.display().to_string();
+        cfg.data.kitti_gt = Some(g.to_path_buf());
         let test = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap();
         for s in &test {
             assert_eq!(s.gt(true).unwrap().get(3, 3), 7.0);
@@ -401,7 +394,7 @@ mod tests {
         std::fs::write(g.join("2011_09_26_drive_0002_sync/0000000000.npy"), b"junk").unwrap();
         let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();
         assert!(e.contains("0000000000.npy"), "{e}");
-        cfg.data.kitti_gt.clear();
+        cfg.data.kitti_gt = None;
         // SfM: pairs (i, i + gap) per drive.
         cfg.mode = Mode::Sfm;
         cfg.data.frame_gap = 1;
@@ -417,13 +410,13 @@ mod tests {
             image::RgbImage::from_pixel(104, 32, image::Rgb([i * 30, 10, 10])).save(dd.join(format!("{i:010}.jpg"))).unwrap();
         }
         std::fs::write(dd.join("cam.txt"), "60.0 0 51.5\n0 60.0 15.5\n0 0 1\n").unwrap();
-        cfg.data.kitti_sfm_root = dump.display().to_string();
+        cfg.data.kitti_sfm_root = Some(dump.to_path_buf());
         let pre = split_samples(&cfg, Group::Outdoor, Split::Pretrain).unwrap();
         assert_eq!(pre.len(), 5 + 3);
         let Sample::Video(v) = &pre[0] else { panic!("video expected") };
         assert!(v.id.contains("drive_0015_sync_02"));
         assert!((v.k.unwrap().fx - 60.0 * cfg.data.width as f64 / 104.0).abs() < 1e-9);
-        cfg.data.kitti_sfm_root.clear();
+        cfg.data.kitti_sfm_root = None;
         // Splits are read on demand: listing is cheap, and a file removed after listing is an
         // error naming it when (and only when) its sample is loaded.
         cfg.mode = Mode::Stereo;
@@ -436,7 +429,7 @@ mod tests {
         assert!(e.contains("image_03/data/0000000003.png"), "{e}");
         cfg.mode = Mode::Sfm;
         // Without the Eigen list there is no test set, and the error says which key to set.
-        cfg.data.kitti_eigen_list.clear();
+        cfg.data.kitti_eigen_list = None;
         let e = split_samples(&cfg, Group::Outdoor, Split::Test).unwrap_err().to_string();
         assert!(e.contains("data.kitti_eigen_list"), "{e}");
     }

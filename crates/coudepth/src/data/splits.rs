@@ -12,20 +12,9 @@
 
 use super::sample::Sample;
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
+pub use crate::config::Group;
 use crate::config::{Config, DataConfig, Mode};
-use crate::error::{Error, Result};
 use std::collections::HashMap;
-
-/// A dataset group of the synthetic world.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Group {
-    /// Outdoor driving (KITTI-like).
-    Outdoor,
-    /// Indoor hand-held (NYU-like).
-    Indoor,
-    /// Outdoor with appearance variations (virtual-KITTI-like).
-    Weather,
-}
 
 /// Which split of a group.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -39,28 +28,6 @@ pub enum Split {
 }
 
 impl Group {
-    /// Parses `outdoor`, `indoor` or `weather`.
-    pub fn parse(s: &str) -> Result<Group> {
-        match s {
-            "outdoor" => Ok(Group::Outdoor),
-            "indoor" => Ok(Group::Indoor),
-            "weather" => Ok(Group::Weather),
-            _ => Err(Error::Unknown { what: "group", name: s.into(), known: "outdoor, indoor, weather".into() }),
-        }
-    }
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Group::Outdoor => "outdoor",
-            Group::Indoor => "indoor",
-            Group::Weather => "weather",
-        }
-    }
-    /// Whether depths are capped at the indoor maximum.
-    pub fn indoor(self) -> bool {
-        self == Group::Indoor
-    }
-
     /// The pre-training domains.
     pub fn pretrain_domains(self) -> Vec<Domain> {
         let d = |k, l| Domain { kind: k, look: l };

@@ -316,24 +316,17 @@ impl FrameSource for SyntheticSource {
     }
 }
 
-/// Pixel format of raw frames.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum RawFormat {
-    /// 3 bytes a pixel.
-    Rgb24,
-    /// 3 little-endian f32 a pixel, in [0, 1].
-    RgbF32,
-}
+crate::config::choice!(
+    /// Pixel format of raw frames.
+    RawFormat, "raw pixel format" {
+        /// 3 bytes a pixel.
+        Rgb24 = "rgb24",
+        /// 3 little-endian f32 a pixel, in [0, 1].
+        RgbF32 = "rgbf32",
+    }
+);
 
 impl RawFormat {
-    /// Parses `rgb24` or `rgbf32`.
-    pub fn parse(s: &str) -> Result<Self> {
-        match s {
-            "rgb24" => Ok(RawFormat::Rgb24),
-            "rgbf32" => Ok(RawFormat::RgbF32),
-            _ => Err(Error::Unknown { what: "raw pixel format", name: s.into(), known: "rgb24, rgbf32".into() }),
-        }
-    }
     fn bytes_per_pixel(self) -> usize {
         match self {
             RawFormat::Rgb24 => 3,

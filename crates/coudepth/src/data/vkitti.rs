@@ -178,10 +178,9 @@ pub fn sequences(root: &Path, variations: &[&str]) -> Result<Vec<VkittiSequence>
 
 /// The paper's split of virtual KITTI 2 under `cfg.data.vkitti_root`, read when asked for.
 pub fn split(cfg: &Config, split: Split) -> Result<super::sets::LazySet> {
-    if cfg.data.vkitti_root.is_empty() {
+    let Some(root) = cfg.data.vkitti_root.as_deref() else {
         return Err(Error::config("data.vkitti_root", "is empty: set it to the Virtual KITTI 2 root"));
-    }
-    let root = Path::new(&cfg.data.vkitti_root);
+    };
     let vars: Vec<&str> = match split {
         Split::Pretrain => PRETRAIN.to_vec(),
         Split::Online => ONLINE.to_vec(),
@@ -276,8 +275,8 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         write_tree(d.path(), 10);
         let mut cfg = Config::tiny();
-        cfg.data.dataset = "real".into();
-        cfg.data.vkitti_root = d.path().display().to_string();
+        cfg.data.dataset = crate::config::Dataset::Real;
+        cfg.data.vkitti_root = Some(d.path().to_path_buf());
         // Pre-training: clone and fog (rain is online) of both scenes, first 9 of 10 frames.
         let pre = split(&cfg, Split::Pretrain).unwrap();
         assert_eq!(pre.len(), 2 * 2 * 9);

@@ -109,15 +109,7 @@ pub fn in_garg_crop(v: u32, u: u32, h: u32, w: u32) -> bool {
     v >= r0 && v < r1 && u >= c0 && u < c1
 }
 
-/// Median of a non-empty slice (mean of the two middle values for even lengths).
-pub fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
-}
+pub use crate::stats::median;
 
 /// Metrics of one frame: `pred` and `gt` in metres at the same resolution. Returns `None` when
 /// no pixel is valid. Also returns the median-scaling ratio used (1 without scaling).

@@ -1,5 +1,6 @@
 //! Evaluation: metrics, the protocol (caps, crop, clamp, scaling), and per-domain results.
 
+pub mod boundaries;
 pub mod metrics;
 pub mod realframes;
 pub mod stereo_benchmark;
@@ -34,7 +35,7 @@ pub fn protocol_for(cfg: &Config, indoor: bool, median_scaling: bool) -> Protoco
     Protocol {
         min_depth: cfg.eval.min_depth,
         max_depth: if indoor { cfg.eval.max_depth_indoor } else { cfg.eval.max_depth_outdoor },
-        garg_crop: !indoor && cfg.eval.crop == "garg",
+        garg_crop: !indoor && cfg.eval.crop == crate::config::Crop::Garg,
         median_scaling,
         clamp: cfg.eval.clamp,
     }

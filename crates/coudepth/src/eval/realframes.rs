@@ -92,6 +92,24 @@ pub fn predicted_error(l: &SfmLearner, target: &Frame, reference: &Frame, width:
     Ok(warp_error(&t, &r, &depth, &kk, &pose).0)
 }
 
+/// How an RGB-D camera's files read: depth units and colour intrinsics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RgbdCamera {
+    /// Depth PNG value per metre.
+    pub depth_scale: f32,
+    /// fx, fy, cx, cy of the colour image, pixels (fy < 0 for a y-up image convention).
+    pub fxfycxcy: [f64; 4],
+}
+
+impl RgbdCamera {
+    /// A Kinect v1 as in TUM RGB-D / slambook2 (`../shared/data/slambook2_rgbd_kinect`): depth
+    /// in millimetres, the colour camera's factory intrinsics at 640×480.
+    pub const KINECT: RgbdCamera = RgbdCamera { depth_scale: 1000.0, fxfycxcy: [518.0, 519.0, 325.5, 253.5] };
+    /// ICL-NUIM's synthetic living room: depth in 1/5000 m; its published fy is negative (the
+    /// renderer's y axis points up).
+    pub const ICL_NUIM: RgbdCamera = RgbdCamera { depth_scale: 5000.0, fxfycxcy: [481.2, -480.0, 319.5, 239.5] };
+}
+
 /// An RGB-D sequence in the layout above.
 pub struct RgbdSequence {
     /// Colour frames.
@@ -105,8 +123,9 @@ pub struct RgbdSequence {
 }
 
 impl RgbdSequence {
-    /// Loads frames 1..=n of `dir` with depth `scale` and intrinsics (fx, fy, cx, cy).
-    pub fn load(dir: &Path, scale: f32, fxfycxcy: [f64; 4]) -> Result<RgbdSequence> {
+    /// Loads frames 1..=n of `dir` as read by `camera` (depth units, intrinsics).
+    pub fn load(dir: &Path, camera: &RgbdCamera) -> Result<RgbdSequence> {
+        let (scale, fxfycxcy) = (camera.depth_scale, camera.fxfycxcy);
         let pp = dir.join("pose.txt");
         let text = std::fs::read_to_string(&pp).map_err(|e| Error::io(&pp, e))?;
         let mut poses = Vec::new();

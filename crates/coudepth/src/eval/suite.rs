@@ -3,7 +3,7 @@
 //! the calibration); SfM depth is median-scaled per frame.
 
 use super::{EvalResult, evaluate, median_gt_depth, protocol_for};
-use crate::config::{Config, Mode};
+use crate::config::{Config, Dataset, Mode};
 use crate::data::sample::{DepthMap, Sample};
 use crate::data::sets::split_samples;
 use crate::data::splits::{Group, Split};
@@ -27,10 +27,10 @@ impl TestSet {
     pub fn load(cfg: &Config, group: Group) -> Result<TestSet> {
         let samples = split_samples(cfg, group, Split::Test)?;
         if samples.is_empty() {
-            let key = match (cfg.data.dataset.as_str(), group) {
-                ("real", Group::Outdoor) => "data.kitti_root / data.kitti_eigen_list",
-                ("real", Group::Indoor) => "data.nyu_root",
-                ("real", Group::Weather) => "data.vkitti_root",
+            let key = match (cfg.data.dataset, group) {
+                (Dataset::Real, Group::Outdoor) => "data.kitti_root / data.kitti_eigen_list",
+                (Dataset::Real, Group::Indoor) => "data.nyu_root",
+                (Dataset::Real, Group::Weather) => "data.vkitti_root",
                 _ => "data.test_sequences",
             };
             return Err(Error::config(key, format!("the `{}` test set has 0 frames", group.name())));
@@ -85,41 +85,4 @@ pub fn eval_rows(cfg: &Config, l: &Learner, sets: &[TestSet]) -> Result<BTreeMap
         row.insert(s.group.name().to_string(), r);
     }
     Ok(row)
-}
-
-/// Markdown: one table per test set (rows × metrics) and one per-domain AbsRel table.
-pub fn suite_markdown(suite: &Suite, title: &str) -> String {
-    let mut out = format!("## {title}\n\n");
-    let sets: Vec<String> = suite.rows.first().map(|r| r.1.keys().cloned().collect()).unwrap_or_default();
-    for set in &sets {
-        let rows: Vec<(String, crate::eval::Metrics)> =
-            suite.rows.iter().filter_map(|(n, m)| m.get(set).map(|r| (n.clone(), r.mean))).collect();
-        let first = suite.rows.first().and_then(|r| r.1.get(set));
-        let (frames, dropped) = first.map(|r| (r.frames, r.dropped)).unwrap_or((0, 0));
-        let left_out = if dropped > 0 { format!("; {dropped} left out without ground truth") } else { String::new() };
-        out.push_str(&format!("### test set `{set}` ({frames} frames{left_out})\n\n"));
-        out.push_str(&crate::report::metrics_table(&rows));
-        out.push('\n');
-        let domains: Vec<String> =
-            suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.per_domain.keys().cloned().collect()).unwrap_or_default();
-        out.push_str("AbsRel per domain:\n\n| method |");
-        for d in &domains {
-            out.push_str(&format!(" {d} |"));
-        }
-        out.push_str("\n|---|");
-        for _ in &domains {
-            out.push_str("---:|");
-        }
-        out.push('\n');
-        for (n, m) in &suite.rows {
-            out.push_str(&format!("| {n} |"));
-            for d in &domains {
-                let v = m.get(set).and_then(|r| r.per_domain.get(d)).map(|x| x.abs_rel).unwrap_or(f64::NAN);
-                out.push_str(&format!(" {v:.4} |"));
-            }
-            out.push('\n');
-        }
-        out.push('\n');
-    }
-    out
 }

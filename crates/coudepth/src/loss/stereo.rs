@@ -21,7 +21,7 @@ pub struct StereoLoss {
 pub fn stereo_loss(left: &Tensor, right: &Tensor, disp: &Tensor, cfg: &LossConfig) -> StereoLoss {
     let recon = reconstruct_right_from_left(left, disp);
     let photo = photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float);
-    let edges = if cfg.stereo_smooth_edges == "target" { right } else { left };
+    let edges = if cfg.stereo_smooth_edges == crate::config::SmoothEdges::Target { right } else { left };
     let smooth = edge_aware_smoothness(disp, edges);
     let total = &photo + &smooth * cfg.smooth_weight;
     StereoLoss { total, photometric: photo, smoothness: smooth }

@@ -10,13 +10,11 @@ pub mod hrnet;
 pub mod pose;
 pub mod resnet;
 
-use crate::config::ModelConfig;
-use crate::error::{Error, Result};
+use crate::config::{ModelConfig, Network};
+use crate::error::Result;
 use tch::{Tensor, nn};
 
-/// The smallest input side, pixels: the encoder downsamples by 32 and the decoder's reflection
-/// padding needs at least 2 pixels at the coarsest scale (a 32-pixel side fails in libtorch).
-pub const MIN_INPUT_SIDE: u32 = 64;
+pub use crate::config::MIN_INPUT_SIDE;
 
 /// The disparity generator (`model.network`): encoder + decoder + sigmoid head.
 #[derive(Debug)]
@@ -35,19 +33,18 @@ pub enum DispNet {
 impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo).
     pub fn new(path: &nn::Path, cfg: &ModelConfig, in_channels: i64) -> Result<Self> {
-        let bf16 = cfg.bf16()?;
-        match cfg.network.as_str() {
-            "resnet18" => {
+        let bf16 = cfg.bf16();
+        match cfg.network {
+            Network::Resnet18 => {
                 let encoder =
                     resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, false, bf16);
                 let decoder =
                     decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads, bf16);
                 Ok(DispNet::ResNet { encoder, decoder })
             }
-            "diffnet" => {
+            Network::Diffnet => {
                 Ok(DispNet::Diff(diffnet::DiffNet::new(path, in_channels, &cfg.hrnet, &cfg.decoder_channels, cfg.unused_heads, bf16)))
             }
-            n => Err(Error::config("model.network", format!("'{n}' is not available (known: resnet18, diffnet)"))),
         }
     }
 
@@ -65,7 +62,7 @@ impl DispNet {
 
 /// Whether the pose network has CBAM blocks: DiffNet's does (ResNet18 + CBAM).
 pub fn pose_cbam(cfg: &ModelConfig) -> bool {
-    cfg.network == "diffnet"
+    cfg.network == Network::Diffnet
 }
 
 /// Stereo disparity as a fraction of the image width: `max_disp · sigmoid` (paper: 0.3).
@@ -76,6 +73,13 @@ pub fn stereo_disparity(sigmoid: &Tensor, max_disp: f64) -> Tensor {
 /// SfM disparity `10·sigmoid + 0.01` (scale-ambiguous inverse depth); depth = 1 / disparity.
 pub fn sfm_disparity(sigmoid: &Tensor) -> Tensor {
     sigmoid * 10.0 + 0.01
+}
+
+/// The trainable variables of `vs`, sorted by name (BN running statistics excluded).
+pub fn trainable(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
 }
 
 /// Number of scalar parameters in trainable variables of `vs` (BN γ/β included, running
@@ -126,6 +130,8 @@ mod tests {
         assert!(d.max().double_value(&[]) <= 0.3);
         let s = sfm_disparity(&y);
         assert!(s.min().double_value(&[]) >= 0.01 && s.max().double_value(&[]) <= 10.01);
-        assert!(DispNet::new(&vs.root(), &ModelConfig { network: "vgg".into(), ..cfg }, 3).is_err());
+        // An unknown network is refused where it is named: the config (the type has no other value).
+        let e = crate::Config::tiny().set("model.network=vgg").unwrap_err().to_string();
+        assert!(e.contains("model.network") && e.contains("resnet18"), "{e}");
     }
 }

@@ -3,12 +3,12 @@
 //! qualitative strips. Written as `report.md`, `results.csv` and PNGs.
 
 use super::plots::{self, Series};
-use crate::config::Config;
-use crate::continual::Method;
+use crate::config::{Config, Mode};
 use crate::error::{Error, Result};
 use crate::eval::Metrics;
 use crate::experiment::{Outcome, per_domain, table_rows, test_sets};
 use crate::train::Learner;
+use crate::train::online::{StepRecord, read_log};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -42,29 +42,14 @@ fn metric_table(rows: &[(String, Metrics, Metrics, usize)]) -> String {
     s
 }
 
-fn read_online_csv(path: &Path) -> Vec<(f64, f64, f64, bool, bool, f64)> {
-    // (position, loss, d_t, replay, stored, memory_frames)
-    let Ok(t) = std::fs::read_to_string(path) else { return Vec::new() };
-    t.lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            if f.len() < 11 {
-                return None;
-            }
-            Some((f[1].parse().ok()?, f[3].parse().ok()?, f[4].parse().ok()?, f[6] == "1", f[7] == "1", f[9].parse().ok()?))
-        })
-        .collect()
-}
-
 /// Every mean result of `o` in CSV order: (method, seed, "tdp"/"ndp", metrics), the pre-trained
 /// model first as method "none", seed 0.
 fn each_result(o: &Outcome, mut f: impl FnMut(&str, u64, &str, &Metrics)) {
     f("none", 0, "tdp", &o.none.0.mean);
     f("none", 0, "ndp", &o.none.1.mean);
     for c in &o.cells {
-        f(&c.method, c.seed, "tdp", &c.tdp.mean);
-        f(&c.method, c.seed, "ndp", &c.ndp.mean);
+        f(c.method.name(), c.seed, "tdp", &c.tdp.mean);
+        f(c.method.name(), c.seed, "ndp", &c.ndp.mean);
     }
 }
 
@@ -120,7 +105,11 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
         sp.other_group,
         sp.preset,
         sp.seeds.len(),
-        if sp.mode == "sfm" { "SfM depth is median-scaled per frame." } else { "Stereo depth is metric (f_x·B / disparity), unscaled." }
+        if sp.mode == Mode::Sfm {
+            "SfM depth is median-scaled per frame."
+        } else {
+            "Stereo depth is metric (f_x·B / disparity), unscaled."
+        }
     );
     let rows = table_rows(o);
     md.push_str("## TDP\n\n");
@@ -165,7 +154,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     md.push('\n');
     let mut forget_series: Vec<Series> = Vec::new();
     for c in &first_cells {
-        let label = Method::parse(&c.method).map(|m| m.label()).unwrap_or("?");
+        let label = c.method.label();
         for (set, idx, none) in [("NDP", 2usize, o.none.1.mean.abs_rel), ("TDP", 1, o.none.0.mean.abs_rel)] {
             let _ = write!(md, "| {label} | {set} | {none:.4} |");
             let mut pts = vec![(0.0, none)];
@@ -203,17 +192,22 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let mut mem_series: Vec<Series> = Vec::new();
     for c in &first_cells {
         let csv = out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("online.csv");
-        let rows = read_online_csv(&csv);
-        if rows.is_empty() {
-            continue;
-        }
-        let online: Vec<_> = rows.iter().filter(|r| !r.3).collect();
-        let loss: Series = ("loss L_t (online steps)".into(), online.iter().map(|r| (r.0, r.1)).collect());
-        let dt: Series = ("D_t (online steps)".into(), online.iter().map(|r| (r.0, r.2.min(50.0))).collect());
-        let stored: Series = ("stored (D_t > 1)".into(), rows.iter().filter(|r| r.4).map(|r| (r.0, r.2.min(50.0))).collect());
+        let rows = match read_log(&csv) {
+            Ok(r) if !r.is_empty() => r,
+            Ok(_) => continue,
+            Err(e) => {
+                tracing::warn!("no stream plots for {}: {e}", c.method);
+                continue;
+            }
+        };
+        let pos = |r: &StepRecord| r.position as f64;
+        let online: Vec<_> = rows.iter().filter(|r| !r.replay).collect();
+        let loss: Series = ("loss L_t (online steps)".into(), online.iter().map(|r| (pos(r), r.loss)).collect());
+        let dt: Series = ("D_t (online steps)".into(), online.iter().map(|r| (pos(r), r.d_t.min(50.0))).collect());
+        let stored: Series = ("stored (D_t > 1)".into(), rows.iter().filter(|r| r.stored).map(|r| (pos(r), r.d_t.min(50.0))).collect());
         let vl: Vec<f64> = c.boundaries.iter().map(|&b| b as f64).collect();
         let p = out.join(format!("stream_{}.png", c.method));
-        let label = Method::parse(&c.method).map(|m| m.label()).unwrap_or("?");
+        let label = c.method.label();
         if let Err(e) = plots::lines(
             &p,
             &format!("{label}: novelty D_t over the stream (grey = true domain changes, capped at 50)"),
@@ -237,7 +231,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
         ) {
             tracing::warn!("{e}");
         }
-        mem_series.push((label.to_string(), rows.iter().map(|r| (r.0, r.5)).collect()));
+        mem_series.push((label.to_string(), rows.iter().map(|r| (pos(r), r.memory_frames as f64)).collect()));
     }
     if !mem_series.is_empty()
         && let Err(e) = plots::lines(
@@ -262,7 +256,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     for c in &first_cells {
         let mut l = Learner::new(cfg, device)?;
         crate::train::checkpoint::load_model(&out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("checkpoint"), l.vs_mut())?;
-        models.push((c.method.clone(), l));
+        models.push((c.method.name().to_string(), l));
     }
     let left = cfg.eval.stereo_left_gt;
     let mut strip = Vec::new();
@@ -274,7 +268,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
             let mut preds = Vec::new();
             for (_, l) in &models {
                 let p = l.predict_depth(x, left)?;
-                preds.push(if sp.mode == "sfm" { crate::eval::median_scaled(&p, gt) } else { p });
+                preds.push(if sp.mode == Mode::Sfm { crate::eval::median_scaled(&p, gt) } else { p });
             }
             strip.push((x.image(left).clone(), gt.clone(), preds));
         }

@@ -6,6 +6,7 @@ pub mod plots;
 use crate::data::io;
 use crate::data::sample::{DepthMap, Frame};
 use crate::eval::Metrics;
+use crate::eval::suite::Suite;
 
 /// A markdown table: one row per (name, metrics), the best value of each column in bold
 /// (lowest for errors, highest for δ accuracies).
@@ -38,6 +39,43 @@ pub fn metrics_table(rows: &[(String, Metrics)]) -> String {
         s.push('\n');
     }
     s
+}
+
+/// Markdown: one table per test set (rows × metrics) and one per-domain AbsRel table.
+pub fn suite_markdown(suite: &Suite, title: &str) -> String {
+    let mut out = format!("## {title}\n\n");
+    let sets: Vec<String> = suite.rows.first().map(|r| r.1.keys().cloned().collect()).unwrap_or_default();
+    for set in &sets {
+        let rows: Vec<(String, crate::eval::Metrics)> =
+            suite.rows.iter().filter_map(|(n, m)| m.get(set).map(|r| (n.clone(), r.mean))).collect();
+        let first = suite.rows.first().and_then(|r| r.1.get(set));
+        let (frames, dropped) = first.map(|r| (r.frames, r.dropped)).unwrap_or((0, 0));
+        let left_out = if dropped > 0 { format!("; {dropped} left out without ground truth") } else { String::new() };
+        out.push_str(&format!("### test set `{set}` ({frames} frames{left_out})\n\n"));
+        out.push_str(&metrics_table(&rows));
+        out.push('\n');
+        let domains: Vec<String> =
+            suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.per_domain.keys().cloned().collect()).unwrap_or_default();
+        out.push_str("AbsRel per domain:\n\n| method |");
+        for d in &domains {
+            out.push_str(&format!(" {d} |"));
+        }
+        out.push_str("\n|---|");
+        for _ in &domains {
+            out.push_str("---:|");
+        }
+        out.push('\n');
+        for (n, m) in &suite.rows {
+            out.push_str(&format!("| {n} |"));
+            for d in &domains {
+                let v = m.get(set).and_then(|r| r.per_domain.get(d)).map(|x| x.abs_rel).unwrap_or(f64::NAN);
+                out.push_str(&format!(" {v:.4} |"));
+            }
+            out.push('\n');
+        }
+        out.push('\n');
+    }
+    out
 }
 
 /// A qualitative strip: for each frame, its image, the colour-mapped ground truth and the

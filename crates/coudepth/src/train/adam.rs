@@ -25,12 +25,7 @@ pub struct Adam {
     v: Vec<Tensor>,
 }
 
-/// The trainable variables of `vs`, sorted by name (BN running statistics excluded).
-pub fn trainable(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
-}
+pub use crate::model::trainable;
 
 impl Adam {
     /// Fresh state (zero moments) for every trainable variable of `vs`.

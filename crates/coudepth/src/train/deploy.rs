@@ -46,32 +46,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, TrySendError};
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-/// The real-time policy.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Policy {
-    /// Learn on every frame; the input waits.
-    Every,
-    /// Infer every frame, learn on the newest, drop the rest.
-    Latest,
-    /// Inference only.
-    InferOnly,
-    /// Infer every frame on one thread from the latest published weights; learn on the newest
-    /// frame on another, publishing every `stream.publish_every` steps.
-    Async,
-}
-
-impl Policy {
-    /// Parses `every`, `latest` or `infer-only`.
-    pub fn parse(s: &str) -> Result<Policy> {
-        match s {
-            "every" => Ok(Policy::Every),
-            "latest" => Ok(Policy::Latest),
-            "infer-only" => Ok(Policy::InferOnly),
-            "async" => Ok(Policy::Async),
-            _ => Err(Error::Unknown { what: "stream policy", name: s.into(), known: "every, latest, infer-only, async".into() }),
-        }
-    }
-}
+pub use crate::config::Policy;
 
 /// Where predicted depth goes.
 #[derive(Default)]
@@ -333,18 +308,15 @@ impl Prep {
     }
 }
 
+/// [`crate::stats::median`] of a stream's timings; 0 when nothing was timed (no frame inferred
+/// or learned), as the summary's rates are.
 fn median(v: &mut [f64]) -> f64 {
-    percentile(v, 0.5)
+    if v.is_empty() { 0.0 } else { crate::stats::median(v) }
 }
 
-/// The `q`-quantile of `v` (nearest rank, the upper middle for the median); 0 when empty.
+/// [`crate::stats::quantile`] of a stream's timings; 0 when nothing was timed.
 fn percentile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let i = ((v.len() as f64 * q).floor() as usize).min(v.len() - 1);
-    v[i]
+    if v.is_empty() { 0.0 } else { crate::stats::quantile(v, q) }
 }
 
 /// Writes `path` through `write` on a temporary name in the same folder, then renames it: a
@@ -397,7 +369,7 @@ pub fn run_stream(
     on_live: &mut dyn FnMut(&Live),
 ) -> Result<Summary> {
     let sc = &cfg.stream;
-    let policy = Policy::parse(&sc.policy)?;
+    let policy = sc.policy;
     if cfg.mode == Mode::Sfm && !cfg.model.learn_intrinsics && source.calibration().is_none() {
         return Err(Error::config("model.learn_intrinsics", "false, but the stream has no intrinsics (pass an intrinsics file)"));
     }
@@ -988,7 +960,7 @@ mod tests {
     #[test]
     fn refused_updates_leave_the_model_and_roll_back() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "ft".into();
+        cfg.online.method = crate::config::Method::Ft;
         // A guard that refuses every update.
         cfg.stream.guard_sigma = -1e9;
         cfg.stream.guard_cap = -1.0;
@@ -1015,7 +987,7 @@ mod tests {
     #[test]
     fn accepted_updates_learn_and_a_rollback_restores_the_saved_model() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "ft".into();
+        cfg.online.method = crate::config::Method::Ft;
         let d = tempfile::tempdir().unwrap();
         let l = setup(d.path(), &cfg);
         let before = params(&l);
@@ -1113,7 +1085,7 @@ mod tests {
     #[test]
     fn a_corrupt_replay_sample_is_dropped_and_learning_goes_on() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "rep".into();
+        cfg.online.method = crate::config::Method::Rep;
         cfg.online.replay_probability = 1.0;
         let d = tempfile::tempdir().unwrap();
         let none: Vec<Sample> = Vec::new();
@@ -1150,7 +1122,7 @@ mod tests {
     #[test]
     fn a_start_without_a_checkpoint_starts_with_an_empty_store() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "prop".into();
+        cfg.online.method = crate::config::Method::Prop;
         let d = tempfile::tempdir().unwrap();
         let none: Vec<Sample> = Vec::new();
         let frames = city(2, &cfg);
@@ -1198,7 +1170,7 @@ mod tests {
     #[test]
     fn an_output_write_failure_keeps_what_was_learned_and_leaves_no_partial_file() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "ft".into();
+        cfg.online.method = crate::config::Method::Ft;
         cfg.stream.save_every = 1000;
         let d = tempfile::tempdir().unwrap();
         let out = tempfile::tempdir().unwrap();
@@ -1222,7 +1194,7 @@ mod tests {
     #[test]
     fn poisoned_weights_are_rolled_back_and_never_saved() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "ft".into();
+        cfg.online.method = crate::config::Method::Ft;
         // A finite learning rate so large that one Adam step overflows float32.
         cfg.online.lr = 1e39;
         cfg.stream.save_every = 2;
@@ -1243,10 +1215,10 @@ mod tests {
     #[test]
     fn an_unpaced_recording_loses_no_frame_under_any_policy_and_a_paced_one_counts_its_drops() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "ft".into();
+        cfg.online.method = crate::config::Method::Ft;
         cfg.stream.queue = 1;
-        for policy in ["every", "latest", "infer-only"] {
-            cfg.stream.policy = policy.into();
+        for policy in [Policy::Every, Policy::Latest, Policy::InferOnly] {
+            cfg.stream.policy = policy;
             let d = tempfile::tempdir().unwrap();
             let none: Vec<Sample> = Vec::new();
             let mut s = OnlineSession::open(&cfg, setup(d.path(), &cfg), &none, (0.5, 0.01), d.path()).unwrap();
@@ -1257,7 +1229,7 @@ mod tests {
         }
         // Paced like a fast camera with a one-frame queue, `latest` drops frames and counts
         // every one: each frame is inferred or dropped.
-        cfg.stream.policy = "latest".into();
+        cfg.stream.policy = crate::config::Policy::Latest;
         cfg.stream.fps = 1000.0;
         let d = tempfile::tempdir().unwrap();
         let none: Vec<Sample> = Vec::new();
@@ -1271,8 +1243,8 @@ mod tests {
     #[test]
     fn the_async_policy_answers_every_frame_learns_meanwhile_and_resumes() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "prop".into();
-        cfg.stream.policy = "async".into();
+        cfg.online.method = crate::config::Method::Prop;
+        cfg.stream.policy = crate::config::Policy::Async;
         cfg.stream.save_every = 3;
         let d = tempfile::tempdir().unwrap();
         let out = tempfile::tempdir().unwrap();

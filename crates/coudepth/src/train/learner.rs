@@ -36,8 +36,8 @@ impl StereoLearner {
         let vs = nn::VarStore::new(device);
         let net = DispNet::new(&vs.root(), &cfg.model, 6)?;
         let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
-        if !cfg.model.imagenet_weights.is_empty() {
-            load_imagenet(&mut l.vs, Path::new(&cfg.model.imagenet_weights))?;
+        if let Some(w) = &cfg.model.imagenet_weights {
+            load_imagenet(&mut l.vs, w)?;
         }
         Ok(l)
     }
@@ -106,7 +106,7 @@ impl SfmLearner {
         let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
-        let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16()?);
+        let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16());
         pose.intrinsics_scale = m.intrinsics_scale;
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
@@ -360,7 +360,7 @@ mod tests {
             };
             tch::manual_seed(5);
             let a = Learner::new(&cfg, Device::Cpu).unwrap();
-            cfg.model.precision = "bf16".into();
+            cfg.model.precision = crate::config::Precision::Bf16;
             let mut b = Learner::new(&cfg, Device::Cpu).unwrap();
             b.vs_mut().copy(a.vs()).unwrap();
             let (la, _) = a.loss(&[&s], 0.001).unwrap();

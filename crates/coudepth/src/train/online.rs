@@ -51,7 +51,7 @@ pub struct OnlineState {
 }
 
 /// One step, as logged.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct StepRecord {
     /// Step number (1-based).
     pub step: i64,
@@ -118,6 +118,8 @@ pub enum Update {
 }
 
 impl Update {
+    const ALL: [Update; 4] = [Update::Applied, Update::NonFinite, Update::Diverged, Update::NonFiniteWeights];
+
     /// Lower-case name, for CSVs.
     pub fn name(self) -> &'static str {
         match self {
@@ -127,13 +129,86 @@ impl Update {
             Update::NonFiniteWeights => "nonfinite-weights",
         }
     }
+
+    /// The update of a CSV name.
+    pub fn parse(s: &str) -> Option<Update> {
+        Update::ALL.into_iter().find(|u| u.name() == s)
+    }
+}
+
+impl StepRecord {
+    /// The header of `online.csv`: one row per [`StepRecord`], in field order.
+    pub const CSV_HEADER: &'static str = "step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms,update";
+
+    /// The record as an `online.csv` row (losses to 6 decimals, flags as 0/1, ms to 2 decimals;
+    /// a comma in a domain name becomes `;`).
+    pub fn csv_line(&self) -> String {
+        format!(
+            "{},{},{},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{}",
+            self.step,
+            self.position,
+            self.domain.replace(',', ";"),
+            self.loss,
+            self.d_t,
+            self.l_reg,
+            self.replay as u8,
+            self.stored as u8,
+            self.memory_bytes,
+            self.memory_frames,
+            self.step_ms,
+            self.update.name()
+        )
+    }
+
+    /// Parses an `online.csv` row written by [`Self::csv_line`]; the error says which field.
+    pub fn parse_csv_line(line: &str) -> std::result::Result<StepRecord, String> {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 12 {
+            return Err(format!("{} fields, expected 12 ({})", f.len(), Self::CSV_HEADER));
+        }
+        fn num<T: std::str::FromStr>(f: &[&str], i: usize, what: &str) -> std::result::Result<T, String> {
+            f[i].parse().map_err(|_| format!("bad {what} '{}'", f[i]))
+        }
+        let flag = |i: usize, what: &str| match f[i] {
+            "0" => Ok(false),
+            "1" => Ok(true),
+            x => Err(format!("bad {what} '{x}' (expected 0 or 1)")),
+        };
+        Ok(StepRecord {
+            step: num(&f, 0, "step")?,
+            position: num(&f, 1, "position")?,
+            domain: f[2].to_string(),
+            loss: num(&f, 3, "loss")?,
+            d_t: num(&f, 4, "d_t")?,
+            l_reg: num(&f, 5, "l_reg")?,
+            replay: flag(6, "replay")?,
+            stored: flag(7, "stored")?,
+            memory_bytes: num(&f, 8, "memory_bytes")?,
+            memory_frames: num(&f, 9, "memory_frames")?,
+            step_ms: num(&f, 10, "step_ms")?,
+            update: Update::parse(f[11]).ok_or_else(|| format!("bad update '{}'", f[11]))?,
+        })
+    }
+}
+
+/// Reads a run's `online.csv` (the one reader of the one schema, [`StepRecord::CSV_HEADER`]);
+/// an error names the file and the line at fault.
+pub fn read_log(path: &Path) -> Result<Vec<StepRecord>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, h)) if h == StepRecord::CSV_HEADER => {}
+        _ => return Err(Error::data(path, format!("line 1: expected the header {}", StepRecord::CSV_HEADER))),
+    }
+    lines
+        .filter(|(_, l)| !l.is_empty())
+        .map(|(i, l)| StepRecord::parse_csv_line(l).map_err(|m| Error::data(path, format!("line {}: {m}", i + 1))))
+        .collect()
 }
 
 fn codec(cfg: &Config) -> Codec {
-    if cfg.online.codec == "jpeg" { Codec::Jpeg(cfg.online.jpeg_quality) } else { Codec::Png }
+    if cfg.online.codec == crate::config::FrameCodec::Jpeg { Codec::Jpeg(cfg.online.jpeg_quality) } else { Codec::Png }
 }
-
-const CSV_HEADER: &str = "step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms,update";
 
 /// The online learner as a value: the networks, Adam, the regulariser's anchor, the replay store,
 /// the tracker and the run's generator, stepped one online sample at a time and checkpointed
@@ -168,7 +243,7 @@ impl<'a> OnlineSession<'a> {
         tracker_init: (f64, f64),
         run_dir: &Path,
     ) -> Result<Self> {
-        let method = Method::parse(&cfg.online.method)?;
+        let method = cfg.online.method;
         let o = &cfg.online;
         // One owner per folder, before anything in it is read or written.
         let lock = crate::lock::FolderLock::acquire(run_dir)?;
@@ -210,7 +285,7 @@ impl<'a> OnlineSession<'a> {
         };
         let csv_path = run_dir.join("online.csv");
         // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
-        let csv = super::open_csv(&csv_path, CSV_HEADER, resuming.then_some(state.step as usize))?;
+        let csv = super::open_csv(&csv_path, StepRecord::CSV_HEADER, resuming.then_some(state.step as usize))?;
         // The BN running statistics (non-trainable variables), restored after a refused step.
         let buffers = learner.vs().variables().into_values().filter(|t| !t.requires_grad()).collect();
         Ok(OnlineSession {
@@ -330,7 +405,7 @@ impl<'a> OnlineSession<'a> {
         let mut replayed: Vec<Sample> = Vec::new();
         let mut replay_step = false;
         if self.method.replays() {
-            if cfg.online.mixing == "batch" {
+            if cfg.online.mixing == crate::config::Mixing::Batch {
                 for _ in 0..cfg.online.replay_k {
                     if let Some(s) = self.draw()? {
                         replayed.push(s);
@@ -413,23 +488,7 @@ impl<'a> OnlineSession<'a> {
             step_ms: t0.elapsed().as_secs_f64() * 1e3,
             update,
         };
-        writeln!(
-            self.csv,
-            "{},{},{},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{}",
-            rec.step,
-            rec.position,
-            rec.domain,
-            rec.loss,
-            rec.d_t,
-            rec.l_reg,
-            rec.replay as u8,
-            rec.stored as u8,
-            rec.memory_bytes,
-            rec.memory_frames,
-            rec.step_ms,
-            rec.update.name()
-        )
-        .map_err(|e| Error::io(&self.csv_path, e))?;
+        writeln!(self.csv, "{}", rec.csv_line()).map_err(|e| Error::io(&self.csv_path, e))?;
         Ok(rec)
     }
 
@@ -524,52 +583,6 @@ pub fn run_online(
     Ok(session.into_parts())
 }
 
-/// D_t around each true domain boundary of a run: for a boundary at stream position p, the
-/// largest D_t of online steps in [p, p + window) against the median D_t of all online steps.
-#[derive(Clone, Debug, Serialize)]
-pub struct BoundarySpike {
-    /// Boundary stream position.
-    pub position: usize,
-    /// Domain that starts there.
-    pub domain: String,
-    /// Largest D_t within the window after it.
-    pub max_d_t: f64,
-    /// Median D_t over the run's online steps.
-    pub median_d_t: f64,
-    /// Rank of that D_t among all online steps (1 = largest).
-    pub rank: usize,
-}
-
-/// Reads `online.csv` of a run and measures the spikes at `boundaries`.
-pub fn boundary_spikes(csv: &Path, boundaries: &[usize], window: usize) -> Result<Vec<BoundarySpike>> {
-    let text = std::fs::read_to_string(csv).map_err(|e| Error::io(csv, e))?;
-    let mut rows = Vec::new();
-    for (i, l) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = l.split(',').collect();
-        if f.len() < 8 {
-            return Err(Error::data(csv, format!("line {}: too few fields", i + 1)));
-        }
-        let pos: usize = f[1].parse().map_err(|_| Error::data(csv, format!("line {}: bad position", i + 1)))?;
-        let d: f64 = f[4].parse().map_err(|_| Error::data(csv, format!("line {}: bad d_t", i + 1)))?;
-        let replay = f[6] == "1";
-        if !replay && d.is_finite() {
-            rows.push((pos, f[2].to_string(), d));
-        }
-    }
-    let mut all: Vec<f64> = rows.iter().map(|r| r.2).collect();
-    let median = crate::eval::metrics::median(&mut all.clone());
-    all.sort_by(|a, b| b.total_cmp(a));
-    Ok(boundaries
-        .iter()
-        .filter_map(|&b| {
-            let near: Vec<&(usize, String, f64)> = rows.iter().filter(|r| r.0 >= b && r.0 < b + window).collect();
-            let best = near.iter().max_by(|x, y| x.2.total_cmp(&y.2))?;
-            let rank = all.iter().position(|&v| v <= best.2).unwrap_or(all.len()) + 1;
-            Some(BoundarySpike { position: b, domain: best.1.clone(), max_d_t: best.2, median_d_t: median, rank })
-        })
-        .collect())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -583,7 +596,7 @@ mod tests {
     #[test]
     fn a_step_keeps_the_methods_invariants() {
         let mut cfg = Config::tiny();
-        cfg.online.method = "prop".into();
+        cfg.online.method = crate::config::Method::Prop;
         crate::rng::seed_torch(4);
         let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
         let pre = frames("highway", 4, &cfg);

@@ -150,8 +150,8 @@ pub fn pretrain(
     let (a, b) = match data {
         Some(d) => d,
         None => {
-            let ga = Group::parse(&cfg.data.online_group)?;
-            let gb = Group::parse(&cfg.data.other_group)?;
+            let ga = cfg.data.online_group;
+            let gb = cfg.data.other_group;
             (crate::data::sets::split_set(cfg, ga, Split::Pretrain)?, crate::data::sets::split_set(cfg, gb, Split::Pretrain)?)
         }
     };

@@ -1,0 +1,230 @@
+//! The configuration's choice fields as types: each is written in TOML and on the command line by
+//! its lower-case name (the names the string fields had, so older run folders still load), parsed
+//! once by serde, and compared as a value everywhere else.
+
+/// Declares a unit enum whose values have one name each in configs and on the command line, with
+/// `ALL`, `name`, `parse` (the error lists the known names), `Display` and `FromStr`; with the
+/// `clap` feature it is also a `clap::ValueEnum` under the same names.
+macro_rules! choice {
+    ($(#[$meta:meta])* $ty:ident, $what:literal { $($(#[$vmeta:meta])* $var:ident = $name:literal),+ $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+        #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+        pub enum $ty {
+            $($(#[$vmeta])* #[serde(rename = $name)] #[cfg_attr(feature = "clap", value(name = $name))] $var),+
+        }
+
+        impl $ty {
+            /// Every value, in declaration order.
+            pub const ALL: &'static [$ty] = &[$($ty::$var),+];
+
+            /// The name written in configs, file names and on the command line.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($ty::$var => $name),+
+                }
+            }
+
+            /// Parses a name (ASCII case ignored); the error lists the known names.
+            pub fn parse(s: &str) -> crate::error::Result<$ty> {
+                $ty::ALL.iter().copied().find(|v| v.name().eq_ignore_ascii_case(s)).ok_or_else(|| crate::error::Error::Unknown {
+                    what: $what,
+                    name: s.into(),
+                    known: $ty::ALL.iter().map(|v| v.name()).collect::<Vec<_>>().join(", "),
+                })
+            }
+        }
+
+        impl std::fmt::Display for $ty {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl std::str::FromStr for $ty {
+            type Err = crate::error::Error;
+            fn from_str(s: &str) -> crate::error::Result<$ty> {
+                $ty::parse(s)
+            }
+        }
+    };
+}
+pub(crate) use choice;
+
+choice!(
+    /// Which half of the method: stereo pairs or structure-from-motion on monocular video.
+    Mode, "mode" {
+        /// Rectified stereo pairs.
+        Stereo = "stereo",
+        /// Monocular video (structure from motion).
+        Sfm = "sfm",
+    }
+);
+
+choice!(
+    /// A dataset group: a family of domains pre-trained on together and measured together.
+    Group, "group" {
+        /// Outdoor driving (KITTI-like; KITTI raw with `data.dataset = "real"`).
+        Outdoor = "outdoor",
+        /// Indoor hand-held (NYU-like; NYU v2).
+        Indoor = "indoor",
+        /// Outdoor with appearance variations (virtual-KITTI-like; virtual KITTI 2).
+        Weather = "weather",
+    }
+);
+
+impl Group {
+    /// Whether depths are capped at the indoor maximum.
+    pub fn indoor(self) -> bool {
+        self == Group::Indoor
+    }
+}
+
+choice!(
+    /// A continual-learning method (METHOD.md §3.4); what each does lives in `continual`.
+    Method, "method" {
+        /// Fine-tuning: every online frame once, plain Adam.
+        Ft = "ft",
+        /// CoMoDA as the paper re-implements it: replay of the pre-training set only, coin flip.
+        Comoda = "comoda",
+        /// Regulariser only (ablation).
+        Reg = "reg",
+        /// Replay only (ablation).
+        Rep = "rep",
+        /// The proposed method: replay + regulariser.
+        Prop = "prop",
+    }
+);
+
+choice!(
+    /// Where the groups' frames come from (`data.dataset`).
+    Dataset, "dataset" {
+        /// The embedded procedural world.
+        Synthetic = "synthetic",
+        /// KITTI / NYU / virtual KITTI 2 read from `data.kitti_root`, `nyu_root`, `vkitti_root`.
+        Real = "real",
+    }
+);
+
+choice!(
+    /// The depth and pose networks (`model.network`).
+    Network, "network" {
+        /// ResNet18 encoder + monodepth2 decoder (the proposed network).
+        Resnet18 = "resnet18",
+        /// HRNet encoder + DiffNet decoder, pose network with CBAM blocks (METHOD.md §1.3).
+        Diffnet = "diffnet",
+    }
+);
+
+choice!(
+    /// Arithmetic of the convolutions (`model.precision`).
+    Precision, "precision" {
+        /// fp32 throughout.
+        Fp32 = "fp32",
+        /// Convolutions in bfloat16 with fp32 master weights (autocast-style).
+        Bf16 = "bf16",
+    }
+);
+
+choice!(
+    /// How a replay step mixes stored and online samples (`online.mixing`).
+    Mixing, "mixing" {
+        /// A coin flip picks the online or a replay sample (the authors' code).
+        Coin = "coin",
+        /// The online sample plus `online.replay_k` replay samples in one batch.
+        Batch = "batch",
+    }
+);
+
+choice!(
+    /// Codec of frames stored in the replay memory (`online.codec`).
+    FrameCodec, "codec" {
+        /// Lossless PNG.
+        Png = "png",
+        /// JPEG at `online.jpeg_quality`.
+        Jpeg = "jpeg",
+    }
+);
+
+choice!(
+    /// Evaluation crop of outdoor frames (`eval.crop`).
+    Crop, "crop" {
+        /// The Garg/Eigen crop.
+        Garg = "garg",
+        /// The whole frame.
+        None = "none",
+    }
+);
+
+choice!(
+    /// Which image gives the stereo smoothness edge weights (`loss.stereo_smooth_edges`).
+    SmoothEdges, "smoothness edges" {
+        /// The left image (METHOD.md).
+        Left = "left",
+        /// The reconstructed view, on whose grid the disparity lives.
+        Target = "target",
+    }
+);
+
+choice!(
+    /// The real-time policy of `coudepth stream` (`stream.policy`).
+    Policy, "stream policy" {
+        /// Learn on every frame; the input waits.
+        Every = "every",
+        /// Infer every frame, learn on the newest, drop the rest.
+        Latest = "latest",
+        /// Inference only.
+        InferOnly = "infer-only",
+        /// Infer every frame on one thread from the latest published weights; learn on the
+        /// newest frame on another, publishing every `stream.publish_every` steps.
+        Async = "async",
+    }
+);
+
+/// serde for `Option<PathBuf>` written as a string, `""` meaning none: configs of older run
+/// folders wrote absent paths as `""`, and a key that is always present can be overridden with
+/// `--set` like any other.
+pub mod optional_path {
+    use serde::{Deserialize, Deserializer, Serializer};
+    use std::path::PathBuf;
+
+    /// Writes the path, or `""` for none.
+    pub fn serialize<S: Serializer>(p: &Option<PathBuf>, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match p {
+            Some(p) => s.serialize_str(&p.to_string_lossy()),
+            None => s.serialize_str(""),
+        }
+    }
+
+    /// Reads a path; `""` is none.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<Option<PathBuf>, D::Error> {
+        let s = String::deserialize(d)?;
+        Ok(if s.is_empty() { None } else { Some(PathBuf::from(s)) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::{Deserialize, Serialize};
+
+    #[test]
+    fn names_parse_back_and_unknown_names_list_the_known_ones() {
+        for p in Policy::ALL {
+            assert_eq!(Policy::parse(p.name()).unwrap(), *p);
+        }
+        assert_eq!(Policy::parse("infer-only").unwrap(), Policy::InferOnly);
+        assert_eq!(Method::parse("PROP").unwrap(), Method::Prop);
+        let e = Group::parse("city").unwrap_err().to_string();
+        assert!(e.contains("city") && e.contains("outdoor, indoor, weather"), "{e}");
+        // The TOML spelling is the name.
+        #[derive(Serialize, Deserialize)]
+        struct T {
+            p: Policy,
+            c: Crop,
+        }
+        let t: T = toml::from_str("p = \"infer-only\"\nc = \"none\"\n").unwrap();
+        assert_eq!((t.p, t.c), (Policy::InferOnly, Crop::None));
+        assert_eq!(toml::to_string(&t).unwrap(), "p = \"infer-only\"\nc = \"none\"\n");
+    }
+}

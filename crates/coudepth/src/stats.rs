@@ -1,0 +1,42 @@
+//! Order statistics used across the crate (evaluation, analysis of the online log, stream
+//! latencies): one definition each, so that every table's "median" means the same thing.
+
+/// Median of `v` (sorted in place): the middle value, or the mean of the two middle values for
+/// an even length; NaN when empty.
+pub fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+/// The `q`-quantile of `v` by nearest rank (sorted in place): the element at index
+/// ⌊n·q⌋ (clamped to the last), so a p99 is a value that occurred; NaN when empty.
+pub fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let i = ((v.len() as f64 * q).floor() as usize).min(v.len() - 1);
+    v[i]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_and_quantiles_by_hand() {
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(&mut [5.0, 1.0, 3.0]), 3.0);
+        assert!(median(&mut []).is_nan());
+        // 100 values 1..=100: index ⌊100·0.99⌋ = 99 holds 100; ⌊100·0.5⌋ = 50 holds 51.
+        let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        assert_eq!(quantile(&mut v, 0.99), 100.0);
+        assert_eq!(quantile(&mut v, 0.5), 51.0);
+        assert_eq!(quantile(&mut v, 0.0), 1.0);
+        assert!(quantile(&mut [], 0.5).is_nan());
+    }
+}
