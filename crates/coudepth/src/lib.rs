@@ -8,6 +8,7 @@
 pub mod config;
 pub mod continual;
 pub mod data;
+pub mod deploy;
 pub mod device;
 pub mod error;
 pub mod eval;

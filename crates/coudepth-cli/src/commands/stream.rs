@@ -7,7 +7,7 @@ use crate::common::{ConfigArgs, config_of_run};
 use anyhow::{Context, Result, bail};
 use coudepth::data::splits::Split;
 use coudepth::data::stream::{RawFormat, open_source};
-use coudepth::train::deploy::{Outputs, check_state, run_stream};
+use coudepth::deploy::{Outputs, check_state, run_stream};
 use coudepth::train::online::{OnlineSession, SampleSet};
 use coudepth::train::pretrain::SyntheticSet;
 use std::io::IsTerminal;

@@ -12,8 +12,9 @@
 //! (0–255), `rgbf32` is 3 little-endian `f32` a pixel in [0, 1]. A stereo item is the left frame
 //! immediately followed by the right frame.
 
-use super::sample::Frame;
+use super::sample::{Frame, Sample, StereoSample, VideoSample};
 use super::synthetic::{Domain, Sequence};
+use crate::config::Mode;
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use std::io::Read;
@@ -496,6 +497,114 @@ pub fn open_source(
 pub fn load_frame(path: &Path) -> Result<Frame> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     decode_frame(&bytes, path).map_err(|m| Error::Image { path: path.to_path_buf(), message: m })
+}
+
+/// Per-frame preparation of a stream: size checks (every frame the size of the first),
+/// resizing to the network's input, the samples to infer and to learn on (for SfM, consecutive
+/// frames (t−1, t)), with the source's calibration or, without one, fx = fy = W at the network's
+/// resolution (a 90° field of view) and stereo depth in units of the baseline.
+pub struct FramePrep {
+    mode: Mode,
+    width: u32,
+    height: u32,
+    native: Option<(u32, u32)>,
+    calib: Option<Calibration>,
+    prev: Option<Frame>,
+}
+
+/// A usable item: the sample to learn on (none for the first SfM frame) and the one to infer on.
+pub struct Prepared {
+    /// Position of the item in the source.
+    pub index: u64,
+    /// Its name (file name, or `frame N`).
+    pub name: String,
+    /// The sample to infer depth for (its target frame is the item's frame).
+    pub infer: Sample,
+    /// The sample to learn on, if any.
+    pub learn: Option<Sample>,
+}
+
+impl FramePrep {
+    /// Preparation for `mode` at the network's `width` × `height`, pixels.
+    pub fn new(mode: Mode, width: u32, height: u32, calib: Option<Calibration>) -> FramePrep {
+        FramePrep { mode, width, height, native: None, calib, prev: None }
+    }
+
+    fn k(&self) -> Intrinsics {
+        match self.calib {
+            Some(c) => c.k.resized(self.width, self.height),
+            // Unknown: fx = W (a 90° field of view) at the network's resolution.
+            None => Intrinsics {
+                fx: self.width as f64,
+                fy: self.width as f64,
+                cx: (self.width as f64 - 1.0) / 2.0,
+                cy: (self.height as f64 - 1.0) / 2.0,
+                width: self.width,
+                height: self.height,
+            },
+        }
+    }
+
+    fn check(&mut self, name: &str, f: &Frame) -> std::result::Result<(), String> {
+        if f.data.len() != f.width as usize * f.height as usize * 3 || f.width == 0 {
+            return Err(format!("{name}: frame buffer does not match its size"));
+        }
+        match self.native {
+            None => {
+                self.native = Some((f.width, f.height));
+                Ok(())
+            }
+            Some((w, h)) if (w, h) != (f.width, f.height) => Err(format!("{name}: {}x{} frame, the stream is {w}x{h}", f.width, f.height)),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// Prepares `item`; the error (a frame of another size, a mono frame in a stereo stream, a
+    /// read error of the source) names the item and says why it is unusable.
+    pub fn prepare(&mut self, item: Item) -> std::result::Result<Prepared, String> {
+        let input = item.input?;
+        let (w, h) = (self.width, self.height);
+        let k = self.k();
+        let baseline = self.calib.map(|c| c.baseline).filter(|b| *b > 0.0);
+        match (self.mode, input) {
+            (Mode::Stereo, Input::Stereo(l, r)) => {
+                self.check(&item.name, &l)?;
+                self.check(&item.name, &r)?;
+                let s = Sample::Stereo(StereoSample {
+                    left: l.resized(w, h),
+                    right: r.resized(w, h),
+                    depth_left: None,
+                    depth_right: None,
+                    k,
+                    // Unknown baseline: depth in units of the baseline.
+                    baseline: baseline.unwrap_or(1.0),
+                    domain: "stream".into(),
+                    id: item.name.clone(),
+                });
+                Ok(Prepared { index: item.index, name: item.name, infer: s.clone(), learn: Some(s) })
+            }
+            (Mode::Sfm, Input::Mono(f)) => {
+                self.check(&item.name, &f)?;
+                let cur = f.resized(w, h);
+                let known_k = self.calib.map(|_| k);
+                let video = |t: Frame, t1: Frame| VideoSample {
+                    t,
+                    t1,
+                    depth_t: None,
+                    depth_t1: None,
+                    k: known_k,
+                    t_from_t1: None,
+                    domain: "stream".into(),
+                    id: item.name.clone(),
+                };
+                let learn = self.prev.take().map(|p| Sample::Video(video(p, cur.clone())));
+                self.prev = Some(cur.clone());
+                Ok(Prepared { index: item.index, name: item.name.clone(), infer: Sample::Video(video(cur.clone(), cur)), learn })
+            }
+            (Mode::Stereo, Input::Mono(_)) => Err(format!("{}: a single image in a stereo stream", item.name)),
+            (Mode::Sfm, Input::Stereo(..)) => Err(format!("{}: a stereo pair in a monocular stream", item.name)),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -3,7 +3,6 @@
 
 pub mod adam;
 pub mod checkpoint;
-pub mod deploy;
 pub mod fused;
 pub mod learner;
 pub mod online;
