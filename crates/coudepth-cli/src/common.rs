@@ -84,7 +84,7 @@ pub fn config_of_run(from: &std::path::Path, a: &ConfigArgs) -> Result<Config> {
     if a.config.is_some() {
         return a.resolve();
     }
-    let c = Config::load(&from.join("config.toml")).with_context(|| format!("reading {}/config.toml", from.display()))?;
+    let c = coudepth::train::RunDir::new(from).config().with_context(|| format!("reading {}/config.toml", from.display()))?;
     a.apply(c)
 }
 

@@ -9,9 +9,9 @@ use crate::data::sets::{SampleSet, online_data};
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
-use crate::train::Learner;
 use crate::train::online::{OnlineInputs, StepRecord, run_online};
 use crate::train::pretrain::{Progress, pretrain};
+use crate::train::{Learner, RunDir};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -128,13 +128,6 @@ pub enum Event<'a> {
     Evaluating(&'a str),
 }
 
-fn load_learner(cfg: &Config, model: &Path) -> Result<Learner> {
-    let device = crate::device::parse_device(&cfg.runtime.device)?;
-    let mut l = Learner::new(cfg, device)?;
-    l.vs_mut().load(model).map_err(|e| Error::Data { path: model.to_path_buf(), message: e.to_string() })?;
-    Ok(l)
-}
-
 /// The two test sets of an experiment: (TDP, NDP).
 pub fn test_sets(cfg: &Config) -> Result<[TestSet; 2]> {
     Ok([TestSet::load(cfg, cfg.data.online_group)?, TestSet::load(cfg, cfg.data.other_group)?])
@@ -153,8 +146,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let pre_dir = out.join("pretrain");
     let (learner, pstate) = pretrain(&cfg, &pre_dir, None, &mut |p| on_event(Event::Pretrain(p)))?;
-    let tracker_init =
-        if pstate.loss_var > 0.0 { (pstate.loss_mean, pstate.loss_var) } else { crate::train::checkpoint::DEFAULT_TRACKER_INIT };
+    let tracker_init = crate::train::checkpoint::tracker_stats(pstate.loss_mean, pstate.loss_var);
     on_event(Event::Evaluating("pretrained"));
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;
@@ -180,7 +172,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             let mut c = cfg.clone();
             c.online.method = method;
             c.online.seed = seed;
-            let l = load_learner(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
+            let l = RunDir::learner_from(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
             on_event(Event::CellStart(method.name(), seed, stream.count()));
             let mut ms = Vec::new();
             let inputs = OnlineInputs { stream: stream.as_ref(), pretrain_set: pre.as_ref(), tracker_init, stop_after: None };
@@ -191,16 +183,8 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             on_event(Event::Evaluating(method.name()));
             let (tdp, ndp) = eval_pair(&c, &l, &sets)?;
             let mut after_domain = Vec::new();
-            let mut snaps: Vec<PathBuf> = std::fs::read_dir(dir.join("domains"))
-                .map_err(|e| Error::io(dir.join("domains"), e))?
-                .flatten()
-                .map(|e| e.path())
-                .collect();
-            snaps.sort();
-            for s in snaps {
-                let name = s.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-                let domain = name.split_once('-').map(|x| x.1.to_string()).unwrap_or(name);
-                let sl = load_learner(&c, &s.join("model.safetensors"))?;
+            for (domain, model) in RunDir::new(&dir).domain_snapshots()? {
+                let sl = RunDir::learner_from(&c, &model)?;
                 let (t, n) = eval_pair(&c, &sl, &sets)?;
                 after_domain.push((domain, t.mean.abs_rel, n.mean.abs_rel));
             }

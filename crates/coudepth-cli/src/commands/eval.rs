@@ -7,7 +7,7 @@ use coudepth::data::io;
 use coudepth::eval::stereo_benchmark::{adapt_and_measure, default_size};
 use coudepth::eval::suite::{TestSet, suite};
 use coudepth::report::suite_markdown;
-use coudepth::train::{Learner, checkpoint};
+use coudepth::train::{Learner, RunDir};
 use coudepth::{Config, Mode};
 use std::path::{Path, PathBuf};
 
@@ -102,7 +102,8 @@ pub struct Args {
 
 /// Loads a run's config (with the command line's overrides on top) and its learner.
 pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, Learner)> {
-    let mut cfg = Config::load(&run.join("config.toml")).with_context(|| format!("reading the config of run {}", run.display()))?;
+    let run = RunDir::new(run);
+    let mut cfg = run.config().with_context(|| format!("reading the config of run {}", run.path().display()))?;
     for s in &args.overrides {
         cfg.set(s)?;
     }
@@ -110,9 +111,7 @@ pub fn load_run(run: &Path, args: &ConfigArgs) -> Result<(Config, Learner)> {
         cfg.runtime.device = d.clone();
     }
     coudepth::device::set_threads(args.threads.unwrap_or(cfg.runtime.threads))?;
-    let device = coudepth::device::parse_device(&cfg.runtime.device)?;
-    let mut learner = Learner::new(&cfg, device)?;
-    checkpoint::load_model(&run.join("checkpoint"), learner.vs_mut())?;
+    let learner = run.learner(&cfg)?;
     Ok((cfg, learner))
 }
 

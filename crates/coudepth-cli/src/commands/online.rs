@@ -8,7 +8,7 @@ use coudepth::data::sets::{SampleSet, online_data};
 use coudepth::data::splits::Group;
 use coudepth::eval::boundaries::boundary_spikes;
 use coudepth::train::online::{OnlineInputs, read_log, run_online};
-use coudepth::train::{Learner, checkpoint};
+use coudepth::train::{Learner, RunDir};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `coudepth online`.
@@ -48,11 +48,9 @@ pub struct Prepared {
 
 /// Loads the pre-trained learner of `from` under `cfg`.
 pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
-    let device = coudepth::device::parse_device(&cfg.runtime.device)?;
-    let mut learner = Learner::new(&cfg, device)?;
-    let ck = from.join("checkpoint");
-    checkpoint::load_model(&ck, learner.vs_mut()).with_context(|| format!("loading the pre-trained model of {}", from.display()))?;
-    let tracker_init = checkpoint::tracker_init(&ck).with_context(|| format!("the loss statistics of {}", from.display()))?;
+    let run = RunDir::new(from);
+    let learner = run.learner(&cfg).with_context(|| format!("loading the pre-trained model of {}", from.display()))?;
+    let tracker_init = run.tracker_init().with_context(|| format!("the loss statistics of {}", from.display()))?;
     Ok(Prepared { cfg, learner, tracker_init })
 }
 

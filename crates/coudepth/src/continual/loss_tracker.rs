@@ -3,6 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The tracker's statistics (μ, σ²) when nothing better is known (METHOD.md §3.1: 0.7 / 0.7).
+pub const DEFAULT_INIT: (f64, f64) = (0.7, 0.7);
+
 /// Running mean/variance of the loss with rate α.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LossTracker {

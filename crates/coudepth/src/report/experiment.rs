@@ -2,44 +2,21 @@
 //! in bold), per-domain AbsRel, forgetting after each domain, replay and speed, plots and
 //! qualitative strips. Written as `report.md`, `results.csv` and PNGs.
 
+use super::TableRow;
 use super::plots::{self, Series};
 use crate::config::{Config, Mode};
 use crate::error::{Error, Result};
 use crate::eval::Metrics;
 use crate::experiment::{Outcome, per_domain, table_rows, test_sets};
-use crate::train::Learner;
 use crate::train::online::{StepRecord, read_log};
+use crate::train::{Learner, RunDir};
 use std::fmt::Write as _;
-use std::path::Path;
-
-fn cell(v: f64, sd: f64, n: usize, best: bool) -> String {
-    let s = if n > 1 { format!("{v:.4} ± {sd:.4}") } else { format!("{v:.4}") };
-    if best { format!("**{s}**") } else { s }
-}
+use std::path::{Path, PathBuf};
 
 fn metric_table(rows: &[(String, Metrics, Metrics, usize)]) -> String {
-    let names = Metrics::default().columns().map(|c| c.0);
-    let mut s = String::from("| method | runs |");
-    for n in names {
-        let _ = write!(s, " {n} |");
-    }
-    s.push_str("\n|---|---:|");
-    for _ in names {
-        s.push_str("---:|");
-    }
-    s.push('\n');
-    for (i, (name, m, sd, n)) in rows.iter().enumerate() {
-        let _ = write!(s, "| {name} | {n} |");
-        for c in 0..7 {
-            let v = m.columns()[c].1;
-            let higher_better = c >= 4;
-            let best = rows.iter().all(|r| if higher_better { r.1.columns()[c].1 <= v } else { r.1.columns()[c].1 >= v });
-            let _ = write!(s, " {} |", cell(v, sd.columns()[c].1, *n, best && rows.len() > 1));
-            let _ = i;
-        }
-        s.push('\n');
-    }
-    s
+    let rows: Vec<TableRow> =
+        rows.iter().map(|(name, mean, sd, runs)| TableRow { name: name.clone(), mean: *mean, sd: *sd, runs: *runs }).collect();
+    super::table(&rows, true)
 }
 
 /// Every mean result of `o` in CSV order: (method, seed, "tdp"/"ndp", metrics), the pre-trained
@@ -250,12 +227,14 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let sets = test_sets(cfg)?;
     let device = crate::device::parse_device(&cfg.runtime.device)?;
     let mut models: Vec<(String, Learner)> = Vec::new();
-    let mut pre = Learner::new(cfg, device)?;
-    crate::train::checkpoint::load_model(&out.join("pretrain").join("checkpoint"), pre.vs_mut())?;
-    models.push(("none".into(), pre));
-    for c in &first_cells {
+    let run = |dir: PathBuf| -> Result<Learner> {
         let mut l = Learner::new(cfg, device)?;
-        crate::train::checkpoint::load_model(&out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("checkpoint"), l.vs_mut())?;
+        crate::train::checkpoint::load_model(&RunDir::new(dir).checkpoint(), l.vs_mut())?;
+        Ok(l)
+    };
+    models.push(("none".into(), run(out.join("pretrain"))?));
+    for c in &first_cells {
+        let l = run(out.join("online").join(format!("{}-s{}", c.method, c.seed)))?;
         models.push((c.method.name().to_string(), l));
     }
     let left = cfg.eval.stereo_left_gt;

@@ -11,29 +11,54 @@ use crate::eval::suite::Suite;
 /// A markdown table: one row per (name, metrics), the best value of each column in bold
 /// (lowest for errors, highest for δ accuracies).
 pub fn metrics_table(rows: &[(String, Metrics)]) -> String {
+    let rows: Vec<TableRow> = rows.iter().map(|(n, m)| TableRow { name: n.clone(), mean: *m, sd: Metrics::default(), runs: 1 }).collect();
+    table(&rows, false)
+}
+
+/// One row of a metrics table: the mean over `runs` runs and its standard deviation.
+pub struct TableRow {
+    /// Row label.
+    pub name: String,
+    /// Mean metrics.
+    pub mean: Metrics,
+    /// Their standard deviation (shown as `± sd` when `runs > 1`).
+    pub sd: Metrics,
+    /// Runs averaged.
+    pub runs: usize,
+}
+
+/// The one metrics-table writer: a row per [`TableRow`] (with a `runs` column if asked), each
+/// column's best value in bold when there are several rows (lowest for errors, highest for δ
+/// accuracies; NaN cells are never best).
+pub fn table(rows: &[TableRow], runs_column: bool) -> String {
+    use std::fmt::Write as _;
     let cols = Metrics::default().columns();
-    let mut s = String::from("| method |");
+    let mut s = String::from(if runs_column { "| method | runs |" } else { "| method |" });
     for (n, _) in cols {
-        s.push_str(&format!(" {n} |"));
+        let _ = write!(s, " {n} |");
     }
-    s.push_str("\n|---|");
+    s.push_str(if runs_column { "\n|---|---:|" } else { "\n|---|" });
     for _ in cols {
         s.push_str("---:|");
     }
     s.push('\n');
-    let best: Vec<f64> = (0..7)
+    let best: Vec<f64> = (0..cols.len())
         .map(|c| {
-            let it = rows.iter().map(|r| r.1.columns()[c].1);
+            let it = rows.iter().map(|r| r.mean.columns()[c].1);
             if c >= 4 { it.fold(f64::NEG_INFINITY, f64::max) } else { it.fold(f64::INFINITY, f64::min) }
         })
         .collect();
-    for (name, m) in rows {
-        s.push_str(&format!("| {name} |"));
-        for (c, (_, v)) in m.columns().iter().enumerate() {
+    for r in rows {
+        let _ = write!(s, "| {} |", r.name);
+        if runs_column {
+            let _ = write!(s, " {} |", r.runs);
+        }
+        for (c, (_, v)) in r.mean.columns().iter().enumerate() {
+            let text = if r.runs > 1 { format!("{v:.4} ± {:.4}", r.sd.columns()[c].1) } else { format!("{v:.4}") };
             if rows.len() > 1 && *v == best[c] {
-                s.push_str(&format!(" **{v:.4}** |"));
+                let _ = write!(s, " **{text}** |");
             } else {
-                s.push_str(&format!(" {v:.4} |"));
+                let _ = write!(s, " {text} |");
             }
         }
         s.push('\n');

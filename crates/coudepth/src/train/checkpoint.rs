@@ -64,9 +64,14 @@ pub fn load_state(dir: &Path) -> Result<State> {
     serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))
 }
 
-/// The loss tracker's statistics when nothing better is known (METHOD.md §3.1: 0.7 / 0.7), e.g. a
-/// run pre-trained for 0 steps.
-pub const DEFAULT_TRACKER_INIT: (f64, f64) = (0.7, 0.7);
+pub use crate::continual::loss_tracker::DEFAULT_INIT as DEFAULT_TRACKER_INIT;
+
+/// The tracker's initial (μ, σ²) from pre-training's running loss statistics: those when they
+/// are usable (finite, σ² > 0), else [`DEFAULT_TRACKER_INIT`] (a run pre-trained for 0 or 1
+/// steps).
+pub fn tracker_stats(mean: f64, var: f64) -> (f64, f64) {
+    if var > 0.0 && var.is_finite() && mean.is_finite() { (mean, var) } else { DEFAULT_TRACKER_INIT }
+}
 
 /// The loss tracker's initial (μ, σ²) for online learning from the run whose checkpoint is
 /// `dir`: a pre-training run's running loss statistics (`state.json`; the default when it has
@@ -76,8 +81,7 @@ pub fn tracker_init(dir: &Path) -> Result<(f64, f64)> {
     let cur = current(dir);
     if cur.join("state.json").exists() {
         let s = load_state(dir)?;
-        let ok = s.loss_var > 0.0 && s.loss_var.is_finite() && s.loss_mean.is_finite();
-        return Ok(if ok { (s.loss_mean, s.loss_var) } else { DEFAULT_TRACKER_INIT });
+        return Ok(tracker_stats(s.loss_mean, s.loss_var));
     }
     let op = cur.join(super::online::STATE_FILE);
     if op.exists() {

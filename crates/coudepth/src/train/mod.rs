@@ -7,9 +7,11 @@ pub mod fused;
 pub mod learner;
 pub mod online;
 pub mod pretrain;
+pub mod run_dir;
 
 pub use adam::Adam;
 pub use learner::{Learner, SfmLearner, StereoLearner};
+pub use run_dir::RunDir;
 
 /// Opens a run's CSV log for appending. `keep = None` starts it afresh with `header`;
 /// `keep = Some(n)` keeps the header and the first `n` rows of an existing log (rows written after

@@ -5,6 +5,7 @@ use super::adam::Adam;
 use super::checkpoint::{self, State};
 use super::learner::Learner;
 use crate::config::{Config, Mode};
+use crate::continual::LossTracker;
 use crate::data::sample::Sample;
 use crate::data::sets::SampleSet;
 use crate::data::splits::{self, Group, Split, World};
@@ -103,6 +104,10 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
     out
 }
 
+/// Rate of pre-training's running loss statistics (the online tracker's α_L, 0.1): their final
+/// values start the online tracker.
+const PRETRAIN_LOSS_RATE: f64 = 0.1;
+
 /// Pre-trains the networks of `cfg.mode` on the pre-training splits of `data.online_group` and
 /// `data.other_group`, writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
 /// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
@@ -143,8 +148,8 @@ pub fn pretrain(
             batch_in_epoch: 0,
             finished: false,
             rng_epoch_start: SeededRng::derive(cfg.seed, 0x9E7),
-            loss_mean: 0.7,
-            loss_var: 0.7,
+            loss_mean: checkpoint::DEFAULT_TRACKER_INIT.0,
+            loss_var: checkpoint::DEFAULT_TRACKER_INIT.1,
         }
     };
     let (a, b) = match data {
@@ -194,9 +199,10 @@ pub fn pretrain(
                 state.loss_var = 0.0;
                 first_running = false;
             } else {
-                let d = lv - state.loss_mean;
-                state.loss_mean += 0.1 * d;
-                state.loss_var += 0.1 * ((lv - state.loss_mean).powi(2) - state.loss_var);
+                // The online tracker's own update (new-mean variance, METHOD.md §3.1).
+                let mut t = LossTracker::new(state.loss_mean, state.loss_var, PRETRAIN_LOSS_RATE, false);
+                t.update(lv);
+                (state.loss_mean, state.loss_var) = (t.mean, t.var);
             }
             let ms = t0.elapsed().as_secs_f64() * 1e3;
             let cols: Vec<String> = terms.iter().map(|(_, v)| format!("{v:.6}")).collect();
