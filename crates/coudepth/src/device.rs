@@ -26,6 +26,14 @@ pub fn parse_device(s: &str) -> Result<Device> {
     Ok(Device::Cuda(idx))
 }
 
+/// Waits until every queued kernel of `device` has finished (a CUDA device's own index, not
+/// device 0), so that a timing covers the work; nothing to wait for on the CPU.
+pub fn synchronize(device: Device) {
+    if let Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
+}
+
 /// Sets libtorch's intra-op threads (0 = all cores); more than [`crate::config::MAX_THREADS`]
 /// is an error (libgomp dies trying to spawn them).
 pub fn set_threads(threads: usize) -> Result<()> {

@@ -6,9 +6,11 @@ use crate::common::Preset;
 use anyhow::Result;
 use coudepth::Config;
 use coudepth::config::{Mode, Network, Precision};
+use coudepth::continual::LossTracker;
 use coudepth::data::Sample;
 use coudepth::data::synthetic::{Domain, SceneKind, Sequence};
 use coudepth::data::tensor;
+use coudepth::train::step::ContinualStep;
 use coudepth::train::{Adam, Learner, StereoLearner};
 use serde_json::json;
 use std::path::PathBuf;
@@ -74,12 +76,13 @@ fn worker(dir: &std::path::Path, precision: Precision, steps: usize, mode: Mode)
     let mut learner = Learner::new(&cfg, tch::Device::Cpu)?;
     learner.vs_mut().load(dir.join("weights.safetensors"))?;
     let sample = reference_sample(&cfg)?;
-    let mut step = OnlineStep::new(&learner);
+    let mut step = ContinualStep::new(&learner, &cfg.online, true);
+    let mut tracker = LossTracker::new(0.2, 0.01, 0.1, false);
     let mut times = Vec::new();
     let mut first = None;
     for i in 0..steps + 2 {
         let t = Instant::now();
-        let lv = step.run(&learner, &sample, cfg.loss.sfm_smooth_online, true)?;
+        let (lv, _, _) = step.run(&learner, &[&sample], cfg.loss.sfm_smooth_online, &mut tracker)?;
         first.get_or_insert(lv);
         if i >= 2 {
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -235,54 +238,21 @@ fn peak_rss_mb() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-/// The timed online step: loss, backward, Adam — and for Prop. the tracker and the fused
-/// regulariser step (gradient of γ·D_t·Σ|θ|·|θ − anchor|, in-place anchor copy).
-struct OnlineStep {
-    opt: Adam,
-    reg: coudepth::continual::Regularizer,
-    tracker: coudepth::continual::LossTracker,
-}
-
-impl OnlineStep {
-    fn new(learner: &Learner) -> Self {
-        OnlineStep {
-            opt: Adam::new(learner.vs(), 1e-4, 0.9, 0.99),
-            reg: coudepth::continual::Regularizer::new(learner.vs(), 1e-2),
-            tracker: coudepth::continual::LossTracker::new(0.2, 0.01, 0.1, false),
-        }
-    }
-
-    /// One step on `s` (β_s = `beta` for SfM); `prop` adds the continual step. Returns L_t.
-    fn run(&mut self, learner: &Learner, s: &Sample, beta: f64, prop: bool) -> Result<f64> {
-        self.opt.zero_grad();
-        let (loss, _) = learner.loss(&[s], beta)?;
-        let lv = loss.double_value(&[]);
-        loss.backward();
-        if prop {
-            let scale = self.reg.gamma * self.tracker.distance(lv);
-            self.opt.step_regularised(&mut self.reg, scale);
-            self.tracker.update(lv);
-        } else {
-            self.opt.step();
-        }
-        Ok(lv)
-    }
-}
-
 /// FT and Prop. online steps on one sample, alternated so that both see the same machine state:
 /// (median, min, max) ms of each.
 type Stat = (f64, f64, f64);
 fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch::Device) -> Result<(Stat, Stat)> {
-    let mut step = OnlineStep::new(learner);
+    // The library's continual step (the one OnlineSession runs), with Prop.'s settings.
+    let mut step = ContinualStep::new(learner, &Config::paper().online, true);
+    let mut tracker = LossTracker::new(0.2, 0.01, 0.1, false);
     let mut ft_v = Vec::new();
     let mut prop_v = Vec::new();
     for i in 0..(reps.max(1) * 2 + 4) {
         for use_reg in [false, true] {
             let t = Instant::now();
-            step.run(learner, s, beta, use_reg)?;
-            if device != tch::Device::Cpu {
-                tch::Cuda::synchronize(0);
-            }
+            step.regularise = use_reg;
+            step.run(learner, &[s], beta, &mut tracker)?;
+            coudepth::device::synchronize(device);
             if i >= 4 {
                 if use_reg { prop_v.push(t.elapsed().as_secs_f64() * 1e3) } else { ft_v.push(t.elapsed().as_secs_f64() * 1e3) }
             }
@@ -359,9 +329,7 @@ pub fn run(a: Args) -> Result<()> {
             let loss = learner.loss(&l, &r);
             loss.total.backward();
             opt.step();
-            if device != tch::Device::Cpu {
-                tch::Cuda::synchronize(0);
-            }
+            coudepth::device::synchronize(device);
         });
         report(&mut results, &format!("stereo train step {h}x{w} batch 1 (fwd+bwd+Adam)"), p, step);
         // The continual step's overhead: FT = loss + backward + Adam; Prop. adds the tracker and
@@ -392,7 +360,7 @@ pub fn run(a: Args) -> Result<()> {
         });
         report(&mut results, "regulariser + Adam, libtorch ops", p, t);
         let t = time(a.reps, || {
-            opt.step_regularised(&mut reg, 1e-2);
+            opt.step_with_penalty(&mut reg, 1e-2);
         });
         report(&mut results, "regulariser + Adam, fused", p, t);
         let params = coudepth::model::parameter_count(&learner.vs);

@@ -47,7 +47,7 @@ impl Regularizer {
     /// `scale · |θ|·sign(θ − anchor)` (scale = γ·D_t; Ω = |θ| detached, so this is exactly the
     /// autograd gradient of `scale · L_reg`) to every parameter's gradient, copies θ into the
     /// anchor, and returns L_reg (before the copy). No autograd graph is built for the penalty.
-    /// [`crate::train::Adam::step_regularised`] does the same inside the optimiser's pass.
+    /// [`crate::train::Adam::step_with_penalty`] does the same inside the optimiser's pass.
     pub fn apply(&mut self, scale: f64) -> f64 {
         let terms: Vec<Tensor> = (0..self.params.len()).map(|i| self.apply_one(i, scale)).collect();
         total(&terms)

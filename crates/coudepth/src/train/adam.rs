@@ -2,10 +2,30 @@
 //! restored exactly (PyTorch's update rule: `θ ← θ − lr/(1−β1ᵗ) · m / (√v/√(1−β2ᵗ) + ε)`).
 
 use super::fused::{self, AdamStep, Slot};
-use crate::continual::Regularizer;
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use tch::{Tensor, nn};
+
+/// A penalty the optimiser's pass can fold in: `Σ_i |θ_i|·|θ_i − anchor_i|` over the
+/// optimiser's parameters (METHOD.md §3.2's magnitude regulariser), whose gradient
+/// `scale·|θ|·sign(θ − anchor)` joins the loss's and whose anchor becomes θ before the update.
+/// The optimiser knows this contract, not the continual method that provides it.
+pub trait AnchoredPenalty {
+    /// Names of the parameters covered, sorted (the optimiser's order).
+    fn names(&self) -> &[String];
+    /// The anchor of the `i`-th parameter (same shape, device and kind).
+    fn anchor(&self, i: usize) -> &Tensor;
+    /// Adds the `i`-th parameter's penalty gradient (times `scale`) into its gradient, moves its
+    /// anchor to θ, and returns its value as a scalar tensor (the unfused path).
+    fn apply_one(&mut self, i: usize, scale: f64) -> Tensor;
+    /// [`Self::apply_one`] for every parameter; the total value.
+    fn apply(&mut self, scale: f64) -> f64;
+}
+
+/// The sum of scalar penalty terms as a number: one read at the end (a device sync on GPUs).
+pub fn sum_terms(terms: &[Tensor]) -> f64 {
+    if terms.is_empty() { 0.0 } else { Tensor::stack(terms, 0).sum(tch::Kind::Double).double_value(&[]) }
+}
 
 /// Adam over named trainable variables.
 pub struct Adam {
@@ -58,20 +78,21 @@ impl Adam {
         let _ = self.update(None, false);
     }
 
-    /// The regularising methods' continual step and the update in one pass over memory: the
-    /// same result as `reg.apply(scale)` followed by [`Self::step`] (the penalty's gradient
+    /// An anchored penalty's gradient and the update in one pass over memory: the same result
+    /// as `penalty.apply(scale)` followed by [`Self::step`] (the penalty's gradient
     /// `scale·|θ|·sign(θ − anchor)` joins the loss's, the anchor becomes θ before the update).
-    /// Returns L_reg. `reg` must regularise this optimiser's VarStore.
-    pub fn step_regularised(&mut self, reg: &mut Regularizer, scale: f64) -> f64 {
-        if reg.names() != self.names.as_slice() {
-            let l = reg.apply(scale);
+    /// Returns the penalty's value. `penalty` must cover this optimiser's VarStore, in name order
+    /// (else it is applied on its own first, then the plain step).
+    pub fn step_with_penalty(&mut self, penalty: &mut dyn AnchoredPenalty, scale: f64) -> f64 {
+        if penalty.names() != self.names.as_slice() {
+            let l = penalty.apply(scale);
             self.step();
             return l;
         }
-        self.update(Some((reg, scale)), true)
+        self.update(Some((penalty, scale)), true)
     }
 
-    fn update(&mut self, mut reg: Option<(&mut Regularizer, f64)>, allow_fused: bool) -> f64 {
+    fn update(&mut self, mut reg: Option<(&mut dyn AnchoredPenalty, f64)>, allow_fused: bool) -> f64 {
         self.step += 1;
         let bc1 = 1.0 - self.beta1.powi(self.step as i32);
         let bc2 = 1.0 - self.beta2.powi(self.step as i32);
@@ -91,7 +112,11 @@ impl Adam {
             let anchor = |i: usize| reg.as_ref().map(|r| r.0.anchor(i));
             let slots: Vec<Slot> =
                 idx.iter().map(|&i| Slot { p: &self.params[i], g: &grads[i], m: &self.m[i], v: &self.v[i], a: anchor(i) }).collect();
-            tch::no_grad(|| fused::step(&slots, h, scale as f32, tch::get_num_threads().max(1) as usize))
+            // SAFETY: the slots are this optimiser's parameters, gradients and moments and the
+            // penalty's anchors; no other op runs on them until the step returns (no_grad, this
+            // thread; the caller holds the optimiser and the penalty mutably).
+            #[allow(unsafe_code)]
+            tch::no_grad(|| unsafe { fused::step(&slots, h, scale as f32, tch::get_num_threads().max(1) as usize) })
         };
         let mut fused_done = vec![false; self.params.len()];
         for (&i, d) in idx.iter().zip(done) {
@@ -125,7 +150,7 @@ impl Adam {
                 let _ = self.params[i].addcdiv_(&self.m[i], &d);
             });
         }
-        l_fused + crate::continual::regularizer::total(&terms)
+        l_fused + sum_terms(&terms)
     }
 
     /// The moments as named tensors (`m.<var>`, `v.<var>`).

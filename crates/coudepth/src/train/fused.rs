@@ -153,7 +153,15 @@ const PIECE: usize = 1 << 16;
 /// Runs the fused step over `slots` on `threads` threads. Returns `(L_reg, done)`: `done[i]`
 /// is false for a slot the fused path could not take (the caller updates it another way).
 /// `scale` = γ·D_t multiplies the penalty's gradient (slots without an anchor ignore it).
-pub fn step(slots: &[Slot], h: AdamStep, scale: f32, threads: usize) -> (f64, Vec<bool>) {
+///
+/// # Safety
+/// While this runs, nothing else may read or write the memory of any slot's tensors: no
+/// libtorch op on them (on any thread), no other view of them. Borrowing the slots does not
+/// ensure that — a `Tensor` is a shared handle, and a clone of it elsewhere reaches the same
+/// storage. The caller (the optimiser, under `no_grad`, with the tensors it owns) guarantees
+/// it. Each slot's tensors are checked to be CPU f32, contiguous, of one length and pairwise
+/// disjoint before any slice is made; a slot that fails is left to the caller (`done = false`).
+pub(crate) unsafe fn step(slots: &[Slot], h: AdamStep, scale: f32, threads: usize) -> (f64, Vec<bool>) {
     let mut done = Vec::with_capacity(slots.len());
     let mut pieces: Vec<Views> = Vec::new();
     for s in slots {
@@ -246,7 +254,7 @@ mod tests {
     #[test]
     fn fused_adam_and_regulariser_equal_the_libtorch_ops() {
         // Reference: reg.apply (libtorch ops) then Adam's libtorch path (forced by a
-        // non-matching name list); fused: step_regularised. Three steps, D_t varying.
+        // non-matching name list); fused: step_with_penalty. Three steps, D_t varying.
         let (vs_a, pa) = setup(3.0);
         let (vs_b, pb) = setup(3.0);
         let mut opt_a = Adam::new(&vs_a, 1e-2, 0.9, 0.99);
@@ -262,7 +270,7 @@ mod tests {
             // libtorch ops for A: the gradient with the penalty, then the unfused update.
             let la = reg_a.apply(scale);
             opt_a.step_unfused();
-            let lb = opt_b.step_regularised(&mut reg_b, scale);
+            let lb = opt_b.step_with_penalty(&mut reg_b, scale);
             assert!((la - lb).abs() <= 1e-5 * la.abs().max(1.0), "step {k}: L_reg {la} vs {lb}");
             if k == 0 {
                 assert_eq!(la, 0.0, "the first anchor is θ itself");
@@ -308,7 +316,8 @@ mod tests {
         let m = Tensor::zeros([12], (Kind::Float, Device::Cpu));
         let h = super::AdamStep { w1: 0.1, w2: 0.01, step_size: 0.1, inv_sqrt_bc2: 10.0, eps: 1e-8 };
         let s = super::Slot { p: &p, g: &g, m: &m, v: &m, a: None };
-        let (_, done) = super::step(&[s], h, 0.0, 2);
+        // SAFETY: these tensors are local to the test and no other op runs meanwhile.
+        let (_, done) = unsafe { super::step(&[s], h, 0.0, 2) };
         assert_eq!(done, vec![false]);
         assert_eq!(p.abs().sum(Kind::Float).double_value(&[]), 0.0);
     }

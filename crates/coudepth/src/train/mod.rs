@@ -3,11 +3,12 @@
 
 pub mod adam;
 pub mod checkpoint;
-pub mod fused;
+pub(crate) mod fused;
 pub mod learner;
 pub mod online;
 pub mod pretrain;
 pub mod run_dir;
+pub mod step;
 
 pub use adam::Adam;
 pub use learner::{Learner, SfmLearner, StereoLearner};

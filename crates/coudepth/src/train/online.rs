@@ -6,6 +6,7 @@
 use super::adam::Adam;
 use super::checkpoint;
 use super::learner::Learner;
+use super::step::ContinualStep;
 use crate::config::Config;
 use crate::continual::replay::{Codec, Index};
 use crate::continual::strategy::{Source, replay_source};
@@ -219,8 +220,7 @@ pub struct OnlineSession<'a> {
     method: Method,
     /// The networks.
     pub learner: Learner,
-    opt: Adam,
-    reg: Regularizer,
+    cont: ContinualStep,
     /// The replay memory.
     pub store: ReplayStore,
     /// Counters, tracker, generator, replay index.
@@ -248,8 +248,7 @@ impl<'a> OnlineSession<'a> {
         // One owner per folder, before anything in it is read or written.
         let lock = crate::lock::FolderLock::acquire(run_dir)?;
         cfg.save(&run_dir.join("config.toml"))?;
-        let mut opt = Adam::new(learner.vs(), o.lr, o.beta1, o.beta2);
-        let mut reg = Regularizer::new(learner.vs(), o.gamma);
+        let mut cont = ContinualStep::new(&learner, o, method.regularises());
         // The store starts empty: its contents are the checkpoint's snapshot when resuming, never
         // an `index.json` left by an attempt that died before its first checkpoint.
         let mut store = ReplayStore::fresh(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
@@ -263,7 +262,7 @@ impl<'a> OnlineSession<'a> {
                     format!("{} holds a '{}' run, the config asks for '{}'", run_dir.display(), st.method, method.name()),
                 ));
             }
-            let mut st = load_checkpoint(&ck, &mut learner, &mut opt, &mut reg)?;
+            let mut st = load_checkpoint(&ck, &mut learner, &mut cont.opt, &mut cont.reg)?;
             st.replay_dropped += store.restore(st.replay.clone())?;
             store.collect_garbage()?;
             st
@@ -293,8 +292,7 @@ impl<'a> OnlineSession<'a> {
             cfg: cfg.clone(),
             method,
             learner,
-            opt,
-            reg,
+            cont,
             store,
             state,
             pretrain_set,
@@ -328,7 +326,7 @@ impl<'a> OnlineSession<'a> {
         checkpoint::save_parts(
             &self.run_dir.join("checkpoint"),
             self.learner.vs(),
-            &[("optim", self.opt.state_tensors()), ("anchor", self.reg.state_tensors())],
+            &[("optim", self.cont.opt.state_tensors()), ("anchor", self.cont.reg.state_tensors())],
             STATE_FILE,
             &self.state,
         )?;
@@ -341,7 +339,7 @@ impl<'a> OnlineSession<'a> {
     /// generator keep their current values, so stored samples are not lost.
     pub fn rollback(&mut self) -> Result<()> {
         let ck = self.run_dir.join("checkpoint");
-        let saved = load_checkpoint(&ck, &mut self.learner, &mut self.opt, &mut self.reg)?;
+        let saved = load_checkpoint(&ck, &mut self.learner, &mut self.cont.opt, &mut self.cont.reg)?;
         self.state.tracker = saved.tracker;
         Ok(())
     }
@@ -354,7 +352,7 @@ impl<'a> OnlineSession<'a> {
             return Some(format!("the loss tracker (mean {}, variance {})", tr.mean, tr.var));
         }
         let vars = self.learner.vs().variables();
-        let (opt, anchor) = (self.opt.state_tensors(), self.reg.state_tensors());
+        let (opt, anchor) = (self.cont.opt.state_tensors(), self.cont.reg.state_tensors());
         checkpoint::first_non_finite(vars.iter().map(|(n, t)| (n.as_str(), t)))
             .map(|n| format!("weight {n}"))
             .or_else(|| checkpoint::first_non_finite(opt.iter().map(|(n, t)| (n.as_str(), t))).map(|n| format!("Adam moment {n}")))
@@ -421,12 +419,10 @@ impl<'a> OnlineSession<'a> {
         // The online frame trains unless a coin-flip replay step replaced it.
         let mut refs: Vec<&Sample> = if replay_step { Vec::new() } else { vec![online] };
         refs.extend(replayed.iter());
-        self.opt.zero_grad();
         // With a guard, the BN running statistics are kept so that a refused step leaves the
         // whole model as it was (the training forward updates them).
         let saved_buffers: Vec<Tensor> = if guard.is_some() { self.buffers.iter().map(|t| t.copy()).collect() } else { Vec::new() };
-        let (loss, _terms) = self.learner.loss(&refs, self.cfg.loss.sfm_smooth_online)?;
-        let l_t = loss.double_value(&[]);
+        let (loss, l_t) = self.cont.loss(&self.learner, &refs, self.cfg.loss.sfm_smooth_online)?;
         let d_t = self.state.tracker.distance(l_t);
         let mut l_reg = 0.0;
         let mut stored = false;
@@ -439,15 +435,7 @@ impl<'a> OnlineSession<'a> {
             Update::Applied
         };
         if update == Update::Applied {
-            loss.backward();
-            if self.method.regularises() {
-                // γ·D_t·L_reg: its gradient joins the loss's and the anchor moves to θ_t, in the
-                // optimiser's pass over memory.
-                let scale = self.reg.gamma * d_t;
-                l_reg = self.opt.step_regularised(&mut self.reg, scale);
-            } else {
-                self.opt.step();
-            }
+            l_reg = self.cont.update(&loss, d_t);
             if !replay_step || self.cfg.online.tracker_on_replay {
                 self.state.tracker.update(l_t);
             }
