@@ -18,7 +18,7 @@
 
 use coudepth::config::Mode;
 use coudepth::data::splits::{Group, Split};
-use coudepth::data::{DepthMap, Sample, sets, tensor};
+use coudepth::data::{DepthMap, Sample, groups, tensor};
 use coudepth::geometry::warp::{k_tensor, pose_tensor};
 use coudepth::loss::sfm::sfm_loss;
 use coudepth::model::pose::pose_matrix;
@@ -49,12 +49,12 @@ fn main() -> Res<()> {
     }
     cfg.validate()?;
     tch::manual_seed(cfg.seed as i64);
-    let test: Vec<Sample> = sets::split_samples(&cfg, group, Split::Test)?.into_iter().step_by(2).collect();
+    let test: Vec<Sample> = groups::split_samples(&cfg, group, Split::Test)?.into_iter().step_by(2).collect();
     if let Some(which) = args.get(1).and_then(|a| a.strip_prefix("profile")) {
         return profile(&cfg, &test, which.strip_prefix('=').unwrap_or("fx,fy,cx,cy"));
     }
     let steps: usize = args.get(1).ok_or(usage)?.parse()?;
-    let train = sets::split_samples(&cfg, group, Split::Pretrain)?;
+    let train = groups::split_samples(&cfg, group, Split::Pretrain)?;
     let learner = Learner::new(&cfg, Device::Cpu)?;
     let Learner::Sfm(s) = &learner else { return Err("SfM mode expected".into()) };
     let mut opt = Adam::new(learner.vs(), cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);

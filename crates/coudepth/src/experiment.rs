@@ -5,7 +5,8 @@
 //! recomputed.
 
 use crate::config::{Config, Group, Method, Mode, Network};
-use crate::data::sets::{SampleSet, online_data};
+use crate::data::groups::online_data;
+use crate::data::sets::SampleSet;
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};

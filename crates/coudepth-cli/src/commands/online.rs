@@ -4,7 +4,8 @@
 use crate::common::{ConfigArgs, bar};
 use anyhow::{Context, Result};
 use coudepth::Config;
-use coudepth::data::sets::{SampleSet, online_data};
+use coudepth::data::groups::online_data;
+use coudepth::data::sets::SampleSet;
 use coudepth::data::splits::Group;
 use coudepth::eval::boundaries::boundary_spikes;
 use coudepth::train::online::{OnlineInputs, read_log, run_online};

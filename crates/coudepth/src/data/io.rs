@@ -8,6 +8,16 @@ fn img_err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::Image { path: path.to_path_buf(), message: e.to_string() }
 }
 
+/// Reads a text file of at most `max` bytes.
+pub fn read_bounded(path: &Path, max: u64) -> Result<String> {
+    let m = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if m.len() > max {
+        return Err(Error::data(path, format!("{} bytes, more than the {max} a file of this kind may have", m.len())));
+    }
+    let b = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    String::from_utf8(b).map_err(|_| Error::data(path, "not UTF-8 text"))
+}
+
 /// Loads an image as RGB (grey images are replicated to three channels).
 pub fn load_rgb(path: &Path) -> Result<Frame> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;

@@ -13,11 +13,15 @@
 //! Every parser bounds what it reads (file size, number count) and never panics on its input.
 
 use super::io;
-use super::sample::{DepthMap, Frame, StereoSample, VideoSample};
+use super::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
+use super::sets::{LazySet, cap, required};
+use super::splits::Split;
+use crate::config::{Config, Mode};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The paper's categories with their drives (the shipped data file).
 pub const CATEGORIES: &str = include_str!("../../data/kitti_categories.txt");
@@ -27,15 +31,7 @@ const MAX_CALIB_BYTES: u64 = 1 << 20;
 /// Largest velodyne scan read, points (a real scan has ~120k).
 pub const MAX_VELO_POINTS: usize = 1 << 22;
 
-/// Reads a text file of at most `max` bytes.
-pub fn read_bounded(path: &Path, max: u64) -> Result<String> {
-    let m = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if m.len() > max {
-        return Err(Error::data(path, format!("{} bytes, more than the {max} a file of this kind may have", m.len())));
-    }
-    let b = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    String::from_utf8(b).map_err(|_| Error::data(path, "not UTF-8 text"))
-}
+pub use super::io::read_bounded;
 
 /// A KITTI calibration text file: `key: v1 v2 …` per line. Lines whose values are not all numbers
 /// (e.g. `calib_time: 09-Jan-2012 13:57:47`) are kept out of the map.
@@ -458,11 +454,118 @@ pub fn split_categories(cats: &[(String, String)]) -> (Vec<(String, String)>, Ve
     (pick(&["road", "residential_1"]), pick(&["residential_2", "city", "campus"]))
 }
 
+fn eigen_frames(cfg: &Config) -> Result<Vec<TestFrame>> {
+    let Some(p) = cfg.data.kitti_eigen_list.as_deref() else {
+        return Ok(Vec::new());
+    };
+    parse_split_file(&read_bounded(p, 16 << 20)?, p)
+}
+
+/// KITTI raw: pre-training = road + residential_1, online = residential_2 → city → campus, test
+/// = the Eigen frames (with velodyne or precomputed ground truth); Eigen frames are never
+/// trained on. Drives of a category that are not on disk are left out (logged).
+pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
+    let root = required(&cfg.data.kitti_root, "data.kitti_root")?;
+    let raw = Arc::new(KittiRaw::open(root)?);
+    let cats = match cfg.data.kitti_categories.as_deref() {
+        None => parse_categories(CATEGORIES, Path::new("kitti_categories.txt"))?,
+        Some(p) => parse_categories(&read_bounded(p, 1 << 20)?, p)?,
+    };
+    let eigen = eigen_frames(cfg)?;
+    let gt_dir: Option<PathBuf> = cfg.data.kitti_gt.clone();
+    let (w, h, mode) = (cfg.data.width, cfg.data.height, cfg.mode);
+    let mut out = LazySet::default();
+    if split == Split::Test {
+        if eigen.is_empty() {
+            return Err(Error::config("data.kitti_eigen_list", "the KITTI test set is the Eigen split: set this to eigen/test_files.txt"));
+        }
+        let cat_of = |d: &str| cats.iter().find(|c| c.1 == d).map(|c| c.0.clone()).unwrap_or_else(|| "kitti".into());
+        let missing: Vec<&str> = eigen.iter().filter(|f| !raw.drives.iter().any(|d| d.name == f.drive)).map(|f| f.drive.as_str()).collect();
+        if !missing.is_empty() {
+            let mut drives = missing.clone();
+            drives.dedup();
+            tracing::warn!(
+                "{} of {} Eigen test frames are left out: their drives are not under {} ({}{})",
+                missing.len(),
+                eigen.len(),
+                root.display(),
+                drives.iter().take(3).copied().collect::<Vec<_>>().join(", "),
+                if drives.len() > 3 { ", …" } else { "" }
+            );
+        }
+        for f in &eigen {
+            let Some(di) = raw.drives.iter().position(|d| d.name == f.drive) else { continue };
+            let d = &raw.drives[di];
+            let Some(i) = d.frames.iter().position(|x| *x == f.frame) else {
+                return Err(Error::data(&d.dir, format!("Eigen test frame {} is not in image_02/data", f.frame)));
+            };
+            let domain = cat_of(&d.name);
+            let (raw, gt_dir, dom) = (raw.clone(), gt_dir.clone(), domain.clone());
+            out.push(&domain, move || {
+                let d = &raw.drives[di];
+                let g = gt_dir.as_deref();
+                Ok(match mode {
+                    Mode::Stereo => Sample::Stereo(raw.stereo(d, i, w, h, true, g, &dom)?),
+                    Mode::Sfm => {
+                        // The pair partner is the next frame (or the previous one at a drive's end).
+                        let a = if i + 1 < d.frames.len() { i } else { i.saturating_sub(1) };
+                        let mut v = raw.video(d, a, 1, w, h, false, g, &dom)?;
+                        v.depth_t = raw.ground_truth(d, &d.frames[i], false, g)?;
+                        Sample::Video(v)
+                    }
+                })
+            });
+        }
+        return Ok(out);
+    }
+    let excluded: HashSet<(&str, &str)> = eigen.iter().map(|f| (f.drive.as_str(), f.frame.as_str())).collect();
+    let (pre, online) = split_categories(&cats);
+    let drives = if split == Split::Pretrain { pre } else { online };
+    let gap = cfg.data.frame_gap.max(1);
+    let mut found = 0;
+    for (cat, name) in &drives {
+        if let (Mode::Sfm, Some(sfm_root)) = (cfg.mode, &cfg.data.kitti_sfm_root) {
+            let dump = sfm_root.join(format!("{name}_02"));
+            if dump.is_dir() {
+                found += 1;
+                out.extend(super::sets::dump_pairs(&dump, gap, w, h, cat, cfg)?);
+                continue;
+            }
+        }
+        let Some(di) = raw.drives.iter().position(|d| d.name == *name) else {
+            tracing::debug!("KITTI drive {name} ({cat}) is not under {}", root.display());
+            continue;
+        };
+        found += 1;
+        let d = &raw.drives[di];
+        let n = cap(d.frames.len(), cfg);
+        for i in 0..n {
+            if excluded.contains(&(d.name.as_str(), d.frames[i].as_str())) || (mode == Mode::Sfm && i + gap >= d.frames.len()) {
+                continue;
+            }
+            let (raw, cat2) = (raw.clone(), cat.clone());
+            out.push(cat, move || {
+                let d = &raw.drives[di];
+                Ok(match mode {
+                    Mode::Stereo => Sample::Stereo(raw.stereo(d, i, w, h, false, None, &cat2)?),
+                    Mode::Sfm => Sample::Video(raw.video(d, i, gap, w, h, false, None, &cat2)?),
+                })
+            });
+        }
+    }
+    if found == 0 {
+        return Err(Error::data(root, format!("none of the {} drives of this split is on disk", drives.len())));
+    }
+    Ok(out)
+}
+
 /// Writes a small KITTI raw tree in the exact on-disk layout and text formats (calibration files,
 /// `image_02/03/data/*.png`, `velodyne_points/data/*.bin`) from the synthetic world, plus an
 /// Eigen-style split file: for tests and for trying the loaders without the dataset. The camera
 /// is the synthetic rig (so the velodyne points — a sparse sampling of the exact depth — give
-/// exact ground truth); frames are `width` × `height`.
+/// exact ground truth); frames are `width` × `height`. Built for the crate's tests and with the
+/// `fixtures` feature (the CLI's tests), not in the library users get.
+#[cfg(any(test, feature = "fixtures"))]
 pub mod fixture {
     use super::super::io;
     use super::super::synthetic::{Domain, Sequence};

@@ -1,6 +1,7 @@
 //! Data: samples, the synthetic world, image/depth I/O, on-disk layouts, streams and splits.
 
 pub mod folder;
+pub mod groups;
 pub mod io;
 pub mod kitti;
 pub mod nyu;

@@ -97,7 +97,7 @@ fn test_frame(dir: &Path, color: &Path, n: &str, w: u32, h: u32) -> Result<Sampl
         return Err(Error::data(&p, format!("{}x{} image with a {}x{} depth map", img.width, img.height, gt.width, gt.height)));
     }
     let k = if cam.exists() {
-        parse_intrinsics(&super::kitti::read_bounded(&cam, 1 << 16)?, img.width, img.height, &cam)?.k
+        parse_intrinsics(&super::io::read_bounded(&cam, 1 << 16)?, img.width, img.height, &cam)?.k
     } else {
         default_intrinsics().resized(img.width, img.height)
     };

@@ -11,7 +11,7 @@
 //! train, the last 10 % are the test set.
 
 use super::io;
-use super::kitti::read_bounded;
+use super::io::read_bounded;
 use super::sample::{Sample, StereoSample, VideoSample};
 use super::splits::Split;
 use crate::config::{Config, Mode};

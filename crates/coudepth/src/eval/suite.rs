@@ -4,8 +4,8 @@
 
 use super::{EvalResult, evaluate, median_gt_depth, protocol_for};
 use crate::config::{Config, Dataset, Mode};
+use crate::data::groups::split_samples;
 use crate::data::sample::{DepthMap, Sample};
-use crate::data::sets::split_samples;
 use crate::data::splits::{Group, Split};
 use crate::error::{Error, Result};
 use crate::train::Learner;

@@ -73,27 +73,6 @@ pub fn tracker_stats(mean: f64, var: f64) -> (f64, f64) {
     if var > 0.0 && var.is_finite() && mean.is_finite() { (mean, var) } else { DEFAULT_TRACKER_INIT }
 }
 
-/// The loss tracker's initial (μ, σ²) for online learning from the run whose checkpoint is
-/// `dir`: a pre-training run's running loss statistics (`state.json`; the default when it has
-/// none yet), or an online run's tracker (`online_state.json`). A state file that exists but
-/// cannot be read is an error naming it, never a silent default.
-pub fn tracker_init(dir: &Path) -> Result<(f64, f64)> {
-    let cur = current(dir);
-    if cur.join("state.json").exists() {
-        let s = load_state(dir)?;
-        return Ok(tracker_stats(s.loss_mean, s.loss_var));
-    }
-    let op = cur.join(super::online::STATE_FILE);
-    if op.exists() {
-        let t = super::online::read_state(dir)?.tracker;
-        if !(t.mean.is_finite() && t.var.is_finite() && t.var > 0.0) {
-            return Err(Error::data(&op, "non-finite or zero loss-tracker statistics"));
-        }
-        return Ok((t.mean, t.var));
-    }
-    Err(Error::data(&cur, "holds neither state.json (pre-training) nor online_state.json (online)"))
-}
-
 /// Loads the model weights of a checkpoint into `vs` (names and shapes must match).
 pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
     let mp = current(dir).join("model.safetensors");

@@ -157,7 +157,7 @@ pub fn pretrain(
         None => {
             let ga = cfg.data.online_group;
             let gb = cfg.data.other_group;
-            (crate::data::sets::split_set(cfg, ga, Split::Pretrain)?, crate::data::sets::split_set(cfg, gb, Split::Pretrain)?)
+            (crate::data::groups::split_set(cfg, ga, Split::Pretrain)?, crate::data::groups::split_set(cfg, gb, Split::Pretrain)?)
         }
     };
     if a.count() == 0 || b.count() == 0 {

@@ -67,10 +67,26 @@ impl RunDir {
         Ok(l)
     }
 
-    /// The loss tracker's initial (μ, σ²) for online learning from this run
-    /// ([`checkpoint::tracker_init`]).
+    /// The loss tracker's initial (μ, σ²) for online learning from this run: a pre-training
+    /// run's running loss statistics (`state.json`; the default when it has none yet), or an
+    /// online run's tracker (`online_state.json`). A state file that exists but cannot be read
+    /// is an error naming it, never a silent default.
     pub fn tracker_init(&self) -> Result<(f64, f64)> {
-        checkpoint::tracker_init(&self.checkpoint())
+        let dir = self.checkpoint();
+        let cur = checkpoint::current(&dir);
+        if cur.join("state.json").exists() {
+            let s = checkpoint::load_state(&dir)?;
+            return Ok(checkpoint::tracker_stats(s.loss_mean, s.loss_var));
+        }
+        let op = cur.join(super::online::STATE_FILE);
+        if op.exists() {
+            let t = super::online::read_state(&dir)?.tracker;
+            if !(t.mean.is_finite() && t.var.is_finite() && t.var > 0.0) {
+                return Err(Error::data(&op, "non-finite or zero loss-tracker statistics"));
+            }
+            return Ok((t.mean, t.var));
+        }
+        Err(Error::data(&cur, "holds neither state.json (pre-training) nor online_state.json (online)"))
     }
 
     /// The per-domain snapshots of an online run, in stream order: (domain, model file).

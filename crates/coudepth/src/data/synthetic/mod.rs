@@ -5,12 +5,13 @@
 //! `kind` or `kind-look` (e.g. `city`, `highway-fog`). A [`Sequence`] is one seeded scene of a
 //! domain and a continuous camera trajectory through it.
 
+pub mod layouts;
 pub mod render;
-pub mod scene;
+pub mod shapes;
 pub mod texture;
 
+pub use layouts::SceneKind;
 pub use render::{Look, View};
-pub use scene::SceneKind;
 
 use crate::data::sample::{StereoSample, VideoSample};
 use crate::error::{Error, Result};
@@ -118,7 +119,7 @@ pub struct Sequence {
     pub frames: usize,
     /// The camera rig.
     pub rig: Rig,
-    layout: scene::Layout,
+    layout: layouts::Layout,
     phases: [f64; 8],
     shake: f64,
 }
@@ -129,7 +130,7 @@ impl Sequence {
         let rig = domain.rig();
         let mut rng = SeededRng::derive(seed, domain.kind as u64 + 1);
         let length = rig.speed * frames as f64 / rig.fps + 10.0;
-        let layout = scene::layout(domain.kind, &mut rng, length);
+        let layout = layouts::layout(domain.kind, &mut rng, length);
         let mut phases = [0.0; 8];
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
@@ -281,7 +282,8 @@ impl Sequence {
 
 #[cfg(test)]
 mod tests {
-    use super::scene::{Layout, Object, Shape};
+    use super::layouts::Layout;
+    use super::shapes::{Object, Shape};
     use super::texture::{Material, Pattern};
     use super::*;
     use crate::data::tensor::frame_tensor;

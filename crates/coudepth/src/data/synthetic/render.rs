@@ -1,7 +1,8 @@
 //! The ray caster: one ray per pixel through the pinhole, nearest hit, Lambertian shading with
 //! domain lighting, fog, rain streaks and sensor noise. Depth is the exact z of the nearest hit.
 
-use super::scene::{Layout, Object};
+use super::layouts::Layout;
+use super::shapes::Object;
 use crate::data::sample::{DepthMap, Frame};
 use crate::geometry::pose::{add, dot, normalize, scale, sub};
 use crate::geometry::{Intrinsics, Pose};
@@ -198,7 +199,7 @@ pub fn render(layout: &Layout, look: Look, indoor: bool, time: f64, world_from_c
             let dc = [(u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0];
             let d = world_from_cam.rotate(dc);
             let mut best_t = f64::INFINITY;
-            let mut best: Option<(super::scene::Hit, usize, bool)> = None;
+            let mut best: Option<(super::shapes::Hit, usize, bool)> = None;
             for (i, o) in layout.unbounded.iter().enumerate() {
                 if let Some(hit) = o.shape.intersect(eye, d, 1e-4)
                     && hit.t < best_t
