@@ -16,9 +16,9 @@ pub fn split_set(cfg: &Config, group: Group, split: Split) -> Result<Box<dyn Sam
     match cfg.data.dataset {
         Dataset::Synthetic => Ok(Box::new(render_split(cfg, group, split, &mut || {}))),
         Dataset::Real => Ok(Box::new(match group {
-            Group::Outdoor => kitti::split(cfg, split)?,
-            Group::Weather => vkitti::split(cfg, split)?,
-            Group::Indoor => nyu::split(cfg, split)?,
+            Group::Outdoor => kitti::split(&cfg.data, cfg.mode, split)?,
+            Group::Weather => vkitti::split(&cfg.data, cfg.mode, split)?,
+            Group::Indoor => nyu::split(&cfg.data, cfg.mode, split)?,
         })),
     }
 }

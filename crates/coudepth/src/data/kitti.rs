@@ -16,7 +16,7 @@ use super::io;
 use super::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use super::sets::{LazySet, cap, required};
 use super::splits::Split;
-use crate::config::{Config, Mode};
+use crate::config::{DataConfig, Mode};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use std::collections::{BTreeMap, HashSet};
@@ -454,8 +454,8 @@ pub fn split_categories(cats: &[(String, String)]) -> (Vec<(String, String)>, Ve
     (pick(&["road", "residential_1"]), pick(&["residential_2", "city", "campus"]))
 }
 
-fn eigen_frames(cfg: &Config) -> Result<Vec<TestFrame>> {
-    let Some(p) = cfg.data.kitti_eigen_list.as_deref() else {
+fn eigen_frames(data: &DataConfig) -> Result<Vec<TestFrame>> {
+    let Some(p) = data.kitti_eigen_list.as_deref() else {
         return Ok(Vec::new());
     };
     parse_split_file(&read_bounded(p, 16 << 20)?, p)
@@ -464,16 +464,16 @@ fn eigen_frames(cfg: &Config) -> Result<Vec<TestFrame>> {
 /// KITTI raw: pre-training = road + residential_1, online = residential_2 → city → campus, test
 /// = the Eigen frames (with velodyne or precomputed ground truth); Eigen frames are never
 /// trained on. Drives of a category that are not on disk are left out (logged).
-pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
-    let root = required(&cfg.data.kitti_root, "data.kitti_root")?;
+pub fn split(data: &DataConfig, mode: Mode, split: Split) -> Result<LazySet> {
+    let root = required(&data.kitti_root, "data.kitti_root")?;
     let raw = Arc::new(KittiRaw::open(root)?);
-    let cats = match cfg.data.kitti_categories.as_deref() {
+    let cats = match data.kitti_categories.as_deref() {
         None => parse_categories(CATEGORIES, Path::new("kitti_categories.txt"))?,
         Some(p) => parse_categories(&read_bounded(p, 1 << 20)?, p)?,
     };
-    let eigen = eigen_frames(cfg)?;
-    let gt_dir: Option<PathBuf> = cfg.data.kitti_gt.clone();
-    let (w, h, mode) = (cfg.data.width, cfg.data.height, cfg.mode);
+    let eigen = eigen_frames(data)?;
+    let gt_dir: Option<PathBuf> = data.kitti_gt.clone();
+    let (w, h) = (data.width, data.height);
     let mut out = LazySet::default();
     if split == Split::Test {
         if eigen.is_empty() {
@@ -521,14 +521,14 @@ pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
     let excluded: HashSet<(&str, &str)> = eigen.iter().map(|f| (f.drive.as_str(), f.frame.as_str())).collect();
     let (pre, online) = split_categories(&cats);
     let drives = if split == Split::Pretrain { pre } else { online };
-    let gap = cfg.data.frame_gap.max(1);
+    let gap = data.frame_gap.max(1);
     let mut found = 0;
     for (cat, name) in &drives {
-        if let (Mode::Sfm, Some(sfm_root)) = (cfg.mode, &cfg.data.kitti_sfm_root) {
+        if let (Mode::Sfm, Some(sfm_root)) = (mode, &data.kitti_sfm_root) {
             let dump = sfm_root.join(format!("{name}_02"));
             if dump.is_dir() {
                 found += 1;
-                out.extend(super::sets::dump_pairs(&dump, gap, w, h, cat, cfg)?);
+                out.extend(super::sets::dump_pairs(&dump, gap, w, h, cat, data)?);
                 continue;
             }
         }
@@ -538,7 +538,7 @@ pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
         };
         found += 1;
         let d = &raw.drives[di];
-        let n = cap(d.frames.len(), cfg);
+        let n = cap(d.frames.len(), data);
         for i in 0..n {
             if excluded.contains(&(d.name.as_str(), d.frames[i].as_str())) || (mode == Mode::Sfm && i + gap >= d.frames.len()) {
                 continue;

@@ -16,7 +16,7 @@ use super::sample::{Sample, VideoSample};
 use super::sets::LazySet;
 use super::splits::Split;
 use super::stream::{list_images, parse_intrinsics};
-use crate::config::{Config, Mode};
+use crate::config::{DataConfig, Mode};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use std::path::Path;
@@ -37,14 +37,14 @@ pub fn default_intrinsics() -> Intrinsics {
 
 /// The paper's split of NYU under `cfg.data.nyu_root`, read when asked for. Only SfM uses NYU (a
 /// stereo config asks for a stereo dataset).
-pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
-    let Some(root) = cfg.data.nyu_root.as_deref() else {
+pub fn split(data: &DataConfig, mode: Mode, split: Split) -> Result<LazySet> {
+    let Some(root) = data.nyu_root.as_deref() else {
         return Err(Error::config("data.nyu_root", "is empty: set it to the rectified NYU v2 root"));
     };
-    if cfg.mode != Mode::Sfm {
+    if mode != Mode::Sfm {
         return Err(Error::config("data.other_group", "NYU v2 is monocular: the indoor group is for --mode sfm"));
     }
-    let (w, h) = (cfg.data.width, cfg.data.height);
+    let (w, h) = (data.width, data.height);
     if split == Split::Test {
         return test_set(&root.join("test"), w, h);
     }
@@ -57,10 +57,10 @@ pub fn split(cfg: &Config, split: Split) -> Result<LazySet> {
         .collect();
     scenes.sort_by(|a, b| (category(a), a.clone()).cmp(&(category(b), b.clone())));
     let online = split == Split::Online;
-    let gap = cfg.data.frame_gap_indoor.max(1);
+    let gap = data.frame_gap_indoor.max(1);
     let mut out = LazySet::default();
     for s in scenes.iter().filter(|s| (category(s).as_str() > LAST_PRETRAIN) == online) {
-        out.extend(super::sets::dump_pairs(&tr.join(s), gap, w, h, &category(s), cfg)?);
+        out.extend(super::sets::dump_pairs(&tr.join(s), gap, w, h, &category(s), data)?);
     }
     Ok(out)
 }
@@ -117,9 +117,10 @@ fn test_frame(dir: &Path, color: &Path, n: &str, w: u32, h: u32) -> Result<Sampl
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
 
     fn split(cfg: &Config, s: Split) -> Result<Vec<Sample>> {
-        crate::data::sets::collect(&super::split(cfg, s)?)
+        crate::data::sets::collect(&super::split(&cfg.data, cfg.mode, s)?)
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! in memory.
 
 use super::sample::{Sample, VideoSample};
-use crate::config::Config;
+use crate::config::DataConfig;
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -121,15 +121,15 @@ pub fn required<'a>(v: &'a Option<PathBuf>, key: &str) -> Result<&'a Path> {
 }
 
 /// At most `data.max_frames_per_sequence` of a sequence's `n` frames (0 = all).
-pub fn cap(n: usize, cfg: &Config) -> usize {
-    if cfg.data.max_frames_per_sequence > 0 { n.min(cfg.data.max_frames_per_sequence) } else { n }
+pub fn cap(n: usize, data: &DataConfig) -> usize {
+    if data.max_frames_per_sequence > 0 { n.min(data.max_frames_per_sequence) } else { n }
 }
 
 /// Monocular pairs (i, i + gap) of an SC-SfMLearner dump folder (`*.jpg` + `cam.txt`, K at the
 /// folder's image size), resized to `width` × `height`, read when asked for. The folder listing,
 /// `cam.txt` and the first image's size are read now; an image of another size is an error
 /// naming it when it is loaded.
-pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str, cfg: &Config) -> Result<LazySet> {
+pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str, data: &DataConfig) -> Result<LazySet> {
     let names = super::stream::list_images(dir)?;
     let mut out = LazySet::default();
     let Some(first) = names.first() else { return Ok(out) };
@@ -138,7 +138,7 @@ pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str,
     let cam = dir.join("cam.txt");
     let k = super::stream::parse_intrinsics(&super::io::read_bounded(&cam, 1 << 16)?, size.0, size.1, &cam)?.k.resized(width, height);
     let names = Arc::new(names);
-    let n = cap(names.len(), cfg);
+    let n = cap(names.len(), data);
     for i in 0..n {
         if i + gap >= names.len() {
             break;

@@ -14,7 +14,7 @@ use super::io;
 use super::io::read_bounded;
 use super::sample::{Sample, StereoSample, VideoSample};
 use super::splits::Split;
-use crate::config::{Config, Mode};
+use crate::config::{DataConfig, Mode};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use std::path::{Path, PathBuf};
@@ -177,8 +177,8 @@ pub fn sequences(root: &Path, variations: &[&str]) -> Result<Vec<VkittiSequence>
 }
 
 /// The paper's split of virtual KITTI 2 under `cfg.data.vkitti_root`, read when asked for.
-pub fn split(cfg: &Config, split: Split) -> Result<super::sets::LazySet> {
-    let Some(root) = cfg.data.vkitti_root.as_deref() else {
+pub fn split(data: &DataConfig, mode: Mode, split: Split) -> Result<super::sets::LazySet> {
+    let Some(root) = data.vkitti_root.as_deref() else {
         return Err(Error::config("data.vkitti_root", "is empty: set it to the Virtual KITTI 2 root"));
     };
     let vars: Vec<&str> = match split {
@@ -190,18 +190,18 @@ pub fn split(cfg: &Config, split: Split) -> Result<super::sets::LazySet> {
     if seqs.is_empty() {
         return Err(Error::data(root, "no SceneNN/<variation> folder of this split"));
     }
-    let gap = cfg.data.frame_gap.max(1);
+    let gap = data.frame_gap.max(1);
     let seqs = std::sync::Arc::new(seqs);
-    let (mode, w, h, test) = (cfg.mode, cfg.data.width, cfg.data.height, split == Split::Test);
+    let (mode, w, h, test) = (mode, data.width, data.height, split == Split::Test);
     let mut out = super::sets::LazySet::default();
     for (si, s) in seqs.iter().enumerate() {
         let r = s.part(test);
         let mut n = 0;
         for i in r.clone() {
-            if cfg.mode == Mode::Sfm && i + gap >= r.end {
+            if mode == Mode::Sfm && i + gap >= r.end {
                 break;
             }
-            if cfg.data.max_frames_per_sequence > 0 && n >= cfg.data.max_frames_per_sequence {
+            if data.max_frames_per_sequence > 0 && n >= data.max_frames_per_sequence {
                 break;
             }
             let seqs2 = seqs.clone();
@@ -215,6 +215,7 @@ pub fn split(cfg: &Config, split: Split) -> Result<super::sets::LazySet> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
 
     #[test]
     fn tables_in_the_vkitti2_format() {
@@ -267,7 +268,7 @@ mod tests {
     }
 
     fn split(cfg: &Config, s: Split) -> Result<Vec<Sample>> {
-        crate::data::sets::collect(&super::split(cfg, s)?)
+        crate::data::sets::collect(&super::split(&cfg.data, cfg.mode, s)?)
     }
 
     #[test]
