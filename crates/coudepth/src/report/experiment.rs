@@ -95,22 +95,8 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     md.push_str(&metric_table(&rows.iter().map(|r| (r.0.clone(), r.3, r.4, r.5)).collect::<Vec<_>>()));
     for (ndp, title) in [(false, "TDP"), (true, "NDP")] {
         let (domains, drows) = per_domain(o, ndp);
-        let _ = write!(md, "\n## AbsRel per domain ({title} test set)\n\n| method |");
-        for d in &domains {
-            let _ = write!(md, " {d} |");
-        }
-        md.push_str("\n|---|");
-        for _ in &domains {
-            md.push_str("---:|");
-        }
-        md.push('\n');
-        for (n, v) in &drows {
-            let _ = write!(md, "| {n} |");
-            for x in v {
-                let _ = write!(md, " {x:.4} |");
-            }
-            md.push('\n');
-        }
+        let _ = write!(md, "\n## AbsRel per domain ({title} test set)\n\n");
+        md.push_str(&super::domain_table(&domains, &drows));
         let png = out.join(format!("per_domain_{}.png", title.to_lowercase()));
         let r = plots::bars(&png, &format!("AbsRel per domain, {title} test set (lower is better)"), "AbsRel", &domains, &drows);
         if let Err(e) = r {

@@ -81,26 +81,43 @@ pub fn suite_markdown(suite: &Suite, title: &str) -> String {
         out.push('\n');
         let domains: Vec<String> =
             suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.per_domain.keys().cloned().collect()).unwrap_or_default();
-        out.push_str("AbsRel per domain:\n\n| method |");
-        for d in &domains {
-            out.push_str(&format!(" {d} |"));
-        }
-        out.push_str("\n|---|");
-        for _ in &domains {
-            out.push_str("---:|");
-        }
-        out.push('\n');
-        for (n, m) in &suite.rows {
-            out.push_str(&format!("| {n} |"));
-            for d in &domains {
-                let v = m.get(set).and_then(|r| r.per_domain.get(d)).map(|x| x.abs_rel).unwrap_or(f64::NAN);
-                out.push_str(&format!(" {v:.4} |"));
-            }
-            out.push('\n');
-        }
+        out.push_str("AbsRel per domain:\n\n");
+        let rows: Vec<(String, Vec<f64>)> = suite
+            .rows
+            .iter()
+            .map(|(n, m)| {
+                (
+                    n.clone(),
+                    domains.iter().map(|d| m.get(set).and_then(|r| r.per_domain.get(d)).map(|x| x.abs_rel).unwrap_or(f64::NAN)).collect(),
+                )
+            })
+            .collect();
+        out.push_str(&domain_table(&domains, &rows));
         out.push('\n');
     }
     out
+}
+
+/// A markdown table of one number per (row, domain), 4 decimals: `| method | d1 | d2 | … |`.
+pub fn domain_table(domains: &[String], rows: &[(String, Vec<f64>)]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::from("| method |");
+    for d in domains {
+        let _ = write!(s, " {d} |");
+    }
+    s.push_str("\n|---|");
+    for _ in domains {
+        s.push_str("---:|");
+    }
+    s.push('\n');
+    for (n, v) in rows {
+        let _ = write!(s, "| {n} |");
+        for x in v {
+            let _ = write!(s, " {x:.4} |");
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// A qualitative strip: for each frame, its image, the colour-mapped ground truth and the
