@@ -5,7 +5,7 @@ mod choices;
 pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
-pub use choices::{Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, SmoothEdges};
+pub use choices::{Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, ReplayPool, SmoothEdges};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -264,6 +264,10 @@ pub struct LossConfig {
     pub sfm_geometry: bool,
 }
 
+fn balanced() -> ReplayPool {
+    ReplayPool::Balanced
+}
+
 fn yes() -> bool {
     true
 }
@@ -302,6 +306,10 @@ pub struct OnlineConfig {
     pub replay_probability: f64,
     /// Replay samples per step under batch mixing.
     pub replay_k: usize,
+    /// How a replay draw from the pre-training set weighs its groups: `balanced` (each group
+    /// equally often, the authors' 50/50; default) or `proportional` (by group size).
+    #[serde(default = "balanced")]
+    pub replay_pool: ReplayPool,
     /// Adam learning rate (1e-4).
     pub lr: f64,
     /// Adam β1.
@@ -421,6 +429,7 @@ impl Config {
                 mixing: Mixing::Coin,
                 replay_probability: 0.5,
                 replay_k: 1,
+                replay_pool: ReplayPool::Balanced,
                 lr: 1e-4,
                 beta1: 0.9,
                 beta2: 0.99,

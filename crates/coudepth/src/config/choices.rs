@@ -137,6 +137,16 @@ choice!(
 );
 
 choice!(
+    /// How replay draws from the pre-training set when it holds several groups (`online.replay_pool`).
+    ReplayPool, "replay pool" {
+        /// Each group equally often (the authors interleave their two datasets 50/50).
+        Balanced = "balanced",
+        /// Each group in proportion to its size (uniform over all pre-training samples).
+        Proportional = "proportional",
+    }
+);
+
+choice!(
     /// Codec of frames stored in the replay memory (`online.codec`).
     FrameCodec, "codec" {
         /// Lossless PNG.

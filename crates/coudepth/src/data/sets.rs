@@ -23,6 +23,29 @@ pub trait SampleSet {
     fn domain(&self, i: usize) -> Result<String> {
         Ok(self.sample(i)?.domain().to_string())
     }
+    /// The sizes of the set's parts (dataset groups), in index order; they sum to `count()`.
+    /// One part unless the set was built from several groups.
+    fn parts(&self) -> Vec<usize> {
+        vec![self.count()]
+    }
+}
+
+/// An index of `set` drawn by `pool`: uniform over all samples (`Proportional`: each group in
+/// proportion to its size), or a part chosen uniformly first and a sample uniformly within it
+/// (`Balanced`: each group equally often, as the authors interleave their two datasets). A set
+/// of one part draws the same way under both (one RNG draw). `None` for an empty set.
+pub fn draw_index(set: &dyn SampleSet, pool: crate::config::ReplayPool, rng: &mut crate::rng::SeededRng) -> Option<usize> {
+    let n = set.count();
+    if n == 0 {
+        return None;
+    }
+    let parts: Vec<usize> = set.parts().into_iter().filter(|&p| p > 0).collect();
+    if pool == crate::config::ReplayPool::Proportional || parts.len() < 2 {
+        return Some(rng.below(n));
+    }
+    let k = rng.below(parts.len());
+    let start: usize = parts[..k].iter().sum();
+    Some(start + rng.below(parts[k]))
 }
 
 fn out_of_range(i: usize, n: usize) -> Error {
@@ -100,6 +123,9 @@ impl SampleSet for Chain {
     fn count(&self) -> usize {
         self.0.iter().map(|s| s.count()).sum()
     }
+    fn parts(&self) -> Vec<usize> {
+        self.0.iter().flat_map(|s| s.parts()).collect()
+    }
     fn sample(&self, i: usize) -> Result<Sample> {
         let (s, j) = self.locate(i)?;
         s.sample(j)
@@ -166,4 +192,48 @@ pub fn dump_pairs(dir: &Path, gap: usize, width: u32, height: u32, domain: &str,
         });
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ReplayPool;
+    use crate::rng::SeededRng;
+
+    /// A set of `n` samples that are never read (draws only look at sizes).
+    struct Sized(usize);
+    impl SampleSet for Sized {
+        fn count(&self) -> usize {
+            self.0
+        }
+        fn sample(&self, i: usize) -> Result<Sample> {
+            Err(out_of_range(i, self.0))
+        }
+    }
+
+    #[test]
+    fn a_balanced_pool_draws_each_group_equally_a_proportional_one_by_size() {
+        // Groups of 1 and 9 samples (the synthetic weather group is 3× outdoor; here 9×).
+        let pool = Chain(vec![Box::new(Sized(1)), Box::new(Sized(9))]);
+        assert_eq!(pool.parts(), vec![1, 9]);
+        let n = 4000;
+        for (mode, expected) in [(ReplayPool::Balanced, 0.5), (ReplayPool::Proportional, 0.1)] {
+            let mut rng = SeededRng::new(3);
+            let first = (0..n).filter(|_| draw_index(&pool, mode, &mut rng) == Some(0)).count();
+            // Binomial(4000, p): 5 standard deviations are at most 0.04 of n.
+            let share = first as f64 / n as f64;
+            assert!((share - expected).abs() < 0.04, "{mode}: first group drawn {share:.3}, expected {expected}");
+        }
+        // Every index of the second group is reachable, none outside the set.
+        let mut rng = SeededRng::new(4);
+        let seen: std::collections::BTreeSet<usize> = (0..2000).filter_map(|_| draw_index(&pool, ReplayPool::Balanced, &mut rng)).collect();
+        assert_eq!(seen, (0..10).collect());
+        // One part, or an empty one beside it: a plain uniform draw; an empty set: none.
+        let one = Chain(vec![Box::new(Sized(5)), Box::new(Sized(0))]);
+        let (mut a, mut b) = (SeededRng::new(5), SeededRng::new(5));
+        for _ in 0..50 {
+            assert_eq!(draw_index(&one, ReplayPool::Balanced, &mut a), Some(b.below(5)));
+        }
+        assert_eq!(draw_index(&Sized(0), ReplayPool::Balanced, &mut a), None);
+    }
 }

@@ -382,13 +382,10 @@ impl<'a> OnlineSession<'a> {
         let stored = self.store.len();
         match replay_source(self.method, stored, &mut self.state.rng) {
             Source::Stored => self.draw_stored(),
-            Source::Pretrain => {
-                let n = self.pretrain_set.count();
-                if n == 0 {
-                    return self.draw_stored();
-                }
-                Ok(Some(self.pretrain_set.sample(self.state.rng.below(n))?))
-            }
+            Source::Pretrain => match crate::data::sets::draw_index(self.pretrain_set, self.cfg.online.replay_pool, &mut self.state.rng) {
+                None => self.draw_stored(),
+                Some(i) => Ok(Some(self.pretrain_set.sample(i)?)),
+            },
         }
     }
 

@@ -34,6 +34,8 @@ pub use crate::data::splits::render_split;
 /// sample is rendered when drawn, so a deployed stream starts without rendering the whole set).
 pub struct SyntheticSet {
     refs: Vec<splits::FrameRef>,
+    /// Frames per group, in order.
+    parts: Vec<usize>,
     mode: Mode,
     width: u32,
     height: u32,
@@ -44,15 +46,18 @@ impl SyntheticSet {
     /// The `split` frames of `groups` under `cfg` (mode, resolution, seed).
     pub fn new(cfg: &Config, groups: &[Group], split: Split) -> Self {
         let mut refs = Vec::new();
+        let mut parts = Vec::new();
         for g in groups {
             let mut r = splits::frames(&cfg.data, cfg.seed, *g, split);
             if cfg.mode == Mode::Sfm {
                 r.retain(|f| f.frame + f.gap < f.frames);
             }
+            parts.push(r.len());
             refs.extend(r);
         }
         SyntheticSet {
             refs,
+            parts,
             mode: cfg.mode,
             width: cfg.data.width,
             height: cfg.data.height,
@@ -64,6 +69,9 @@ impl SyntheticSet {
 impl SampleSet for SyntheticSet {
     fn count(&self) -> usize {
         self.refs.len()
+    }
+    fn parts(&self) -> Vec<usize> {
+        self.parts.clone()
     }
     fn sample(&self, i: usize) -> Result<Sample> {
         let f = self.refs.get(i).ok_or_else(|| Error::config("online", format!("replay index {i} out of range ({})", self.refs.len())))?;
