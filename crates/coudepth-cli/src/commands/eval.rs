@@ -44,18 +44,9 @@ enum EvalDataset {
 }
 
 impl EvalDataset {
-    fn name(self) -> &'static str {
-        match self {
-            EvalDataset::Synthetic => "synthetic",
-            EvalDataset::Kitti => "kitti",
-            EvalDataset::Vkitti => "vkitti",
-            EvalDataset::Nyu => "nyu",
-            EvalDataset::Middlebury => "middlebury",
-            EvalDataset::Kitti2015 => "kitti2015",
-            EvalDataset::Kinect => "kinect",
-            EvalDataset::Iclnuim => "iclnuim",
-            EvalDataset::KittiFrames => "kitti-frames",
-        }
+    /// The name given on the command line (also the output file's stem).
+    fn name(self) -> String {
+        clap::ValueEnum::to_possible_value(&self).map(|v| v.get_name().to_string()).unwrap_or_default()
     }
 }
 
@@ -269,16 +260,14 @@ pub fn run(a: Args) -> Result<()> {
     }
     let Some(run) = &a.run else { bail!("--run RUN_DIR is required (a directory written by coudepth pretrain)") };
     let (mut cfg, learner) = load_run(run, &a.cfg)?;
-    let real = match a.dataset {
-        EvalDataset::Kitti => Some(RealDataset::Kitti),
-        EvalDataset::Vkitti => Some(RealDataset::Vkitti),
-        EvalDataset::Nyu => Some(RealDataset::Nyu),
-        _ => None,
-    };
     match a.dataset {
         EvalDataset::Kitti | EvalDataset::Vkitti | EvalDataset::Nyu => {
             let Some(root) = &a.root else { bail!("--dataset {} needs --root DATASET_ROOT", a.dataset.name()) };
-            let Some(d) = real else { bail!("--dataset {} is not a real depth dataset", a.dataset.name()) };
+            let d = match a.dataset {
+                EvalDataset::Vkitti => RealDataset::Vkitti,
+                EvalDataset::Nyu => RealDataset::Nyu,
+                _ => RealDataset::Kitti,
+            };
             let g = crate::common::use_real_dataset(&mut cfg, d, root);
             let out = a.out.clone().unwrap_or_else(|| run.join("eval").join(a.dataset.name()));
             let md = evaluate_into(&cfg, &[("pretrained", &learner)], &[g], a.baselines, &out)?;

@@ -11,7 +11,7 @@ use crate::experiment::{Outcome, per_domain, table_rows, test_sets};
 use crate::train::online::{StepRecord, read_log};
 use crate::train::{Learner, RunDir};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn metric_table(rows: &[(String, Metrics, Metrics, usize)]) -> String {
     let rows: Vec<TableRow> =
@@ -211,16 +211,10 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     }
     // Qualitative strips: image, GT, pre-trained, each method's final model (first seed).
     let sets = test_sets(cfg)?;
-    let device = crate::device::parse_device(&cfg.runtime.device)?;
     let mut models: Vec<(String, Learner)> = Vec::new();
-    let run = |dir: PathBuf| -> Result<Learner> {
-        let mut l = Learner::new(cfg, device)?;
-        crate::train::checkpoint::load_model(&RunDir::new(dir).checkpoint(), l.vs_mut())?;
-        Ok(l)
-    };
-    models.push(("none".into(), run(out.join("pretrain"))?));
+    models.push(("none".into(), RunDir::new(out.join("pretrain")).learner(cfg)?));
     for c in &first_cells {
-        let l = run(out.join("online").join(format!("{}-s{}", c.method, c.seed)))?;
+        let l = RunDir::new(out.join("online").join(format!("{}-s{}", c.method, c.seed))).learner(cfg)?;
         models.push((c.method.name().to_string(), l));
     }
     let left = cfg.eval.stereo_left_gt;
