@@ -306,9 +306,23 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
     let spec = small_stereo_spec(dir.path(), "seeds = [0, 1]");
     let out = dir.path().join("run");
     let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2"]);
-    for s in ["## TDP", "## NDP", "| none |", "| FT |", "| Prop. |", "After each domain"] {
+    for s in [
+        "## TDP",
+        "## NDP",
+        "| none |",
+        "| FT |",
+        "| Prop. |",
+        "After each domain",
+        "## Novelty D_t at the true domain changes",
+        "## Forgetting and its prevention, per seed",
+    ] {
         assert!(md.contains(s), "report lacks {s}:\n{md}");
     }
+    // The loss tracker started from a calibration on the online objective, stored with the
+    // pre-training run.
+    let cal: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("pretrain/tracker_calibration.json")).unwrap()).unwrap();
+    assert!(cal["var"].as_f64().unwrap() > 0.0 && cal["frames"].as_u64().unwrap() > 1, "{cal}");
     for f in [
         "report.md",
         "results.json",

@@ -5,7 +5,10 @@ mod choices;
 pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
-pub use choices::{Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, ReplayPool, SmoothEdges};
+pub use choices::{
+    Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, ReplayPool, SmoothEdges,
+    TrackerInit, TrackerSource,
+};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -129,6 +132,10 @@ pub struct DataConfig {
     pub online_group: Group,
     /// The other pre-training group (NDP is measured on it).
     pub other_group: Group,
+    /// What pre-training trains on: `both` groups (default) or the `other` group only. Replay
+    /// and the tracker's calibration use the pre-training groups.
+    #[serde(default = "both")]
+    pub pretrain_groups: PretrainGroups,
     /// With `dataset = "real"`: KITTI raw root (the `outdoor` group).
     #[serde(default, with = "choices::optional_path")]
     pub kitti_root: Option<PathBuf>,
@@ -157,6 +164,13 @@ pub struct DataConfig {
     /// Use at most this many frames per drive / sequence of a real dataset (0 = all).
     #[serde(default)]
     pub max_frames_per_sequence: usize,
+    /// The synthetic online stream's domains in this order (names as `coudepth synth --list`
+    /// prints them, each one of the online group's online domains, each at most once); empty =
+    /// the group's order. A domain keeps its scenes whatever its place, so a reordered stream
+    /// shows the same frames in another order. Checked when the stream is built
+    /// (`data::splits::check_online_order`).
+    #[serde(default)]
+    pub online_order: Vec<String>,
 }
 
 fn default_precision() -> Precision {
@@ -264,6 +278,10 @@ pub struct LossConfig {
     pub sfm_geometry: bool,
 }
 
+fn both() -> PretrainGroups {
+    PretrainGroups::Both
+}
+
 fn balanced() -> ReplayPool {
     ReplayPool::Balanced
 }
@@ -322,8 +340,14 @@ pub struct OnlineConfig {
     pub tracker_alpha: f64,
     /// Tracker variance update with the old mean (authors' code) instead of the new one.
     pub tracker_old_mean: bool,
-    /// Update the tracker on replay steps too (the authors' code); false = online steps only.
+    /// Update the tracker on replay steps too (the authors' code); false (default) = online steps
+    /// only, as the paper models the loss of the incoming sample (METHOD.md §3.1).
     pub tracker_on_replay: bool,
+    /// The tracker's initial statistics: `"calibrate"` (default: the online loss of the
+    /// pre-trained network over held pre-training frames, see `train::calibrate`), `"pretrain"`
+    /// (pre-training's running batch-loss statistics) or `[mu, var]`.
+    #[serde(default)]
+    pub tracker_init: TrackerInit,
     /// Replay memory budget in bytes (paper 1.5 GB).
     pub memory_bytes: u64,
     /// Replay memory budget in frames (0 = bytes only).
@@ -388,6 +412,7 @@ impl Config {
                 camera_shake: 0.0,
                 online_group: Group::Outdoor,
                 other_group: Group::Indoor,
+                pretrain_groups: PretrainGroups::Both,
                 kitti_root: None,
                 kitti_eigen_list: None,
                 kitti_gt: None,
@@ -396,6 +421,7 @@ impl Config {
                 vkitti_root: None,
                 nyu_root: None,
                 max_frames_per_sequence: 0,
+                online_order: Vec::new(),
             },
             model: ModelConfig {
                 network: Network::Resnet18,
@@ -436,7 +462,8 @@ impl Config {
                 gamma: 1e-2,
                 tracker_alpha: 0.1,
                 tracker_old_mean: false,
-                tracker_on_replay: true,
+                tracker_on_replay: false,
+                tracker_init: TrackerInit::From(TrackerSource::Calibrate),
                 memory_bytes: 1_500_000_000,
                 memory_frames: 0,
                 codec: FrameCodec::Png,
@@ -520,6 +547,9 @@ impl Config {
         let mut tree = toml::Value::try_from(&*self).map_err(|e| Error::config(key, e.to_string()))?;
         let parts: Vec<&str> = key.split('.').collect();
         let mut node = &mut tree;
+        // A value of another TOML type than the current one is refused unless the field takes
+        // several (`online.tracker_init`: a name or `[mu, var]`), which deserialising tells.
+        let mut other_type = None;
         for (i, p) in parts.iter().enumerate() {
             let table = node.as_table_mut().ok_or_else(|| Error::config(key, "is not a table"))?;
             if !table.contains_key(*p) {
@@ -536,14 +566,14 @@ impl Config {
                     _ => value.clone(),
                 };
                 if std::mem::discriminant(&*child) != std::mem::discriminant(&v) {
-                    return Err(Error::config(key, format!("expected a {}, got '{raw}'", child.type_str())));
+                    other_type = Some(format!("expected a {}, got '{raw}'", child.type_str()));
                 }
                 *child = v;
                 break;
             }
             node = child;
         }
-        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, e.to_string()))?;
+        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, other_type.unwrap_or_else(|| e.to_string())))?;
         cfg.validate()?;
         *self = cfg;
         Ok(())
@@ -607,6 +637,11 @@ impl Config {
         }
         if !(o.tracker_alpha > 0.0 && o.tracker_alpha <= 1.0) {
             return Err(Error::config("online.tracker_alpha", format!("must be in (0, 1], got {}", o.tracker_alpha)));
+        }
+        if let TrackerInit::Fixed([m, v]) = o.tracker_init
+            && !(m.is_finite() && v.is_finite() && v > 0.0)
+        {
+            return Err(Error::config("online.tracker_init", format!("[mu, var] must be finite with var > 0, got [{m}, {v}]")));
         }
         if !(1..=100).contains(&o.jpeg_quality) {
             return Err(Error::config("online.jpeg_quality", format!("must be in 1..=100, got {}", o.jpeg_quality)));
@@ -746,6 +781,37 @@ mod tests {
         assert_eq!(c.data.kitti_root.as_deref(), Some(Path::new("/data/kitti")));
         c.set("data.kitti_root=''").unwrap();
         assert_eq!(c.data.kitti_root, None);
+    }
+
+    #[test]
+    fn the_tracker_init_is_a_source_name_or_two_numbers() {
+        let mut c = Config::tiny();
+        assert_eq!(c.online.tracker_init, TrackerInit::From(TrackerSource::Calibrate));
+        assert!(!c.online.tracker_on_replay, "the tracker models the incoming sample's loss by default");
+        c.set("online.tracker_init=[0.7, 0.7]").unwrap();
+        assert_eq!(c.online.tracker_init, TrackerInit::Fixed([0.7, 0.7]));
+        c.set("online.tracker_init=pretrain").unwrap();
+        assert_eq!(c.online.tracker_init, TrackerInit::From(TrackerSource::Pretrain));
+        c.set("online.tracker_init=[0.25, 1e-3]").unwrap();
+        assert_eq!(c.online.tracker_init, TrackerInit::Fixed([0.25, 1e-3]));
+        c.set("online.tracker_init=calibrate").unwrap();
+        // A TOML round trip (a run folder's config.toml) keeps each form.
+        for v in [TrackerInit::Fixed([0.7, 0.7]), TrackerInit::From(TrackerSource::Pretrain)] {
+            let mut d = Config::tiny();
+            d.online.tracker_init = v;
+            let back: Config = toml::from_str(&toml::to_string(&d).unwrap()).unwrap();
+            assert_eq!(back.online.tracker_init, v);
+        }
+        for bad in
+            ["online.tracker_init=guess", "online.tracker_init=[0.7]", "online.tracker_init=[0.7, -1]", "online.tracker_init=[0.7, nan]"]
+        {
+            let e = c.set(bad).expect_err(bad).to_string();
+            assert!(e.contains("online.tracker_init"), "{bad}: {e}");
+        }
+        assert_eq!(c, Config::tiny(), "refused overrides changed the config");
+        // An integer where a number of another type is expected is still refused plainly.
+        let e = c.set("online.method=3").unwrap_err().to_string();
+        assert!(e.contains("online.method"), "{e}");
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The experiment protocol (METHOD.md §4–5): pre-train once on two groups, run each method online
-//! on one group (FT once, the others with every seed), evaluate the final models on both test
+//! on one group (FT and Reg. once — they have no randomness online — the others with every seed), evaluate the final models on both test
 //! sets — TDP (the group trained online) and NDP (the other one) — per domain, and after every
 //! domain change of the stream (forgetting curves). Cells are cached: a finished one is not
 //! recomputed.
@@ -10,6 +10,7 @@ use crate::data::sets::SampleSet;
 use crate::error::{Error, Result};
 use crate::eval::suite::{TestSet, eval_rows};
 use crate::eval::{EvalResult, Metrics};
+use crate::train::calibrate::DomainLevel;
 use crate::train::online::{OnlineInputs, StepRecord, run_online};
 use crate::train::pretrain::{Progress, pretrain};
 use crate::train::{Learner, RunDir};
@@ -32,7 +33,7 @@ pub struct Spec {
     pub other_group: Group,
     /// Methods, in table order.
     pub methods: Vec<Method>,
-    /// Online seeds (FT runs with the first only).
+    /// Online seeds (FT and Reg., which draw nothing at random online, run with the first only).
     pub seeds: Vec<u64>,
     /// Config overrides `key=value`.
     #[serde(default)]
@@ -77,6 +78,7 @@ impl Spec {
         for s in &self.set {
             c.set(s)?;
         }
+        crate::data::splits::check_online_order(&c.data)?;
         Ok(c)
     }
 }
@@ -104,6 +106,11 @@ pub struct Cell {
     pub boundaries: Vec<usize>,
 }
 
+/// The file in an experiment's folder holding the pre-trained model's loss level per stream domain.
+pub const STREAM_LEVELS_FILE: &str = "stream_levels.json";
+/// Frames per domain measured for [`Outcome::stream_levels`].
+const LEVEL_FRAMES: usize = 32;
+
 /// The whole experiment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Outcome {
@@ -111,6 +118,10 @@ pub struct Outcome {
     pub spec: Spec,
     /// The pre-trained model ("none" row): TDP, NDP.
     pub none: (EvalResult, EvalResult),
+    /// The pre-trained model's online loss level on each domain of the stream, in stream order:
+    /// whether each change is a real shift for it.
+    #[serde(default)]
+    pub stream_levels: Vec<DomainLevel>,
     /// Every cell.
     pub cells: Vec<Cell>,
 }
@@ -147,15 +158,31 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let pre_dir = out.join("pretrain");
     let (learner, pstate) = pretrain(&cfg, &pre_dir, None, &mut |p| on_event(Event::Pretrain(p)))?;
-    let tracker_init = crate::train::checkpoint::tracker_stats(pstate.loss_mean, pstate.loss_var);
+    let pretrain_stats = crate::train::checkpoint::tracker_stats(pstate.loss_mean, pstate.loss_var);
+    let mut tracker_init: Option<(f64, f64)> = None;
     on_event(Event::Evaluating("pretrained"));
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;
-    drop(learner);
     let mut data: Option<(Box<dyn SampleSet>, Box<dyn SampleSet>)> = None;
+    // The pre-trained model's loss level per stream domain, measured once (stored beside the
+    // cells: it depends on the stream as well as on the pre-trained model).
+    let levels_path = out.join(STREAM_LEVELS_FILE);
+    let stream_levels: Vec<DomainLevel> = match std::fs::read_to_string(&levels_path).ok().and_then(|t| serde_json::from_str(&t).ok()) {
+        Some(l) => l,
+        None => {
+            let (stream, _) = data.insert(online_data(&cfg)?);
+            let l = crate::train::calibrate::domain_levels(&cfg, &learner, stream.as_ref(), LEVEL_FRAMES)?;
+            let t = serde_json::to_string_pretty(&l).map_err(|e| Error::data(&levels_path, e.to_string()))?;
+            crate::continual::replay::write_atomic(&levels_path, t.as_bytes())?;
+            l
+        }
+    };
+    drop(learner);
     let mut cells = Vec::new();
     for &method in &spec.methods {
-        let seeds: Vec<u64> = if method == Method::Ft { spec.seeds[..1].to_vec() } else { spec.seeds.clone() };
+        // FT and Reg. draw nothing at random online (no replay, no admission): one run is all
+        // their seeds would give.
+        let seeds: Vec<u64> = if method.replays() { spec.seeds.clone() } else { spec.seeds[..1].to_vec() };
         for seed in seeds {
             let dir = out.join("online").join(format!("{}-s{seed}", method.name()));
             let cell_path = dir.join("cell.json");
@@ -174,6 +201,18 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             c.online.method = method;
             c.online.seed = seed;
             let l = RunDir::learner_from(&c, &pre_dir.join("checkpoint").join("model.safetensors"))?;
+            // Measured once (on the pre-trained weights every cell starts from) and stored in
+            // `pretrain/` (online.tracker_init).
+            let tracker_init = match tracker_init {
+                Some(t) => t,
+                None => *tracker_init.insert(crate::train::calibrate::tracker_init(
+                    &cfg,
+                    &l,
+                    pre.as_ref(),
+                    || Ok(pretrain_stats),
+                    Some(&pre_dir),
+                )?),
+            };
             on_event(Event::CellStart(method.name(), seed, stream.count()));
             let mut ms = Vec::new();
             let inputs = OnlineInputs { stream: stream.as_ref(), pretrain_set: pre.as_ref(), tracker_init, stop_after: None };
@@ -206,7 +245,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             cells.push(cell);
         }
     }
-    let outcome = Outcome { spec: spec.clone(), none, cells };
+    let outcome = Outcome { spec: spec.clone(), none, stream_levels, cells };
     let rp = out.join("results.json");
     let t = serde_json::to_string_pretty(&outcome).map_err(|e| Error::data(&rp, e.to_string()))?;
     std::fs::write(&rp, t).map_err(|e| Error::io(&rp, e))?;

@@ -16,8 +16,8 @@ pub struct Args {
     /// Output directory.
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
-    /// Online seeds for COMODA and Prop. (FT runs once).
-    #[arg(long, default_value_t = 1)]
+    /// Online seeds for COMODA and Prop. (FT runs once: it has no randomness online).
+    #[arg(long, default_value_t = 3)]
     seeds: u64,
     /// Run one half only: stereo or sfm (default: both).
     #[arg(long, value_enum)]

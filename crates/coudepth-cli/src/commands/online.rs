@@ -47,11 +47,13 @@ pub struct Prepared {
     pub tracker_init: (f64, f64),
 }
 
-/// Loads the pre-trained learner of `from` under `cfg`.
-pub fn prepare(cfg: Config, from: &Path) -> Result<Prepared> {
+/// Loads the pre-trained learner of `from` under `cfg`, and the tracker's initial statistics
+/// (`online.tracker_init`; a calibration runs on `pre`, the replay source, when `from` holds none).
+pub fn prepare(cfg: Config, from: &Path, pre: &dyn SampleSet) -> Result<Prepared> {
     let run = RunDir::new(from);
     let learner = run.learner(&cfg).with_context(|| format!("loading the pre-trained model of {}", from.display()))?;
-    let tracker_init = run.tracker_init().with_context(|| format!("the loss statistics of {}", from.display()))?;
+    let tracker_init =
+        run.online_tracker_init(&cfg, &learner, pre).with_context(|| format!("the loss statistics of {}", from.display()))?;
     Ok(Prepared { cfg, learner, tracker_init })
 }
 
@@ -87,8 +89,8 @@ pub fn run(a: Args) -> Result<()> {
             cfg.data.other_group = if g == Group::Outdoor { Group::Weather } else { Group::Outdoor };
         }
     }
-    let p = prepare(cfg.clone(), &a.from)?;
     let (stream, pre) = online_data(&cfg)?;
+    let p = prepare(cfg.clone(), &a.from, pre.as_ref())?;
     let (_, state) = run_with_bar(p, stream.as_ref(), pre.as_ref(), &a.out)?;
     println!(
         "online ({}): {} steps over {} frames, {} skipped; replay memory {} frames / {} bytes; run in {}",

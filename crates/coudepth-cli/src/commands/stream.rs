@@ -153,7 +153,6 @@ pub fn run(a: Args) -> Result<()> {
     let input = a.input.clone().unwrap_or_default();
     let source = open_source(&input, stereo, cfg.data.width, cfg.data.height, raw, a.intrinsics.as_deref())
         .with_context(|| format!("opening --input {input}"))?;
-    let p = prepare(cfg.clone(), &a.from)?;
     let replay: Box<dyn SampleSet> = match a.replay_set {
         ReplaySet::Synthetic => {
             let mut groups = vec![cfg.data.online_group];
@@ -164,6 +163,7 @@ pub fn run(a: Args) -> Result<()> {
         }
         ReplaySet::None => Box::new(Vec::new()),
     };
+    let p = prepare(cfg.clone(), &a.from, replay.as_ref())?;
     let mut session = OnlineSession::open(&cfg, p.learner, replay.as_ref(), p.tracker_init, &a.state)?;
     if session.resumed() {
         eprintln!("continuing the state in {} (step {})", a.state.display(), session.state.step);

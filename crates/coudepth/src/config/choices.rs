@@ -147,6 +147,54 @@ choice!(
 );
 
 choice!(
+    /// Which groups pre-training trains on (`data.pretrain_groups`).
+    PretrainGroups, "pre-training groups" {
+        /// The online and the other group, interleaved 50/50 (the paper's stereo and SfM tables).
+        Both = "both",
+        /// The other group only (the paper's KITTI-only pre-training before virtual KITTI online).
+        Other = "other",
+    }
+);
+
+choice!(
+    /// Where the loss tracker's initial statistics come from when `online.tracker_init` names a
+    /// source instead of giving `[mu, var]`.
+    TrackerSource, "tracker init" {
+        /// Measured on the online objective: the pre-trained network at batch 1 with the online
+        /// loss weights over held pre-training frames of the online group (stored with the run).
+        Calibrate = "calibrate",
+        /// The running statistics of pre-training's batch losses (the authors' code).
+        Pretrain = "pretrain",
+    }
+);
+
+/// The loss tracker's initial (μ, σ²) for online learning (`online.tracker_init`): written
+/// `"calibrate"`, `"pretrain"` or `[mu, var]` (e.g. `[0.7, 0.7]`, the paper's constants).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum TrackerInit {
+    /// Statistics from a source.
+    From(TrackerSource),
+    /// Fixed statistics `[mu, var]` (loss units and loss units squared).
+    Fixed([f64; 2]),
+}
+
+impl Default for TrackerInit {
+    fn default() -> Self {
+        TrackerInit::From(TrackerSource::Calibrate)
+    }
+}
+
+impl std::fmt::Display for TrackerInit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrackerInit::From(s) => write!(f, "{s}"),
+            TrackerInit::Fixed([m, v]) => write!(f, "[{m}, {v}]"),
+        }
+    }
+}
+
+choice!(
     /// Codec of frames stored in the replay memory (`online.codec`).
     FrameCodec, "codec" {
         /// Lossless PNG.

@@ -7,12 +7,15 @@ use super::sample::Sample;
 use super::sets::{Chain, SampleSet, collect};
 use super::splits::{Group, Split, render_split};
 use super::{kitti, nyu, vkitti};
-use crate::config::{Config, Dataset};
+use crate::config::{Config, Dataset, PretrainGroups};
 use crate::error::Result;
 
 /// The samples of `split` of `group` under `cfg` (mode, resolution, dataset roots), in order:
 /// rendered into memory for the synthetic world, listed lazily for real datasets.
 pub fn split_set(cfg: &Config, group: Group, split: Split) -> Result<Box<dyn SampleSet>> {
+    if split == Split::Online {
+        super::splits::check_online_order(&cfg.data)?;
+    }
     match cfg.data.dataset {
         Dataset::Synthetic => Ok(Box::new(render_split(cfg, group, split, &mut || {}))),
         Dataset::Real => Ok(Box::new(match group {
@@ -28,17 +31,28 @@ pub fn split_samples(cfg: &Config, group: Group, split: Split) -> Result<Vec<Sam
     collect(split_set(cfg, group, split)?.as_ref())
 }
 
+/// The groups pre-training trains on, in order (`data.pretrain_groups`): the online then the
+/// other group, or the other group only.
+pub fn pretrain_groups(cfg: &Config) -> Vec<Group> {
+    match cfg.data.pretrain_groups {
+        PretrainGroups::Both => vec![cfg.data.online_group, cfg.data.other_group],
+        PretrainGroups::Other => vec![cfg.data.other_group],
+    }
+}
+
 /// What an online run reads: the online group's online split (the stream) and the replay source,
-/// the pre-training splits of the online group and — when its dataset is available — of the other
-/// group.
+/// the pre-training splits of the pre-training groups ([`pretrain_groups`]; the first one always,
+/// the second when its dataset is available), one part each.
 pub fn online_data(cfg: &Config) -> Result<(Box<dyn SampleSet>, Box<dyn SampleSet>)> {
-    let (online, other) = (cfg.data.online_group, cfg.data.other_group);
-    let stream = split_set(cfg, online, Split::Online)?;
-    let mut pre = vec![split_set(cfg, online, Split::Pretrain)?];
-    if available(cfg, other) {
-        pre.push(split_set(cfg, other, Split::Pretrain)?);
-    } else {
-        tracing::warn!("the {} group has no dataset root: replay uses the {} pre-training set only", other.name(), online.name());
+    let stream = split_set(cfg, cfg.data.online_group, Split::Online)?;
+    let groups = pretrain_groups(cfg);
+    let mut pre = Vec::new();
+    for (k, &g) in groups.iter().enumerate() {
+        if k == 0 || available(cfg, g) {
+            pre.push(split_set(cfg, g, Split::Pretrain)?);
+        } else {
+            tracing::warn!("the {} group has no dataset root: replay uses the {} pre-training set only", g.name(), groups[0].name());
+        }
     }
     Ok((stream, Box::new(Chain(pre))))
 }
@@ -60,6 +74,29 @@ mod tests {
     use super::*;
     use crate::config::Mode;
     use crate::data::kitti;
+
+    #[test]
+    fn with_the_other_group_only_replay_draws_from_what_was_pre_trained_on() {
+        let mut cfg = Config::tiny();
+        cfg.data.frames_per_sequence = 5;
+        cfg.data.pretrain_sequences = 1;
+        cfg.data.online_group = Group::Weather;
+        cfg.data.other_group = Group::Outdoor;
+        cfg.data.pretrain_groups = PretrainGroups::Other;
+        assert_eq!(pretrain_groups(&cfg), [Group::Outdoor]);
+        let (stream, pre) = online_data(&cfg).unwrap();
+        // One part: outdoor's 2 pre-training domains (highway, residential) × 4 frames.
+        assert_eq!(pre.parts(), [8]);
+        for i in 0..pre.count() {
+            let d = pre.domain(i).unwrap();
+            assert!(d == "highway" || d == "residential", "replay frame {i} is of {d}, not pre-trained on");
+        }
+        assert!(stream.domain(0).unwrap().contains("overcast"), "the stream is the weather group's");
+        cfg.data.pretrain_groups = PretrainGroups::Both;
+        assert_eq!(pretrain_groups(&cfg), [Group::Weather, Group::Outdoor]);
+        let (_, pre) = online_data(&cfg).unwrap();
+        assert_eq!(pre.parts(), [6 * 4, 8], "weather: 6 pre-training domains × 4 frames, then outdoor");
+    }
 
     #[test]
     fn a_kitti_fixture_tree_gives_the_papers_splits() {

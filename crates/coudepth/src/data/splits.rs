@@ -14,6 +14,7 @@ use super::sample::Sample;
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
 pub use crate::config::Group;
 use crate::config::{Config, DataConfig, Mode};
+use crate::error::{Error, Result};
 use std::collections::HashMap;
 
 /// Which split of a group.
@@ -105,6 +106,32 @@ pub struct FrameRef {
     pub gap: usize,
 }
 
+/// Checks `data.online_order`: each name one of the online group's online domains, each at most
+/// once, and the synthetic world only (real datasets stream in their own order).
+pub fn check_online_order(d: &DataConfig) -> Result<()> {
+    if d.online_order.is_empty() {
+        return Ok(());
+    }
+    if d.dataset != crate::config::Dataset::Synthetic {
+        return Err(Error::config("data.online_order", "orders the synthetic world's online stream only"));
+    }
+    let allowed = d.online_group.online_domains();
+    for (i, name) in d.online_order.iter().enumerate() {
+        let dom = Domain::parse(name).map_err(|e| Error::config("data.online_order", e.to_string()))?;
+        if !allowed.contains(&dom) {
+            let known: Vec<String> = allowed.iter().map(|x| x.name()).collect();
+            return Err(Error::config(
+                "data.online_order",
+                format!("'{name}' is not an online domain of the {} group ({})", d.online_group, known.join(", ")),
+            ));
+        }
+        if d.online_order[..i].contains(name) {
+            return Err(Error::config("data.online_order", format!("'{name}' is listed twice")));
+        }
+    }
+    Ok(())
+}
+
 /// The frames of `split` of `group`, in order (online: domain after domain, sequence after
 /// sequence, frame after frame). `master_seed` shifts every scene seed.
 pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) -> Vec<FrameRef> {
@@ -113,9 +140,21 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
         Split::Online => (group.online_domains(), cfg.online_sequences),
         Split::Test => (group.test_domains(), cfg.test_sequences),
     };
+    // Each domain's scenes are seeded by its place in the group's own list, so that
+    // `data.online_order` reorders the stream without changing what each domain shows.
+    let mut order: Vec<(usize, Domain)> = domains.iter().copied().enumerate().collect();
+    if split == Split::Online && !cfg.online_order.is_empty() && group == cfg.online_group {
+        order = cfg
+            .online_order
+            .iter()
+            .filter_map(|n| Domain::parse(n).ok())
+            .filter_map(|d| domains.iter().position(|x| *x == d).map(|i| (i, d)))
+            .collect();
+    }
     let n = cfg.frames_per_sequence;
     let mut out = Vec::new();
-    for (di, domain) in domains.iter().enumerate() {
+    for (di, domain) in order.iter() {
+        let (di, domain) = (*di, domain);
         for s in 0..n_seq {
             let seed = master_seed.wrapping_mul(1_000_003) + group.seed_base(split) + (di as u64) * 1000 + s as u64;
             // The last frame has no successor. Video pairs use (i, i + gap): the SfM renderer
@@ -204,5 +243,34 @@ mod tests {
             }
         }
         assert_eq!(changes, vec!["residential", "city", "campus"]);
+    }
+
+    #[test]
+    fn a_reordered_stream_shows_each_domain_with_the_same_scenes() {
+        let mut c = Config::tiny();
+        c.data.online_group = Group::Weather;
+        let default = frames(&c.data, 0, Group::Weather, Split::Online);
+        c.set("data.online_order=['residential-overcast', 'residential-rain', 'city-night']").unwrap();
+        let f = frames(&c.data, 0, Group::Weather, Split::Online);
+        let per = default.len() / 6;
+        assert_eq!(f.len(), 3 * per, "three of the six domains");
+        let names: Vec<String> = f.iter().step_by(per).map(|x| x.domain.name()).collect();
+        assert_eq!(names, ["residential-overcast", "residential-rain", "city-night"]);
+        for x in &f {
+            assert!(default.contains(x), "{x:?} is not a frame of the default stream");
+        }
+        check_online_order(&c.data).unwrap();
+        // Names outside the group, twice, or on real data are refused naming the key.
+        for bad in ["data.online_order=['campus']", "data.online_order=['city-rain', 'city-rain']", "data.online_order=['fog']"] {
+            let mut b = c.clone();
+            b.set(bad).unwrap();
+            let e = check_online_order(&b.data).unwrap_err().to_string();
+            assert!(e.contains("data.online_order"), "{bad}: {e}");
+            let e = crate::data::groups::split_set(&b, Group::Weather, Split::Online).err().unwrap().to_string();
+            assert!(e.contains("data.online_order"), "{bad}: {e}");
+        }
+        let mut r = c.clone();
+        r.data.dataset = crate::config::Dataset::Real;
+        assert!(check_online_order(&r.data).unwrap_err().to_string().contains("data.online_order"));
     }
 }

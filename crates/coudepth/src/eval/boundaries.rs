@@ -37,6 +37,82 @@ pub fn boundary_spikes(log: &[StepRecord], boundaries: &[usize], window: usize) 
         .collect()
 }
 
+/// How the novelty score behaved at one true domain change.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChangeResponse {
+    /// The spike (largest D_t of the online steps within the window after the change, its rank).
+    pub spike: BoundarySpike,
+    /// Online steps of the stream (the population the rank is taken in).
+    pub online_steps: usize,
+    /// Whether the spike exceeds 1 and ranks in the top `top_fraction` of the stream's online
+    /// D_t values (D_t > 1 alone holds for about a third of in-distribution frames: it is a
+    /// squared z-score).
+    pub fires: bool,
+    /// Mean loss of the online steps in the window before the change (NaN when there are none).
+    pub loss_before: f64,
+    /// Mean loss of the online steps in the window after it.
+    pub loss_after: f64,
+}
+
+/// D_t at the true domain changes of a run and replay admission inside and outside the windows
+/// after them.
+#[derive(Clone, Debug, Serialize)]
+pub struct Novelty {
+    /// One entry per change with an online step in its window.
+    pub changes: Vec<ChangeResponse>,
+    /// Online steps within `window` frames after a change, and how many of them stored the frame.
+    pub inside: (usize, usize),
+    /// Online steps elsewhere, and how many stored the frame.
+    pub outside: (usize, usize),
+}
+
+impl Novelty {
+    /// Changes whose spike fires.
+    pub fn fired(&self) -> usize {
+        self.changes.iter().filter(|c| c.fires).count()
+    }
+
+    /// Admission rate (stored / online steps) inside the windows after changes, and outside.
+    pub fn admission_rates(&self) -> (f64, f64) {
+        let r = |(n, k): (usize, usize)| if n == 0 { f64::NAN } else { k as f64 / n as f64 };
+        (r(self.inside), r(self.outside))
+    }
+}
+
+/// The [`Novelty`] of `log` at `boundaries`: windows of `window` stream positions after each
+/// change (and, for the loss jump, before it); a spike fires when its D_t > 1 and its rank is at
+/// most ⌈`top_fraction` · online steps⌉.
+pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_fraction: f64) -> Novelty {
+    let online: Vec<&StepRecord> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect();
+    let n = online.len();
+    let top = (top_fraction * n as f64).ceil() as usize;
+    let mean_loss = |lo: usize, hi: usize| {
+        let v: Vec<f64> = online.iter().filter(|r| r.position >= lo && r.position < hi).map(|r| r.loss).collect();
+        if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+    };
+    let changes = boundary_spikes(log, boundaries, window)
+        .into_iter()
+        .map(|spike| {
+            let b = spike.position;
+            ChangeResponse {
+                fires: spike.max_d_t > 1.0 && spike.rank <= top,
+                online_steps: n,
+                loss_before: mean_loss(b.saturating_sub(window), b),
+                loss_after: mean_loss(b, b + window),
+                spike,
+            }
+        })
+        .collect();
+    let near = |p: usize| boundaries.iter().any(|&b| p >= b && p < b + window);
+    let (mut inside, mut outside) = ((0, 0), (0, 0));
+    for r in &online {
+        let slot = if near(r.position) { &mut inside } else { &mut outside };
+        slot.0 += 1;
+        slot.1 += r.stored as usize;
+    }
+    Novelty { changes, inside, outside }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -80,5 +156,33 @@ mod tests {
         // A boundary whose window only holds the 0.4 step: it ranks last of six.
         let s = boundary_spikes(&log, &[5], 1);
         assert_eq!((s[0].max_d_t, s[0].rank), (0.4, 6));
+    }
+
+    #[test]
+    fn a_change_fires_only_above_one_and_in_the_top_fraction() {
+        // 20 online steps: D_t 0.5 everywhere except 3.0 at 4, 1.5 at 10 and 2.0 at 15 (changes
+        // at 4, 10 and 15; window 2). Top 10 % of 20 = the 2 largest: 3.0 (rank 1) and 2.0
+        // (rank 2) fire, 1.5 (rank 3) exceeds 1 but does not. Frames 4 and 10 are stored, and 7.
+        let mut log: Vec<StepRecord> = (0..20).map(|p| rec(p, 0.5, false)).collect();
+        for (p, d) in [(4, 3.0), (10, 1.5), (15, 2.0)] {
+            log[p].d_t = d;
+        }
+        for p in [4, 7, 10] {
+            log[p].stored = true;
+        }
+        for (p, l) in [(2, 0.2), (3, 0.4), (4, 0.9), (5, 0.7)] {
+            log[p].loss = l;
+        }
+        let n = novelty(&log, &[4, 10, 15], 2, 0.1);
+        let fired: Vec<bool> = n.changes.iter().map(|c| c.fires).collect();
+        assert_eq!(fired, [true, false, true]);
+        assert_eq!(n.fired(), 2);
+        assert_eq!(n.changes[1].spike.rank, 3);
+        // Loss before the change at 4: mean of positions 2, 3 = 0.3; after: of 4, 5 = 0.8.
+        assert!((n.changes[0].loss_before - 0.3).abs() < 1e-12 && (n.changes[0].loss_after - 0.8).abs() < 1e-12);
+        // Inside the windows: positions 4, 5, 10, 11, 15, 16 (6 steps, 2 stored); outside 14, 1.
+        assert_eq!((n.inside, n.outside), ((6, 2), (14, 1)));
+        let (a, b) = n.admission_rates();
+        assert!((a - 2.0 / 6.0).abs() < 1e-12 && (b - 1.0 / 14.0).abs() < 1e-12);
     }
 }

@@ -75,7 +75,7 @@ pub fn write_comparison(spec_name: &str, outcomes: &[(String, &Outcome)], out: &
 pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let sp = &o.spec;
     let mut md = format!(
-        "# {}: {} online on `{}`, NDP on `{}` ({} preset)\n\nTDP = test set of the group trained online; NDP = the other group's test set; `none` = the pre-trained model before online learning. Mean ± population std over {} seed(s) (FT once). {}\n\n",
+        "# {}: {} online on `{}`, NDP on `{}` ({} preset)\n\nTDP = test set of the group trained online; NDP = the other group's test set; `none` = the pre-trained model before online learning. Mean ± population std over {} online seed(s); FT and Reg. run once (no randomness online: no replay draws, no admissions). {}\n\n",
         sp.name,
         sp.mode,
         sp.online_group,
@@ -151,6 +151,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     for c in &o.cells {
         let _ = writeln!(md, "| {} | {} | {} | {:.2} | {:.1} |", c.method, c.seed, c.stored, c.memory_bytes as f64 / 1e6, c.mean_step_ms);
     }
+    novelty_sections(o, out, &mut md);
     // Stream plots per method (first seed): loss, D_t, admissions, memory.
     let mut mem_series: Vec<Series> = Vec::new();
     for c in &first_cells {
@@ -168,6 +169,14 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
         let loss: Series = ("loss L_t (online steps)".into(), online.iter().map(|r| (pos(r), r.loss)).collect());
         let dt: Series = ("D_t (online steps)".into(), online.iter().map(|r| (pos(r), r.d_t.min(50.0))).collect());
         let stored: Series = ("stored (D_t > 1)".into(), rows.iter().filter(|r| r.stored).map(|r| (pos(r), r.d_t.min(50.0))).collect());
+        // Guides: D_t = 1 (admission) and the top-10 % level a change's spike must reach.
+        let (x0, x1) = (0.0, rows.last().map(pos).unwrap_or(1.0));
+        let mut sorted: Vec<f64> = online.iter().map(|r| r.d_t).filter(|d| d.is_finite()).collect();
+        sorted.sort_by(|a, b| b.total_cmp(a));
+        let top = sorted.get(((TOP_FRACTION * sorted.len() as f64).ceil() as usize).saturating_sub(1)).copied().unwrap_or(1.0);
+        let one: Series = ("D_t = 1 (admission)".into(), vec![(x0, 1.0), (x1, 1.0)]);
+        let top_line: Series =
+            (format!("top {:.0} % of online D_t ({top:.2})", TOP_FRACTION * 100.0), vec![(x0, top.min(50.0)), (x1, top.min(50.0))]);
         let vl: Vec<f64> = c.boundaries.iter().map(|&b| b as f64).collect();
         let p = out.join(format!("stream_{}.png", c.method));
         let label = c.method.label();
@@ -176,7 +185,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
             &format!("{label}: novelty D_t over the stream (grey = true domain changes, capped at 50)"),
             "stream position (frame)",
             "D_t",
-            &[dt],
+            &[dt, one, top_line],
             &vl,
             &[stored],
         ) {
@@ -247,4 +256,103 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     std::fs::write(out.join("results.csv"), csv).map_err(|e| Error::io(out.join("results.csv"), e))?;
     std::fs::write(out.join("report.md"), &md).map_err(|e| Error::io(out.join("report.md"), e))?;
     Ok(md)
+}
+
+/// Frames after a true change in which its D_t spike is looked for.
+pub const CHANGE_WINDOW: usize = 5;
+/// A spike fires when it ranks in this top fraction of the stream's online D_t values.
+pub const TOP_FRACTION: f64 = 0.1;
+
+/// The novelty score at the true domain changes of every run, and the paper's three claims per
+/// seed (FT forgets, Prop. undoes it, Prop.'s TDP is not worse), appended to `md`.
+fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
+    if !o.stream_levels.is_empty() {
+        md.push_str("\n## The stream's domain changes\n\nThe pre-trained model's online loss on each domain of the stream (batch 1, no learning; mean ± std over up to 32 evenly spaced frames) — a change is a real shift when the level moves by more than the spread:\n\n| domain | loss | change from the previous domain (in its std) |\n|---|---:|---:|\n");
+        let mut prev: Option<f64> = None;
+        for l in &o.stream_levels {
+            let jump = match prev {
+                Some(p) if l.std > 0.0 => format!("{:+.4} ({:+.1} σ)", l.mean - p, (l.mean - p) / l.std),
+                _ => "–".into(),
+            };
+            let _ = writeln!(md, "| {} | {:.4} ± {:.4} | {jump} |", l.domain, l.mean, l.std);
+            prev = Some(l.mean);
+        }
+    }
+    let _ = write!(
+        md,
+        "\n## Novelty D_t at the true domain changes (every run)\n\nFor each change: the mean online loss L_t of the {w} frames before and after it, the largest D_t of the online steps in the {w} frames after it, its rank among the stream's online D_t values, and whether it *fires*: D_t > 1 and in the top {p:.0} % (D_t > 1 alone holds for about a third of in-distribution frames, D_t being a squared z-score). Admission = the online frame was stored (Rep., Prop.).\n\n| method | seed | change at | new domain | L_t before → after | max D_t | rank | fires | \n|---|---:|---:|---|---:|---:|---:|---|\n",
+        w = CHANGE_WINDOW,
+        p = TOP_FRACTION * 100.0
+    );
+    let mut summary = String::from(
+        "\n| method | seed | changes fired | admission rate within 5 frames after a change | elsewhere | stored at the end |\n|---|---:|---:|---:|---:|---:|\n",
+    );
+    for c in &o.cells {
+        let csv = out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("online.csv");
+        let log = match read_log(&csv) {
+            Ok(l) => l,
+            Err(e) => {
+                tracing::warn!("no novelty table for {} seed {}: {e}", c.method, c.seed);
+                continue;
+            }
+        };
+        let n = crate::eval::boundaries::novelty(&log, &c.boundaries, CHANGE_WINDOW, TOP_FRACTION);
+        let label = c.method.label();
+        for ch in &n.changes {
+            let s = &ch.spike;
+            let _ = writeln!(
+                md,
+                "| {label} | {} | {} | {} | {:.4} → {:.4} | {:.2} | {} of {} | {} |",
+                c.seed,
+                s.position,
+                s.domain,
+                ch.loss_before,
+                ch.loss_after,
+                s.max_d_t,
+                s.rank,
+                ch.online_steps,
+                if ch.fires { "yes" } else { "no" }
+            );
+        }
+        let (a, b) = n.admission_rates();
+        let rate =
+            |r: f64, (steps, k): (usize, usize)| if r.is_nan() { "–".to_string() } else { format!("{:.0} % ({k}/{steps})", r * 100.0) };
+        let _ = writeln!(
+            summary,
+            "| {label} | {} | {} of {} | {} | {} | {} |",
+            c.seed,
+            n.fired(),
+            c.boundaries.len(),
+            rate(a, n.inside),
+            rate(b, n.outside),
+            c.stored
+        );
+    }
+    md.push_str(&summary);
+    // The claims, per seed: forgetting is NDP AbsRel above the pre-trained model's.
+    let none_ndp = o.none.1.mean.abs_rel;
+    let Some(ft) = o.cells.iter().find(|c| c.method == crate::config::Method::Ft) else { return };
+    let ft_ndp = ft.ndp.mean.abs_rel;
+    let _ = write!(
+        md,
+        "\n## Forgetting and its prevention, per seed\n\nFT's NDP AbsRel is {:.3} × the pre-trained model's ({ft_ndp:.4} vs {none_ndp:.4}). For each other run: the share of FT's NDP forgetting it undoes, (FT − run) / (FT − pre-trained), and its TDP AbsRel against FT's ({:.4}).\n\n| method | seed | NDP AbsRel | forgetting undone | TDP AbsRel | TDP not worse than FT |\n|---|---:|---:|---:|---:|---|\n",
+        ft_ndp / none_ndp,
+        ft.tdp.mean.abs_rel
+    );
+    for c in o.cells.iter().filter(|c| c.method != crate::config::Method::Ft) {
+        let undone = if ft_ndp > none_ndp {
+            format!("{:.0} %", 100.0 * (ft_ndp - c.ndp.mean.abs_rel) / (ft_ndp - none_ndp))
+        } else {
+            "– (FT does not forget)".into()
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.4} | {undone} | {:.4} | {} |",
+            c.method.label(),
+            c.seed,
+            c.ndp.mean.abs_rel,
+            c.tdp.mean.abs_rel,
+            if c.tdp.mean.abs_rel <= ft.tdp.mean.abs_rel { "yes" } else { "no" }
+        );
+    }
 }

@@ -2,6 +2,7 @@
 //! stereo learner, and the pre-training loop.
 
 pub mod adam;
+pub mod calibrate;
 pub mod checkpoint;
 pub(crate) mod fused;
 pub mod learner;

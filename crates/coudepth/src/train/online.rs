@@ -597,11 +597,13 @@ mod tests {
             let rec = s.step(x, None).unwrap();
             // D_t is the distance of this step's loss under the pre-step statistics…
             assert_eq!(rec.d_t, before.distance(rec.loss), "step {k}");
-            // …and the tracker then moves by exactly one update with that loss (it sees replay
-            // steps too under the default `tracker_on_replay`).
+            // …and the tracker then moves by exactly one update with that loss on an online
+            // step, and not at all on a replay step (`tracker_on_replay = false`, the default).
             let mut expected = before.clone();
-            expected.update(rec.loss);
-            assert_eq!(s.state.tracker, expected, "step {k}");
+            if !rec.replay {
+                expected.update(rec.loss);
+            }
+            assert_eq!(s.state.tracker, expected, "step {k} (replay: {})", rec.replay);
             // A stored frame was an online step with D_t > 1.
             if rec.stored {
                 assert!(!rec.replay && rec.d_t > 1.0, "step {k}: stored a replay step or a frame with D_t {}", rec.d_t);
@@ -615,5 +617,27 @@ mod tests {
         assert!((10..=30).contains(&replays), "{replays} replay steps of 40");
         assert!(stored > 0, "no frame was stored although the tracker started far below the loss");
         assert_eq!(stored, s.store.len(), "the memory (unbounded here) holds every stored frame");
+    }
+
+    #[test]
+    fn with_tracker_on_replay_the_tracker_also_moves_on_replay_steps() {
+        let mut cfg = Config::tiny();
+        cfg.online.method = crate::config::Method::Prop;
+        cfg.online.tracker_on_replay = true;
+        crate::rng::seed_torch(5);
+        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        let pre = frames("highway", 4, &cfg);
+        let online = frames("city", 12, &cfg);
+        let d = tempfile::tempdir().unwrap();
+        let mut s = OnlineSession::open(&cfg, learner, &pre, (0.05, 0.001), d.path()).unwrap();
+        let mut replays = 0;
+        for (k, x) in online.iter().enumerate() {
+            let mut expected = s.state.tracker.clone();
+            let rec = s.step(x, None).unwrap();
+            expected.update(rec.loss);
+            assert_eq!(s.state.tracker, expected, "step {k} (replay: {})", rec.replay);
+            replays += rec.replay as usize;
+        }
+        assert!(replays > 0, "no replay step in 12 coin flips at p = 0.5 with this seed");
     }
 }

@@ -117,7 +117,7 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
 const PRETRAIN_LOSS_RATE: f64 = 0.1;
 
 /// Pre-trains the networks of `cfg.mode` on the pre-training splits of `data.online_group` and
-/// `data.other_group`, writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
+/// `data.other_group` (or of the other group only, `data.pretrain_groups = "other"`), writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
 /// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
 /// `data` supplies the two groups' samples instead of rendering them.
 pub fn pretrain(
@@ -160,19 +160,26 @@ pub fn pretrain(
             loss_var: checkpoint::DEFAULT_TRACKER_INIT.1,
         }
     };
-    let (a, b) = match data {
+    let (a, b): (Box<dyn SampleSet>, Box<dyn SampleSet>) = match data {
         Some(d) => d,
         None => {
-            let ga = cfg.data.online_group;
-            let gb = cfg.data.other_group;
-            (crate::data::groups::split_set(cfg, ga, Split::Pretrain)?, crate::data::groups::split_set(cfg, gb, Split::Pretrain)?)
+            let mut sets = crate::data::groups::pretrain_groups(cfg)
+                .into_iter()
+                .map(|g| crate::data::groups::split_set(cfg, g, Split::Pretrain))
+                .collect::<Result<Vec<_>>>()?
+                .into_iter();
+            let first = sets.next().ok_or_else(|| Error::config("data.pretrain_groups", "no group to pre-train on"))?;
+            // One group (`data.pretrain_groups = "other"`): an empty second set, so that the
+            // interleaving is that group's shuffled samples alone.
+            (first, sets.next().unwrap_or_else(|| Box::new(Vec::<Sample>::new())))
         }
     };
-    if a.count() == 0 || b.count() == 0 {
+    let single = cfg.data.pretrain_groups == crate::config::PretrainGroups::Other;
+    if a.count() == 0 || (b.count() == 0 && !single) {
         return Err(Error::config("data", "a pre-training split is empty"));
     }
     let bs = cfg.pretrain.batch_size;
-    let per_epoch = (2 * a.count().max(b.count())).div_ceil(bs);
+    let per_epoch = (if single { a.count() } else { 2 * a.count().max(b.count()) }).div_ceil(bs);
     let total = per_epoch * cfg.pretrain.epochs;
     let csv_path = run_dir.join("pretrain.csv");
     let fresh = !csv_path.exists() || state.step == 0;
@@ -256,6 +263,26 @@ mod tests {
             let rows: Vec<usize> = lines.map(|l| l.split(',').count()).collect();
             assert!(!rows.is_empty());
             assert!(rows.iter().all(|&n| n == header), "{mode:?}: header has {header} columns, rows {rows:?}");
+        }
+    }
+
+    #[test]
+    fn pretraining_on_the_other_group_only_takes_one_pass_over_it() {
+        // Stereo, 5 frames a sequence, 1 sequence a domain: outdoor (online) and indoor (other)
+        // each have 2 pre-training domains × 4 frames = 8 samples. Batch 2, one epoch: both
+        // groups interleaved give 16 samples = 8 steps; the other group alone 8 samples = 4.
+        for (groups, steps) in [(crate::config::PretrainGroups::Both, 8), (crate::config::PretrainGroups::Other, 4)] {
+            let mut cfg = Config::tiny();
+            cfg.data.frames_per_sequence = 5;
+            cfg.data.pretrain_sequences = 1;
+            cfg.pretrain.epochs = 1;
+            cfg.pretrain.batch_size = 2;
+            cfg.data.pretrain_groups = groups;
+            let d = tempfile::tempdir().unwrap();
+            let (_, st) = pretrain(&cfg, d.path(), None, &mut |_| {}).unwrap();
+            assert_eq!(st.step, steps, "{groups}");
+            let rows = std::fs::read_to_string(d.path().join("pretrain.csv")).unwrap().lines().count() - 1;
+            assert_eq!(rows as i64, steps, "{groups}");
         }
     }
 

@@ -8,11 +8,14 @@
 //!                                      or the online learner's state (with its loss tracker)
 //! RUN/pretrain.csv | online.csv        per-step logs (online.csv: train::online::StepRecord)
 //! RUN/domains/NN-<domain>/model.safetensors   online: the model after each completed domain
+//! RUN/tracker_calibration.json         pre-training: the loss tracker's initial statistics on
+//!                                      the online objective (train::calibrate), once measured
 //! ```
 
 use super::checkpoint;
 use super::learner::Learner;
 use crate::config::Config;
+use crate::data::sets::SampleSet;
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -87,6 +90,29 @@ impl RunDir {
             return Ok((t.mean, t.var));
         }
         Err(Error::data(&cur, "holds neither state.json (pre-training) nor online_state.json (online)"))
+    }
+
+    /// The loss tracker's initial (μ, σ²) for an online run under `cfg` starting from this run's
+    /// `learner`, as `online.tracker_init` says ([`super::calibrate::tracker_init`]). From an
+    /// online run (a continuation) its own tracker is taken unless fixed values are asked for. A
+    /// calibration is stored in this folder (`tracker_calibration.json`) and reused; with no
+    /// pre-training frames to calibrate on (`pretrain_set` empty, e.g. `stream --replay-set
+    /// none`) pre-training's running statistics are used, and said.
+    pub fn online_tracker_init(&self, cfg: &Config, learner: &Learner, pretrain_set: &dyn SampleSet) -> Result<(f64, f64)> {
+        use crate::config::TrackerInit;
+        // Read whatever the source is: a state file that exists but cannot be read is an error
+        // naming it, never passed over.
+        let saved = self.tracker_init()?;
+        let online_run = checkpoint::current(&self.checkpoint()).join(super::online::STATE_FILE).exists();
+        if online_run && !matches!(cfg.online.tracker_init, TrackerInit::Fixed(_)) {
+            return Ok(saved);
+        }
+        let calibrating = cfg.online.tracker_init == TrackerInit::default();
+        if calibrating && pretrain_set.count() == 0 && super::calibrate::Calibration::load(&self.root, cfg)?.is_none() {
+            tracing::warn!("no pre-training frames to calibrate the loss tracker on: it starts from pre-training's running statistics");
+            return Ok(saved);
+        }
+        super::calibrate::tracker_init(cfg, learner, pretrain_set, || Ok(saved), Some(&self.root))
     }
 
     /// The per-domain snapshots of an online run, in stream order: (domain, model file).
