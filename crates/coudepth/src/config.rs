@@ -336,6 +336,10 @@ pub struct OnlineConfig {
     pub beta2: f64,
     /// γ of the regulariser (1e-2).
     pub gamma: f64,
+    /// Cap on D_t in the regulariser's weight γ·D_t (0 = none, the paper's form). With the
+    /// tracker on online losses D_t reaches 40–250 at the biggest changes (issue 18's note).
+    #[serde(default)]
+    pub reg_dt_cap: f64,
     /// α_L of the loss tracker (0.1).
     pub tracker_alpha: f64,
     /// Tracker variance update with the old mean (authors' code) instead of the new one.
@@ -460,6 +464,7 @@ impl Config {
                 beta1: 0.9,
                 beta2: 0.99,
                 gamma: 1e-2,
+                reg_dt_cap: 0.0,
                 tracker_alpha: 0.1,
                 tracker_old_mean: false,
                 tracker_on_replay: false,
@@ -631,6 +636,9 @@ impl Config {
             if !(0.0..1.0).contains(&b) {
                 return Err(Error::config(k, format!("must be in [0, 1), got {b}")));
             }
+        }
+        if !(o.reg_dt_cap >= 0.0 && o.reg_dt_cap.is_finite()) {
+            return Err(Error::config("online.reg_dt_cap", format!("must be a finite number ≥ 0 (0 = no cap), got {}", o.reg_dt_cap)));
         }
         if !(o.gamma >= 0.0 && o.gamma.is_finite()) {
             return Err(Error::config("online.gamma", format!("must be a finite number ≥ 0, got {}", o.gamma)));
@@ -823,6 +831,8 @@ mod tests {
             ("pretrain.lr=inf", "pretrain.lr"),
             ("online.gamma=inf", "online.gamma"),
             ("online.gamma=-1", "online.gamma"),
+            ("online.reg_dt_cap=-1", "online.reg_dt_cap"),
+            ("online.reg_dt_cap=inf", "online.reg_dt_cap"),
             ("online.beta2=1", "online.beta2"),
             ("online.tracker_alpha=0", "online.tracker_alpha"),
             ("online.jpeg_quality=0", "online.jpeg_quality"),

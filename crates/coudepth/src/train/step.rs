@@ -36,13 +36,20 @@ pub struct ContinualStep {
     pub reg: Regularizer,
     /// Whether updates add γ·D_t·L_reg (Reg. and Prop.).
     pub regularise: bool,
+    /// Cap on D_t in the penalty's weight (`online.reg_dt_cap`; 0 = none).
+    pub dt_cap: f64,
 }
 
 impl ContinualStep {
     /// Fresh Adam moments and an anchor at the learner's current weights, with the online
     /// settings `o` (lr, β1, β2, γ).
     pub fn new(learner: &Learner, o: &OnlineConfig, regularise: bool) -> ContinualStep {
-        ContinualStep { opt: Adam::new(learner.vs(), o.lr, o.beta1, o.beta2), reg: Regularizer::new(learner.vs(), o.gamma), regularise }
+        ContinualStep {
+            opt: Adam::new(learner.vs(), o.lr, o.beta1, o.beta2),
+            reg: Regularizer::new(learner.vs(), o.gamma),
+            regularise,
+            dt_cap: o.reg_dt_cap,
+        }
     }
 
     /// Clears the gradients and computes the self-supervised loss of `batch` (SfM smoothness
@@ -60,7 +67,7 @@ impl ContinualStep {
     pub fn update(&mut self, loss: &Tensor, d_t: f64) -> f64 {
         loss.backward();
         if self.regularise {
-            let scale = self.reg.gamma * d_t;
+            let scale = self.reg.gamma * penalty_weight(d_t, self.dt_cap);
             self.opt.step_with_penalty(&mut self.reg, scale)
         } else {
             self.opt.step();
@@ -76,5 +83,22 @@ impl ContinualStep {
         let l_reg = self.update(&loss, d_t);
         tracker.update(l_t);
         Ok((l_t, d_t, l_reg))
+    }
+}
+
+/// The D_t that weighs the penalty: D_t itself, or at most `cap` when `cap` > 0.
+pub fn penalty_weight(d_t: f64, cap: f64) -> f64 {
+    if cap > 0.0 { d_t.min(cap) } else { d_t }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::penalty_weight;
+
+    #[test]
+    fn the_cap_bounds_d_t_in_the_penalty_only_when_set() {
+        assert_eq!(penalty_weight(250.0, 0.0), 250.0);
+        assert_eq!(penalty_weight(250.0, 10.0), 10.0);
+        assert_eq!(penalty_weight(3.0, 10.0), 3.0);
     }
 }
