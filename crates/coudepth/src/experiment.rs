@@ -109,7 +109,7 @@ pub struct Cell {
 /// The file in an experiment's folder holding the pre-trained model's loss level per stream domain.
 pub const STREAM_LEVELS_FILE: &str = "stream_levels.json";
 /// Frames per domain measured for [`Outcome::stream_levels`].
-const LEVEL_FRAMES: usize = 32;
+pub const LEVEL_FRAMES: usize = 32;
 
 /// The whole experiment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -167,7 +167,17 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     // The pre-trained model's loss level per stream domain, measured once (stored beside the
     // cells: it depends on the stream as well as on the pre-trained model).
     let levels_path = out.join(STREAM_LEVELS_FILE);
-    let stream_levels: Vec<DomainLevel> = match std::fs::read_to_string(&levels_path).ok().and_then(|t| serde_json::from_str(&t).ok()) {
+    let cached = match std::fs::read_to_string(&levels_path) {
+        Ok(t) => {
+            serde_json::from_str(&t).map_err(|e| tracing::warn!("{}: {e}; measuring the stream's levels again", levels_path.display())).ok()
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => {
+            tracing::warn!("{}: {e}; measuring the stream's levels again", levels_path.display());
+            None
+        }
+    };
+    let stream_levels: Vec<DomainLevel> = match cached {
         Some(l) => l,
         None => {
             let (stream, _) = data.insert(online_data(&cfg)?);
@@ -205,13 +215,9 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             // `pretrain/` (online.tracker_init).
             let tracker_init = match tracker_init {
                 Some(t) => t,
-                None => *tracker_init.insert(crate::train::calibrate::tracker_init(
-                    &cfg,
-                    &l,
-                    pre.as_ref(),
-                    || Ok(pretrain_stats),
-                    Some(&pre_dir),
-                )?),
+                None => {
+                    *tracker_init.insert(crate::train::calibrate::tracker_init(&cfg, &l, pre.as_ref(), pretrain_stats, Some(&pre_dir))?)
+                }
             };
             on_event(Event::CellStart(method.name(), seed, stream.count()));
             let mut ms = Vec::new();

@@ -1,5 +1,6 @@
-//! Order statistics used across the crate (evaluation, analysis of the online log, stream
-//! latencies): one definition each, so that every table's "median" means the same thing.
+//! Order statistics and moments used across the crate (evaluation, analysis of the online log,
+//! stream latencies, the tracker's calibration): one definition each, so that every table's
+//! "median" means the same thing.
 
 /// Median of `v` (sorted in place): the middle value, or the mean of the two middle values for
 /// an even length; NaN when empty.
@@ -23,9 +24,26 @@ pub fn quantile(v: &mut [f64], q: f64) -> f64 {
     v[i]
 }
 
+/// Mean and population variance (ddof 0) of `v`; `None` when empty.
+pub fn mean_var(v: &[f64]) -> Option<(f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    Some((mean, v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mean_and_population_variance_by_hand() {
+        // 1, 2, 3, 6: mean 3, squared deviations 4 + 1 + 0 + 9 = 14, / 4 = 3.5.
+        assert_eq!(mean_var(&[1.0, 2.0, 3.0, 6.0]), Some((3.0, 3.5)));
+        assert_eq!(mean_var(&[]), None);
+    }
 
     #[test]
     fn median_and_quantiles_by_hand() {

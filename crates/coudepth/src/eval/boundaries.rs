@@ -79,13 +79,27 @@ impl Novelty {
     }
 }
 
+/// How many of `n` values make up the top `fraction` (⌈fraction · n⌉): a spike fires at a rank
+/// no larger than this.
+pub fn top_rank(n: usize, fraction: f64) -> usize {
+    (fraction * n as f64).ceil() as usize
+}
+
+/// The D_t a spike must reach to rank in the top `fraction` of `log`'s online steps (the
+/// [`top_rank`]-th largest); `None` without online steps.
+pub fn fire_level(log: &[StepRecord], fraction: f64) -> Option<f64> {
+    let mut v: Vec<f64> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).map(|r| r.d_t).collect();
+    v.sort_by(|a, b| b.total_cmp(a));
+    v.get(top_rank(v.len(), fraction).saturating_sub(1)).copied()
+}
+
 /// The [`Novelty`] of `log` at `boundaries`: windows of `window` stream positions after each
 /// change (and, for the loss jump, before it); a spike fires when its D_t > 1 and its rank is at
 /// most ⌈`top_fraction` · online steps⌉.
 pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_fraction: f64) -> Novelty {
     let online: Vec<&StepRecord> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect();
     let n = online.len();
-    let top = (top_fraction * n as f64).ceil() as usize;
+    let top = top_rank(n, top_fraction);
     let mean_loss = |lo: usize, hi: usize| {
         let v: Vec<f64> = online.iter().filter(|r| r.position >= lo && r.position < hi).map(|r| r.loss).collect();
         if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
@@ -184,5 +198,7 @@ mod tests {
         assert_eq!((n.inside, n.outside), ((6, 2), (14, 1)));
         let (a, b) = n.admission_rates();
         assert!((a - 2.0 / 6.0).abs() < 1e-12 && (b - 1.0 / 14.0).abs() < 1e-12);
+        // The level to reach: the 2nd largest of the 20 online D_t values.
+        assert_eq!(fire_level(&log, 0.1), Some(2.0));
     }
 }

@@ -171,9 +171,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
         let stored: Series = ("stored (D_t > 1)".into(), rows.iter().filter(|r| r.stored).map(|r| (pos(r), r.d_t.min(50.0))).collect());
         // Guides: D_t = 1 (admission) and the top-10 % level a change's spike must reach.
         let (x0, x1) = (0.0, rows.last().map(pos).unwrap_or(1.0));
-        let mut sorted: Vec<f64> = online.iter().map(|r| r.d_t).filter(|d| d.is_finite()).collect();
-        sorted.sort_by(|a, b| b.total_cmp(a));
-        let top = sorted.get(((TOP_FRACTION * sorted.len() as f64).ceil() as usize).saturating_sub(1)).copied().unwrap_or(1.0);
+        let top = crate::eval::boundaries::fire_level(&rows, TOP_FRACTION).unwrap_or(1.0);
         let one: Series = ("D_t = 1 (admission)".into(), vec![(x0, 1.0), (x1, 1.0)]);
         let top_line: Series =
             (format!("top {:.0} % of online D_t ({top:.2})", TOP_FRACTION * 100.0), vec![(x0, top.min(50.0)), (x1, top.min(50.0))]);
@@ -267,7 +265,7 @@ pub const TOP_FRACTION: f64 = 0.1;
 /// seed (FT forgets, Prop. undoes it, Prop.'s TDP is not worse), appended to `md`.
 fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
     if !o.stream_levels.is_empty() {
-        md.push_str("\n## The stream's domain changes\n\nThe pre-trained model's online loss on each domain of the stream (batch 1, no learning; mean ± std over up to 32 evenly spaced frames) — a change is a real shift when the level moves by more than the spread:\n\n| domain | loss | change from the previous domain (in its std) |\n|---|---:|---:|\n");
+        md.push_str(&format!("\n## The stream's domain changes\n\nThe pre-trained model's online loss on each domain of the stream (batch 1, no learning; mean ± std over up to {} evenly spaced frames) — a change is a real shift when the level moves by more than the spread:\n\n| domain | loss | change from the previous domain (in its std) |\n|---|---:|---:|\n", crate::experiment::LEVEL_FRAMES));
         let mut prev: Option<f64> = None;
         for l in &o.stream_levels {
             let jump = match prev {
@@ -284,8 +282,8 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
         w = CHANGE_WINDOW,
         p = TOP_FRACTION * 100.0
     );
-    let mut summary = String::from(
-        "\n| method | seed | changes fired | admission rate within 5 frames after a change | elsewhere | stored at the end |\n|---|---:|---:|---:|---:|---:|\n",
+    let mut summary = format!(
+        "\n| method | seed | changes fired | admission rate within {CHANGE_WINDOW} frames after a change | elsewhere | stored at the end |\n|---|---:|---:|---:|---:|---:|\n",
     );
     for c in &o.cells {
         let csv = out.join("online").join(format!("{}-s{}", c.method, c.seed)).join("online.csv");

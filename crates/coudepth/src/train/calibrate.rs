@@ -84,7 +84,7 @@ pub fn calibrate(cfg: &Config, learner: &Learner, set: &dyn SampleSet, frames: u
     if losses.len() < k {
         tracing::info!("tracker calibration: {} of {k} losses were not finite and were left out", k - losses.len());
     }
-    let Some((mean, var)) = mean_var(&losses) else {
+    let Some((mean, var)) = crate::stats::mean_var(&losses) else {
         return Err(Error::Training("tracker calibration: no pre-training frame gave a finite online loss".into()));
     };
     // One frame (or identical ones) would give σ² = 0 and an infinite D_t: floor σ at 0.1 % of μ.
@@ -92,22 +92,12 @@ pub fn calibrate(cfg: &Config, learner: &Learner, set: &dyn SampleSet, frames: u
     Ok(Calibration { mean, var, frames: losses.len(), mode: cfg.mode, group: cfg.data.online_group, smooth: cfg.loss.sfm_smooth_online })
 }
 
-/// Mean and population variance; `None` for no values.
-fn mean_var(v: &[f64]) -> Option<(f64, f64)> {
-    if v.is_empty() {
-        return None;
-    }
-    let m = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / m;
-    Some((mean, v.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / m))
-}
-
 /// The online loss L_t (loss units) of `learner` on each sample `indices` of `set`, one sample at
 /// a time as an online step computes it (batch 1, BN in training mode, `loss.sfm_smooth_online`),
 /// without changing the learner: no gradient, BN running statistics restored. Non-finite losses
 /// are left out (logged at DEBUG).
 fn online_losses(cfg: &Config, learner: &Learner, set: &dyn SampleSet, indices: &[usize]) -> Result<Vec<f64>> {
-    let buffers: Vec<tch::Tensor> = learner.vs().variables().into_values().filter(|t| !t.requires_grad()).collect();
+    let buffers = learner.buffers();
     let saved: Vec<tch::Tensor> = buffers.iter().map(|t| t.copy()).collect();
     let smooth = cfg.loss.sfm_smooth_online;
     let mut losses = Vec::with_capacity(indices.len());
@@ -123,11 +113,7 @@ fn online_losses(cfg: &Config, learner: &Learner, set: &dyn SampleSet, indices: 
             }
         }
     }
-    tch::no_grad(|| {
-        for (live, s) in buffers.iter().zip(&saved) {
-            live.shallow_clone().copy_(s);
-        }
-    });
+    Learner::restore_buffers(&buffers, &saved);
     result.map(|()| losses)
 }
 
@@ -161,7 +147,7 @@ pub fn domain_levels(cfg: &Config, learner: &Learner, stream: &dyn SampleSet, pe
         let k = per_domain.clamp(1, b - a);
         let idx: Vec<usize> = (0..k).map(|j| a + j * (b - a) / k).collect();
         let l = online_losses(cfg, learner, stream, &idx)?;
-        let (mean, var) = mean_var(&l).unwrap_or((f64::NAN, f64::NAN));
+        let (mean, var) = crate::stats::mean_var(&l).unwrap_or((f64::NAN, f64::NAN));
         out.push(DomainLevel { domain, mean, std: var.sqrt(), frames: l.len() });
     }
     Ok(out)
@@ -170,23 +156,29 @@ pub fn domain_levels(cfg: &Config, learner: &Learner, stream: &dyn SampleSet, pe
 /// The loss tracker's initial (μ, σ²) for an online run under `cfg` from the pre-trained
 /// `learner`, as `online.tracker_init` says: fixed values, pre-training's running statistics
 /// (`pretrain_stats`), or a calibration — read from `cache_dir` when one fitting `cfg` is stored
-/// there, otherwise measured on `pretrain_set` and stored there.
+/// there, otherwise measured on `pretrain_set` and stored there. With no pre-training frames to
+/// measure on (`pretrain_set` empty, e.g. `stream --replay-set none`) a calibration falls back to
+/// `pretrain_stats`, and says so.
 pub fn tracker_init(
     cfg: &Config,
     learner: &Learner,
     pretrain_set: &dyn SampleSet,
-    pretrain_stats: impl FnOnce() -> Result<(f64, f64)>,
+    pretrain_stats: (f64, f64),
     cache_dir: Option<&Path>,
 ) -> Result<(f64, f64)> {
     use crate::config::{TrackerInit, TrackerSource};
     match cfg.online.tracker_init {
         TrackerInit::Fixed([m, v]) => Ok((m, v)),
-        TrackerInit::From(TrackerSource::Pretrain) => pretrain_stats(),
+        TrackerInit::From(TrackerSource::Pretrain) => Ok(pretrain_stats),
         TrackerInit::From(TrackerSource::Calibrate) => {
             if let Some(dir) = cache_dir
                 && let Some(c) = Calibration::load(dir, cfg)?
             {
                 return Ok(c.stats());
+            }
+            if pretrain_set.count() == 0 {
+                tracing::warn!("no pre-training frames to calibrate the loss tracker on: it starts from pre-training's running statistics");
+                return Ok(pretrain_stats);
             }
             let c = calibrate(cfg, learner, pretrain_set, CALIBRATION_FRAMES)?;
             tracing::info!("loss tracker calibrated on {} pre-training frames: mean {:.5}, variance {:.3e}", c.frames, c.mean, c.var);

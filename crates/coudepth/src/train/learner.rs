@@ -213,6 +213,22 @@ impl Learner {
             Learner::Sfm(l) => &l.vs,
         }
     }
+    /// The non-trainable variables (BN running statistics), as shallow handles: a training
+    /// forward updates them in place.
+    pub fn buffers(&self) -> Vec<Tensor> {
+        self.vs().variables().into_values().filter(|t| !t.requires_grad()).collect()
+    }
+
+    /// Copies `saved` (deep copies of [`Learner::buffers`] taken earlier) back into `live` (those
+    /// handles), undoing what training forwards did to the BN running statistics since.
+    pub fn restore_buffers(live: &[Tensor], saved: &[Tensor]) {
+        tch::no_grad(|| {
+            for (l, s) in live.iter().zip(saved) {
+                l.shallow_clone().copy_(s);
+            }
+        });
+    }
+
     /// The parameters, mutably (loading checkpoints).
     pub fn vs_mut(&mut self) -> &mut nn::VarStore {
         match self {

@@ -286,7 +286,7 @@ impl<'a> OnlineSession<'a> {
         // Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
         let csv = super::open_csv(&csv_path, StepRecord::CSV_HEADER, resuming.then_some(state.step as usize))?;
         // The BN running statistics (non-trainable variables), restored after a refused step.
-        let buffers = learner.vs().variables().into_values().filter(|t| !t.requires_grad()).collect();
+        let buffers = learner.buffers();
         Ok(OnlineSession {
             buffers,
             cfg: cfg.clone(),
@@ -449,11 +449,7 @@ impl<'a> OnlineSession<'a> {
                 }
             }
         } else {
-            tch::no_grad(|| {
-                for (saved, live) in saved_buffers.iter().zip(&self.buffers) {
-                    live.shallow_clone().copy_(saved);
-                }
-            });
+            Learner::restore_buffers(&self.buffers, &saved_buffers);
             self.state.skipped += 1;
             tracing::warn!("{} loss {l_t:.4} at stream position {pos} ({}): update skipped", update.name(), online.id());
         }

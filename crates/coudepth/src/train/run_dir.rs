@@ -95,9 +95,7 @@ impl RunDir {
     /// The loss tracker's initial (μ, σ²) for an online run under `cfg` starting from this run's
     /// `learner`, as `online.tracker_init` says ([`super::calibrate::tracker_init`]). From an
     /// online run (a continuation) its own tracker is taken unless fixed values are asked for. A
-    /// calibration is stored in this folder (`tracker_calibration.json`) and reused; with no
-    /// pre-training frames to calibrate on (`pretrain_set` empty, e.g. `stream --replay-set
-    /// none`) pre-training's running statistics are used, and said.
+    /// calibration is stored in this folder (`tracker_calibration.json`) and reused.
     pub fn online_tracker_init(&self, cfg: &Config, learner: &Learner, pretrain_set: &dyn SampleSet) -> Result<(f64, f64)> {
         use crate::config::TrackerInit;
         // Read whatever the source is: a state file that exists but cannot be read is an error
@@ -107,12 +105,7 @@ impl RunDir {
         if online_run && !matches!(cfg.online.tracker_init, TrackerInit::Fixed(_)) {
             return Ok(saved);
         }
-        let calibrating = cfg.online.tracker_init == TrackerInit::default();
-        if calibrating && pretrain_set.count() == 0 && super::calibrate::Calibration::load(&self.root, cfg)?.is_none() {
-            tracing::warn!("no pre-training frames to calibrate the loss tracker on: it starts from pre-training's running statistics");
-            return Ok(saved);
-        }
-        super::calibrate::tracker_init(cfg, learner, pretrain_set, || Ok(saved), Some(&self.root))
+        super::calibrate::tracker_init(cfg, learner, pretrain_set, saved, Some(&self.root))
     }
 
     /// The per-domain snapshots of an online run, in stream order: (domain, model file).
