@@ -402,3 +402,58 @@ fn online_command_streams_the_online_split_in_order() {
     let e = coudepth(&["online", "--from", pre.to_str().unwrap(), "--method", "ewc", "--out", out.to_str().unwrap()]);
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("ewc"));
 }
+
+#[test]
+fn bench_profiles_the_online_steps_and_times_them_under_contention() {
+    // --profile: every phase of both modes, each timed (regulariser: a difference, so ≥ −noise).
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("p.json");
+    let out = ok(&["bench", "--profile", "--presets", "tiny", "--reps", "1", "--threads", "2", "--json", json.to_str().unwrap()]);
+    for phase in [
+        "forward (disparity network)",
+        "warp (right view",
+        "backward",
+        "Adam (fused)",
+        "regulariser",
+        "forward (depth x2",
+        "whole Prop. step",
+    ] {
+        assert!(out.contains(phase), "profile lacks '{phase}':\n{out}");
+    }
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), (7 + 2) + (6 + 1), "{out}");
+    for r in rows.iter().filter(|r| !r["phase"].as_str().unwrap().starts_with("regulariser")) {
+        assert!(r["median_ms"].as_f64().is_some_and(|x| x > 0.0), "{r}");
+    }
+    // --contention: one row per mode with both policies and their ratios to the step alone.
+    let json = dir.path().join("c.json");
+    let out = ok(&[
+        "bench",
+        "--contention",
+        "--presets",
+        "tiny",
+        "--reps",
+        "2",
+        "--rounds",
+        "1",
+        "--threads",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.contains("competitor") && out.contains("fewer-threads"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.iter().map(|r| r["mode"].as_str().unwrap()).collect::<Vec<_>>(), ["stereo", "sfm"]);
+    for r in rows {
+        for k in ["alone_ms", "keep_ms", "fewer_threads_ms"] {
+            assert!(r[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {r}");
+        }
+    }
+    // The burner is gone with the command.
+    let o = Command::new("pgrep").args(["-f", "bench --burn"]).output();
+    if let Ok(o) = o {
+        assert!(String::from_utf8_lossy(&o.stdout).trim().is_empty(), "a --burn competitor outlived bench --contention");
+    }
+}

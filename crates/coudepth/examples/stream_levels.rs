@@ -3,7 +3,6 @@
 //! domain changes are real shifts for the pre-trained network (issue 18).
 //!
 //! `cargo run --release -p coudepth --example stream_levels -- RUN [key=value ...]`
-use coudepth::Config;
 use coudepth::config::Group;
 use coudepth::data::groups::split_set;
 use coudepth::data::splits::Split;

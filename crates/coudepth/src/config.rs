@@ -6,8 +6,8 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, ReplayPool, SmoothEdges,
-    TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, ReplayPool,
+    SmoothEdges, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -174,14 +174,7 @@ pub struct DataConfig {
 }
 
 fn default_precision() -> Precision {
-    Precision::Fp32
-}
-
-impl ModelConfig {
-    /// Whether convolutions run in bf16 (`precision`).
-    pub fn bf16(&self) -> bool {
-        self.precision == Precision::Bf16
-    }
+    Precision::Auto
 }
 
 /// Network shapes.
@@ -202,8 +195,10 @@ pub struct ModelConfig {
     pub decoder_channels: Vec<i64>,
     /// Also build the unused scale 1–3 heads (the authors' decoder has them; for the parameter count).
     pub unused_heads: bool,
-    /// `fp32`, or `bf16`: convolutions in bfloat16 with fp32 master weights (autocast-style;
-    /// fast on CPUs with AMX / AVX512-BF16 and on GPUs).
+    /// `auto` (default: what is fastest on the device, [`crate::device::resolve_precision`]),
+    /// `fp32`, `bf16` (convolutions in bfloat16 with fp32 master weights, autocast-style; fast
+    /// on CPUs with AMX / AVX512-BF16, refused on CPUs without), or `bf16-forced` (bf16 even
+    /// where it is emulated).
     #[serde(default = "default_precision")]
     pub precision: Precision,
     /// Maximum stereo disparity as a fraction of the width (paper: 0.3).
@@ -393,6 +388,14 @@ pub struct RuntimeConfig {
     pub device: String,
     /// CPU threads for libtorch (0 = all cores).
     pub threads: usize,
+    /// When other processes keep cores busy: `fewer-threads` (default: the training loops use
+    /// only the free cores, [`crate::device::ThreadGovernor`]) or `keep`.
+    #[serde(default = "default_contention")]
+    pub under_contention: Contention,
+}
+
+fn default_contention() -> Contention {
+    Contention::FewerThreads
 }
 
 impl Config {
@@ -434,7 +437,7 @@ impl Config {
                 encoder_blocks: vec![2, 2, 2, 2],
                 decoder_channels: vec![16, 32, 64, 128, 256],
                 unused_heads: false,
-                precision: Precision::Fp32,
+                precision: Precision::Auto,
                 stereo_max_disp: 0.3,
                 imagenet_weights: None,
                 pose_head_channels: 256,
@@ -483,7 +486,7 @@ impl Config {
                 clamp: true,
                 stereo_left_gt: false,
             },
-            runtime: RuntimeConfig { device: "cpu".into(), threads: 0 },
+            runtime: RuntimeConfig { device: "cpu".into(), threads: 0, under_contention: Contention::FewerThreads },
             stream: StreamConfig::default(),
         }
     }

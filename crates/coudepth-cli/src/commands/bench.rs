@@ -5,11 +5,12 @@
 use crate::common::Preset;
 use anyhow::Result;
 use coudepth::Config;
-use coudepth::config::{Mode, Network, Precision};
+use coudepth::config::{Contention, Mode, Network, Precision};
 use coudepth::continual::LossTracker;
 use coudepth::data::Sample;
 use coudepth::data::synthetic::{Domain, SceneKind, Sequence};
 use coudepth::data::tensor;
+use coudepth::device::ThreadGovernor;
 use coudepth::train::step::ContinualStep;
 use coudepth::train::{Adam, Learner, StereoLearner};
 use serde_json::json;
@@ -22,13 +23,18 @@ pub struct Args {
     /// Presets to time (comma-separated).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "tiny,paper")]
     presets: Vec<Preset>,
-    /// Convolution precisions to time (comma-separated: fp32, bf16).
+    /// Convolution precisions to time (comma-separated: auto, fp32, bf16, bf16-forced; bf16 is
+    /// skipped on CPUs without native bf16).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "fp32")]
     precisions: Vec<Precision>,
     /// Networks to time (comma-separated: resnet18 = the proposed one, diffnet = the paper's
     /// comparison network).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "resnet18")]
     networks: Vec<Network>,
+    /// Time at this network input size instead of the presets' own (`WIDTHxHEIGHT`, multiples
+    /// of 32, e.g. `192x128`), to see a camera's resolution or where bf16 starts to pay.
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(u32, u32)>,
     /// Skip the renderer timings.
     #[arg(long)]
     no_render: bool,
@@ -61,9 +67,42 @@ pub struct Args {
     /// Internal: time the coudepth side of the comparison in this process.
     #[arg(long, hide = true)]
     worker: Option<PathBuf>,
+    /// Where the time of the stereo and SfM online steps goes (the chosen presets and
+    /// precisions): forward, warp, loss, backward, optimiser, regulariser + tracker, each the
+    /// difference of nested cumulative timings (medians over `--reps`).
+    #[arg(long)]
+    profile: bool,
+    /// Time the Prop. stereo and SfM online steps (the chosen presets, fp32) alone and beside a
+    /// competing busy process (a libtorch matmul loop on every core), with
+    /// `runtime.under_contention` = keep and = fewer-threads; alternated rounds.
+    #[arg(long)]
+    contention: bool,
+    /// Internal: keep the CPU busy for this many seconds with a libtorch matmul loop (the
+    /// competing process of `--contention`).
+    #[arg(long, hide = true)]
+    burn: Option<f64>,
     /// Modes compared with the reference (comma-separated: stereo, sfm).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "stereo,sfm")]
     modes: Vec<Mode>,
+}
+
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let bad = || format!("'{s}': expected WIDTHxHEIGHT in pixels, multiples of 32 (e.g. 192x128)");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?);
+    if w == 0 || h == 0 || w % 32 != 0 || h % 32 != 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
+}
+
+/// `preset` at `--size` when given.
+fn sized(preset: &str, size: Option<(u32, u32)>) -> Result<Config> {
+    let mut cfg = Config::preset(preset)?;
+    if let Some((w, h)) = size {
+        (cfg.data.width, cfg.data.height) = (w, h);
+    }
+    Ok(cfg)
 }
 
 /// The coudepth side of `--against-reference`: the Prop. online step on the paper preset from
@@ -150,8 +189,14 @@ fn compare_mode(a: &Args, mode: Mode) -> Result<serde_json::Value> {
     let steps = a.reps.max(3).to_string();
     let threads = if a.threads == 0 { "2".to_string() } else { a.threads.to_string() };
     let mut rows: std::collections::BTreeMap<String, Vec<serde_json::Value>> = Default::default();
+    // bf16 where the CPU has it: elsewhere coudepth refuses it and autocast emulates it.
+    let native = coudepth::device::this_cpu().native_bf16();
+    if !native {
+        println!("bf16 rows skipped: {} has no native bf16 (avx512_bf16 / amx_bf16)", coudepth::device::this_cpu().model);
+    }
+    let variants: &[bool] = if native { &[false, true] } else { &[false] };
     for round in 0..a.rounds.max(1) {
-        for bf16 in [false, true] {
+        for &bf16 in variants {
             let mut py = std::process::Command::new(&a.python);
             py.arg(&a.reference)
                 .args(["--weights", &dir.path().join("weights.safetensors").display().to_string()])
@@ -201,12 +246,13 @@ fn compare_mode(a: &Args, mode: Mode) -> Result<serde_json::Value> {
     );
     println!("| | step ms | peak RSS MiB | first loss |");
     println!("|---|---:|---:|---:|");
-    for k in ["reference fp32", "reference bf16", "coudepth fp32", "coudepth bf16"] {
+    for k in ["reference fp32", "reference bf16", "coudepth fp32", "coudepth bf16"].into_iter().filter(|k| rows.contains_key(*k)) {
         println!("| {k} | {:.1} | {:.0} | {:.6} |", med(k, "median_ms"), med(k, "peak_rss_mib"), med(k, "loss0"));
     }
     let rel = (loss_ref - loss_me).abs() / loss_ref.abs().max(1e-12);
     println!("\nsame graph: first-step loss reference {loss_ref:.6} vs coudepth {loss_me:.6} (relative difference {rel:.1e})");
-    for (mine, theirs) in [("coudepth fp32", "reference fp32"), ("coudepth bf16", "reference fp32"), ("coudepth bf16", "reference bf16")] {
+    let pairs = [("coudepth fp32", "reference fp32"), ("coudepth bf16", "reference fp32"), ("coudepth bf16", "reference bf16")];
+    for (mine, theirs) in pairs.into_iter().filter(|(m, t)| rows.contains_key(*m) && rows.contains_key(*t)) {
         println!("speed-up {mine} over {theirs}: {:.2}x", med(theirs, "median_ms") / med(mine, "median_ms"));
     }
     if rel > 1e-3 {
@@ -265,9 +311,290 @@ fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch
     Ok((med(&mut ft_v), med(&mut prop_v)))
 }
 
+/// A busy competitor: 512×512 matmuls on libtorch's threads until `secs` have passed or the
+/// process that started it is gone (never an orphan burning the CPU).
+fn burn(secs: f64) -> Result<()> {
+    let t = Instant::now();
+    let parent = std::os::unix::process::parent_id();
+    let mut x = tch::Tensor::randn([512, 512], (tch::Kind::Float, tch::Device::Cpu)) / 23.0;
+    while t.elapsed().as_secs_f64() < secs && std::os::unix::process::parent_id() == parent {
+        x = x.matmul(&x).tanh();
+    }
+    let _ = x.double_value(&[0, 0]);
+    Ok(())
+}
+
+/// `--profile`: each phase of one online step timed on its own inside the same step (libtorch's
+/// CPU ops are synchronous; on CUDA each phase ends with a synchronize), medians over `--reps`
+/// steps after 2 warm-up ones, next to the library's whole Prop. step (`ContinualStep`).
+fn profile(a: &Args) -> Result<()> {
+    let device = coudepth::device::parse_device(&a.device)?;
+    let cpu = coudepth::device::CpuInfo::this_machine();
+    println!("CPU: {}; libtorch threads {}; device {}", cpu.line(), tch::get_num_threads(), a.device);
+    println!("each phase timed inside the same step; medians of {} steps after 2 warm-up ones\n", a.reps.max(1));
+    let mut results = Vec::new();
+    for p in &a.presets {
+        for &precision in &a.precisions {
+            let mut cfg = sized(p.name(), a.size)?;
+            cfg.model.precision = precision;
+            cfg.runtime.device = a.device.clone();
+            let (h, w) = (cfg.data.height, cfg.data.width);
+            let seq = Sequence::new(Domain::parse("city")?, 1, 6);
+            for mode in [Mode::Stereo, Mode::Sfm] {
+                cfg.mode = mode;
+                coudepth::rng::seed_torch(0);
+                let learner = Learner::new(&cfg, device)?;
+                let mut opt = Adam::new(learner.vs(), 1e-4, 0.9, 0.99);
+                let mut reg = coudepth::continual::Regularizer::new(learner.vs(), 1e-2);
+                let (sample, beta) = match mode {
+                    Mode::Stereo => (Sample::Stereo(seq.stereo(1, w, h)), 0.0),
+                    Mode::Sfm => (Sample::Video(seq.video_pair(1, 3, w, h)), cfg.loss.sfm_smooth_online),
+                };
+                let names: &[&str] = match mode {
+                    Mode::Stereo => &[
+                        "batch assembly",
+                        "forward (disparity network)",
+                        "warp (right view from left)",
+                        "loss (L1 + SSIM + smoothness)",
+                        "backward",
+                        "Adam (fused)",
+                        "regulariser (fused with Adam, minus Adam)",
+                    ],
+                    Mode::Sfm => &[
+                        "batch assembly",
+                        "forward (depth x2, pose both ways)",
+                        "warps and losses (both directions)",
+                        "backward",
+                        "Adam (fused)",
+                        "regulariser (fused with Adam, minus Adam)",
+                    ],
+                };
+                let mut phases: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+                for rep in 0..a.reps.max(1) + 2 {
+                    let mut lap = Lap::new(device);
+                    let mut v = Vec::with_capacity(names.len());
+                    let (x, y) = match &sample {
+                        Sample::Stereo(s) => (tensor::batch(&[&s.left], device)?, tensor::batch(&[&s.right], device)?),
+                        Sample::Video(s) => (tensor::batch(&[&s.t], device)?, tensor::batch(&[&s.t1], device)?),
+                    };
+                    v.push(lap.next());
+                    opt.zero_grad();
+                    let total = match &learner {
+                        Learner::Stereo(l) => {
+                            let disp = l.disparity(&x, &y, true);
+                            v.push(lap.next());
+                            drop(coudepth::geometry::warp::reconstruct_right_from_left(&x, &disp));
+                            let warp = lap.next();
+                            v.push(warp);
+                            // The loss warps again (inside its graph): its own time is the rest.
+                            let loss = coudepth::loss::stereo::stereo_loss(&x, &y, &disp, &l.loss_cfg);
+                            v.push(lap.next() - warp);
+                            loss.total
+                        }
+                        Learner::Sfm(l) => {
+                            let (dt, dt1) = (l.disparity(&x, true), l.disparity(&y, true));
+                            let (t1_from_t, t_from_t1, k) = l.poses(&x, &y, true);
+                            v.push(lap.next());
+                            let c = &l.loss_cfg;
+                            let loss = coudepth::loss::sfm::sfm_loss(
+                                &x,
+                                &y,
+                                &dt,
+                                &dt1,
+                                &k,
+                                &t1_from_t,
+                                &t_from_t1,
+                                c,
+                                beta,
+                                c.sfm_smooth_on_depth,
+                            );
+                            v.push(lap.next());
+                            loss.total
+                        }
+                    };
+                    total.backward();
+                    v.push(lap.next());
+                    opt.step();
+                    let adam = lap.next();
+                    v.push(adam);
+                    opt.step_with_penalty(&mut reg, 1e-2);
+                    v.push(lap.next() - adam);
+                    if rep >= 2 {
+                        for (k, t) in v.into_iter().enumerate() {
+                            phases[k].push(t);
+                        }
+                    }
+                }
+                let (_, prop) = ft_vs_prop(a.reps, &learner, &sample, beta, device)?;
+                println!("{mode}, {} {precision}, {h}x{w}, batch 1", p.name());
+                println!("| phase | median ms (min–max) | share of the sum |");
+                println!("|---|---:|---:|");
+                let meds: Vec<(f64, f64, f64)> = phases
+                    .iter_mut()
+                    .map(|v| {
+                        v.sort_by(|x, y| x.total_cmp(y));
+                        (v[v.len() / 2], v[0], v[v.len() - 1])
+                    })
+                    .collect();
+                let sum: f64 = meds.iter().map(|m| m.0).sum();
+                for (name, (med, lo, hi)) in names.iter().zip(&meds) {
+                    println!("| {name} | {med:.1} ({lo:.1}–{hi:.1}) | {:.0} % |", 100.0 * med / sum);
+                    results.push(json!({"preset": p.name(), "precision": precision.name(), "mode": mode.name(), "phase": name,
+                        "median_ms": med, "min_ms": lo, "max_ms": hi}));
+                }
+                println!("| sum of the phases | {sum:.1} | |");
+                if let Sample::Stereo(st) = &sample {
+                    // The warp's own forward + backward (its backward is inside "backward"
+                    // above): what a cheaper warp could save at most.
+                    let left = tensor::batch(&[&st.left], device)?;
+                    let disp =
+                        (tch::Tensor::rand([1, 1, i64::from(h), i64::from(w)], (tch::Kind::Float, device)) * 0.1).set_requires_grad(true);
+                    let t = time(a.reps, || {
+                        coudepth::geometry::warp::reconstruct_right_from_left(&left, &disp).sum(tch::Kind::Float).backward();
+                        coudepth::device::synchronize(device);
+                    });
+                    println!(
+                        "| (of those: the warp's forward + backward alone) | {:.1} ({:.1}–{:.1}) | {:.0} % |",
+                        t.0,
+                        t.1,
+                        t.2,
+                        100.0 * t.0 / sum
+                    );
+                    results.push(json!({"preset": p.name(), "precision": precision.name(), "mode": mode.name(),
+                        "phase": "warp forward + backward alone", "median_ms": t.0, "min_ms": t.1, "max_ms": t.2}));
+                }
+                println!("| the library's whole Prop. step (ContinualStep) | {:.1} ({:.1}–{:.1}) | |\n", prop.0, prop.1, prop.2);
+                results.push(json!({"preset": p.name(), "precision": precision.name(), "mode": mode.name(), "phase": "whole Prop. step",
+                    "median_ms": prop.0, "min_ms": prop.1, "max_ms": prop.2}));
+            }
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&results)?)?;
+    }
+    Ok(())
+}
+
+/// Lap times of one step's phases: each [`Lap::next`] waits for the device and returns the ms
+/// since the previous one.
+struct Lap {
+    device: tch::Device,
+    last: Instant,
+}
+
+impl Lap {
+    fn new(device: tch::Device) -> Lap {
+        coudepth::device::synchronize(device);
+        Lap { device, last: Instant::now() }
+    }
+
+    fn next(&mut self) -> f64 {
+        coudepth::device::synchronize(self.device);
+        let now = Instant::now();
+        let ms = now.duration_since(self.last).as_secs_f64() * 1e3;
+        self.last = now;
+        ms
+    }
+}
+
+/// Online steps of `learner` on `sample` (the Prop. continual step) under `policy`, after
+/// warm-up steps that give the governor time to judge the load: the step times, ms.
+fn governed_steps(learner: &Learner, sample: &Sample, beta: f64, steps: usize, policy: Contention) -> Result<Vec<f64>> {
+    let requested = tch::get_num_threads();
+    let mut step = ContinualStep::new(learner, &Config::paper().online, true);
+    let mut tracker = LossTracker::new(0.2, 0.01, 0.1, false);
+    let mut governor = ThreadGovernor::new(policy);
+    let warm = Instant::now();
+    let mut warm_steps = 0;
+    // Two steps at least, and three governor windows (it changes after two agreeing ones).
+    while warm_steps < 2 || warm.elapsed() < coudepth::device::GOVERNOR_WINDOW * 3 {
+        governor.tick();
+        step.run(learner, &[sample], beta, &mut tracker)?;
+        warm_steps += 1;
+    }
+    let mut times = Vec::with_capacity(steps);
+    for _ in 0..steps.max(1) {
+        governor.tick();
+        let t = Instant::now();
+        step.run(learner, &[sample], beta, &mut tracker)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    tch::set_num_threads(requested);
+    Ok(times)
+}
+
+/// `--contention`: each step alone, beside a busy competitor with the thread count kept, and
+/// beside it with the governor; medians over alternated rounds and their ratio to alone.
+fn contention(a: &Args) -> Result<()> {
+    let cpu = coudepth::device::CpuInfo::this_machine();
+    let threads = tch::get_num_threads();
+    println!("CPU: {}; libtorch threads {threads}", cpu.line());
+    println!(
+        "competitor: another process running 512x512 libtorch matmuls on {} threads; {} rounds of {} steps, alternated\n",
+        cpu.logical_cpus,
+        a.rounds.max(1),
+        a.reps.max(1)
+    );
+    println!("| step | preset | alone ms | contended, keep ms (x alone) | contended, fewer-threads ms (x alone) |");
+    println!("|---|---|---:|---:|---:|");
+    let exe = std::env::current_exe()?;
+    let mut results = Vec::new();
+    for p in &a.presets {
+        let mut cfg = sized(p.name(), a.size)?;
+        cfg.model.precision = Precision::Fp32;
+        let (h, w) = (cfg.data.height, cfg.data.width);
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            cfg.mode = mode;
+            coudepth::rng::seed_torch(0);
+            let learner = Learner::new(&cfg, tch::Device::Cpu)?;
+            let seq = Sequence::new(Domain::parse("city")?, 1, 6);
+            let (sample, beta) = match mode {
+                Mode::Stereo => (Sample::Stereo(seq.stereo(1, w, h)), 0.0),
+                Mode::Sfm => (Sample::Video(seq.video_pair(1, 3, w, h)), cfg.loss.sfm_smooth_online),
+            };
+            let mut all: [Vec<f64>; 3] = Default::default();
+            for _ in 0..a.rounds.max(1) {
+                all[0].extend(governed_steps(&learner, &sample, beta, a.reps, Contention::Keep)?);
+                for (k, policy) in [(1, Contention::Keep), (2, Contention::FewerThreads)] {
+                    let mut burner = std::process::Command::new(&exe)
+                        .args(["bench", "--burn", "1800", "--threads", &cpu.logical_cpus.to_string()])
+                        .stdout(std::process::Stdio::null())
+                        .spawn()?;
+                    std::thread::sleep(std::time::Duration::from_millis(300));
+                    let r = governed_steps(&learner, &sample, beta, a.reps, policy);
+                    burner.kill()?;
+                    burner.wait()?;
+                    all[k].extend(r?);
+                }
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(|x, y| x.total_cmp(y));
+                v[v.len() / 2]
+            };
+            let [mut alone, mut keep, mut fewer] = all;
+            let (t0, t1, t2) = (med(&mut alone), med(&mut keep), med(&mut fewer));
+            println!(
+                "| {mode} Prop. online step {h}x{w} | {} | {t0:.1} | {t1:.1} ({:.2}x) | {t2:.1} ({:.2}x) |",
+                p.name(),
+                t1 / t0,
+                t2 / t0
+            );
+            results.push(json!({"mode": mode.name(), "preset": p.name(), "alone_ms": t0, "keep_ms": t1, "fewer_threads_ms": t2,
+                "keep_ratio": t1 / t0, "fewer_threads_ratio": t2 / t0, "threads": threads, "cpu": cpu}));
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&results)?)?;
+    }
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads)?;
+    if let Some(secs) = a.burn {
+        return burn(secs);
+    }
     if let Some(dir) = &a.worker {
         let precision = a.precisions.first().copied().unwrap_or(Precision::Fp32);
         return worker(dir, precision, a.reps.max(1), a.modes.first().copied().unwrap_or(Mode::Stereo));
@@ -275,13 +602,21 @@ pub fn run(a: Args) -> Result<()> {
     if a.against_reference {
         return against_reference(&a);
     }
+    if a.contention {
+        return contention(&a);
+    }
+    if a.profile {
+        return profile(&a);
+    }
     let device = coudepth::device::parse_device(&a.device)?;
     let mut results: Vec<serde_json::Value> = Vec::new();
     // Timings mean little without the machine: say which CPU and which of its features.
     let cpu = coudepth::device::CpuInfo::this_machine();
     println!("CPU: {}; libtorch threads {}", cpu.line(), tch::get_num_threads());
-    if !cpu.native_bf16() && a.precisions.contains(&Precision::Bf16) {
-        println!("note: this CPU has no native bf16 (avx512_bf16 / amx_bf16): libtorch emulates bf16, expect it far slower than fp32");
+    if !cpu.native_bf16() && device == tch::Device::Cpu && a.precisions.contains(&Precision::Bf16) {
+        println!(
+            "note: bf16 rows skipped: this CPU has no native bf16 (avx512_bf16 / amx_bf16), where coudepth refuses `bf16` (libtorch would emulate it, ~18x slower); `--precisions bf16-forced` times it anyway"
+        );
     }
     results.push(json!({"what": "cpu", "value": cpu}));
     println!("| what | preset | median ms | min ms | max ms | per second |");
@@ -304,18 +639,20 @@ pub fn run(a: Args) -> Result<()> {
     let mut combos = Vec::new();
     for p in &a.presets {
         for n in &a.networks {
-            for q in &a.precisions {
+            for q in a.precisions.iter().filter(|&&q| q != Precision::Bf16 || cpu.native_bf16() || device != tch::Device::Cpu) {
                 combos.push((p.name(), *n, *q));
             }
         }
     }
     for &(preset, network, precision) in &combos {
-        let mut cfg = Config::preset(preset)?;
+        let mut cfg = sized(preset, a.size)?;
         cfg.runtime.device = a.device.clone();
         cfg.model.precision = precision;
         cfg.model.network = network;
         cfg.validate()?;
-        let label = if network == Network::Resnet18 { format!("{preset} {precision}") } else { format!("{preset} {precision} {network}") };
+        let arith = if coudepth::model::resolved_bf16(&cfg, device)? { "bf16" } else { "fp32" };
+        let shown = if precision == Precision::Auto { format!("auto ({arith})") } else { precision.to_string() };
+        let label = if network == Network::Resnet18 { format!("{preset} {shown}") } else { format!("{preset} {shown} {network}") };
         let p = label.as_str();
         let (h, w) = (cfg.data.height, cfg.data.width);
         let s = Sequence::new(Domain::parse("city")?, 1, 4).stereo(1, w, h);

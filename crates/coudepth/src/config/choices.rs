@@ -119,10 +119,19 @@ choice!(
 choice!(
     /// Arithmetic of the convolutions (`model.precision`).
     Precision, "precision" {
+        /// What is fastest on the device the networks are built on
+        /// ([`crate::device::resolve_precision`]): bf16 on a CPU with native bf16 (AMX or
+        /// AVX512-BF16) at images of [`crate::device::AUTO_BF16_MIN_PIXELS`] or more, fp32
+        /// elsewhere (CPUs without native bf16, small images, CUDA).
+        Auto = "auto",
         /// fp32 throughout.
         Fp32 = "fp32",
-        /// Convolutions in bfloat16 with fp32 master weights (autocast-style).
+        /// Convolutions in bfloat16 with fp32 master weights (autocast-style). Refused on a CPU
+        /// without native bf16, where libtorch emulates it (measured 18× slower than fp32).
         Bf16 = "bf16",
+        /// `bf16` even where the CPU only emulates it: slow, for checking bf16 numerics on any
+        /// machine (the tests do).
+        Bf16Forced = "bf16-forced",
     }
 );
 
@@ -221,6 +230,21 @@ choice!(
         Left = "left",
         /// The reconstructed view, on whose grid the disparity lives.
         Target = "target",
+    }
+);
+
+choice!(
+    /// What a training loop does when other processes compete for the CPU cores
+    /// (`runtime.under_contention`, [`crate::device::ThreadGovernor`]).
+    Contention, "contention policy" {
+        /// Use only the cores the other processes leave free (at least one thread), back to
+        /// `runtime.threads` when they are gone. On an idle machine it never acts, so results stay
+        /// bit-identical; under contention the thread count (and so the float summation order)
+        /// follows the load.
+        FewerThreads = "fewer-threads",
+        /// Keep `runtime.threads` whatever the load (bit-identical results always; libgomp's
+        /// spinning threads then wait for descheduled siblings, 4–9× slower steps measured).
+        Keep = "keep",
     }
 );
 

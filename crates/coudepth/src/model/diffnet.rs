@@ -195,12 +195,12 @@ mod tests {
     fn tiny_diffnet_trains_end_to_end_in_both_precisions() {
         // Gradients reach the first stem convolution, the deepest branch and the attention
         // MLPs, in fp32 and bf16, and the network is selected by `model.network`.
-        for precision in ["fp32", "bf16"] {
+        for precision in ["fp32", "bf16-forced"] {
             let mut c = Config::tiny();
             c.set("model.network=diffnet").unwrap();
             c.set(&format!("model.precision={precision}")).unwrap();
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = crate::model::DispNet::new(&vs.root(), &c.model, 6).unwrap();
+            let net = crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6).unwrap();
             assert!(matches!(net, crate::model::DispNet::Diff(_)));
             let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
             let y = net.forward_t(&x, true);

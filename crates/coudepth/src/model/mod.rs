@@ -31,9 +31,9 @@ pub enum DispNet {
 }
 
 impl DispNet {
-    /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo).
-    pub fn new(path: &nn::Path, cfg: &ModelConfig, in_channels: i64) -> Result<Self> {
-        let bf16 = cfg.bf16();
+    /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo), its
+    /// convolutions in bf16 when `bf16` (the resolved `model.precision`, [`resolved_bf16`]).
+    pub fn new(path: &nn::Path, cfg: &ModelConfig, bf16: bool, in_channels: i64) -> Result<Self> {
         match cfg.network {
             Network::Resnet18 => {
                 let encoder =
@@ -58,6 +58,20 @@ impl DispNet {
         // bf16 convolutions leave bf16 activations: the output is fp32 again.
         y.to_kind(tch::Kind::Float)
     }
+}
+
+/// Whether `cfg`'s networks run their convolutions in bf16 on `device`: `model.precision`
+/// resolved for the device, the CPU and the image size (`data.height × data.width`) by
+/// [`crate::device::resolve_precision`]; an error for `bf16` on a CPU without native bf16.
+pub fn resolved_bf16(cfg: &crate::Config, device: tch::Device) -> Result<bool> {
+    let bf16 = crate::device::resolve_precision(
+        cfg.model.precision,
+        device,
+        i64::from(cfg.data.height) * i64::from(cfg.data.width),
+        crate::device::this_cpu(),
+    )?;
+    tracing::debug!(precision = %cfg.model.precision, bf16, "convolution precision resolved");
+    Ok(bf16)
 }
 
 /// Whether the pose network has CBAM blocks: DiffNet's does (ResNet18 + CBAM).
@@ -113,7 +127,7 @@ mod tests {
     fn feature_taps_and_output_have_the_documented_shapes() {
         let cfg = Config::tiny().model;
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = DispNet::new(&vs.root(), &cfg, 6).unwrap();
+        let net = DispNet::new(&vs.root(), &cfg, false, 6).unwrap();
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
         let DispNet::ResNet { encoder, .. } = &net else { panic!("resnet18 is the default") };
         let f = encoder.forward_t(&x, false);

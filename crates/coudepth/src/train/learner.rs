@@ -34,7 +34,7 @@ impl StereoLearner {
     /// weights when `model.imagenet_weights` names a file).
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
-        let net = DispNet::new(&vs.root(), &cfg.model, 6)?;
+        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6)?;
         let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
         if let Some(w) = &cfg.model.imagenet_weights {
             load_imagenet(&mut l.vs, w)?;
@@ -103,10 +103,11 @@ impl SfmLearner {
     /// Builds both networks on `device`.
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
-        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, 3)?;
+        let bf16 = crate::model::resolved_bf16(cfg, device)?;
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
-        let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, m.bf16());
+        let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
         pose.intrinsics_scale = m.intrinsics_scale;
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
@@ -376,7 +377,7 @@ mod tests {
             };
             tch::manual_seed(5);
             let a = Learner::new(&cfg, Device::Cpu).unwrap();
-            cfg.model.precision = crate::config::Precision::Bf16;
+            cfg.model.precision = crate::config::Precision::Bf16Forced;
             let mut b = Learner::new(&cfg, Device::Cpu).unwrap();
             b.vs_mut().copy(a.vs()).unwrap();
             let (la, _) = a.loss(&[&s], 0.001).unwrap();

@@ -230,6 +230,8 @@ pub struct OnlineSession<'a> {
     buffers: Vec<Tensor>,
     csv: std::fs::File,
     csv_path: PathBuf,
+    /// Fewer libtorch threads while other processes keep cores busy (`runtime.under_contention`).
+    governor: crate::device::ThreadGovernor,
     _lock: crate::lock::FolderLock,
 }
 
@@ -299,6 +301,7 @@ impl<'a> OnlineSession<'a> {
             run_dir: run_dir.to_path_buf(),
             csv,
             csv_path,
+            governor: crate::device::ThreadGovernor::new(cfg.runtime.under_contention),
             _lock: lock,
         })
     }
@@ -394,6 +397,7 @@ impl<'a> OnlineSession<'a> {
     /// `guard` refuses it — backward, the continual step and Adam; the tracker update and the
     /// replay admission (D_t > 1). Logs a CSV row and advances the position.
     pub fn step(&mut self, online: &Sample, guard: Option<&Guard>) -> Result<StepRecord> {
+        self.governor.tick();
         let t0 = Instant::now();
         let cfg = &self.cfg;
         let pos = self.state.position;

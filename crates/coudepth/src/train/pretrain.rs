@@ -190,11 +190,13 @@ pub fn pretrain(
     };
     let mut csv = super::open_csv(&csv_path, header, if fresh { None } else { Some(usize::MAX) })?;
     let mut first_running = state.step == 0;
+    let mut governor = crate::device::ThreadGovernor::new(cfg.runtime.under_contention);
     while state.epoch < cfg.pretrain.epochs {
         let mut rng = state.rng_epoch_start.clone();
         let order = interleave(a.count(), b.count(), &mut rng);
         let batches: Vec<&[(u8, usize)]> = order.chunks(bs).collect();
         for (bi, chunk) in batches.iter().enumerate().skip(state.batch_in_epoch) {
+            governor.tick();
             let t0 = Instant::now();
             let owned: Vec<Sample> = chunk.iter().map(|&(g, i)| if g == 0 { a.sample(i) } else { b.sample(i) }).collect::<Result<_>>()?;
             let batch: Vec<&Sample> = owned.iter().collect();
