@@ -42,7 +42,14 @@ pub fn set_threads(threads: usize) -> Result<()> {
     if threads > crate::config::MAX_THREADS {
         return Err(Error::config("threads", format!("{threads}: at most {} (0 = all cores)", crate::config::MAX_THREADS)));
     }
-    let n = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n = if threads == 0 { cores } else { threads };
+    if n > cores {
+        tracing::warn!(
+            "{n} libtorch threads on {cores} cores: libgomp's spinning threads wait for descheduled siblings at every barrier \
+             (4-7x slower steps measured); the training loops drop to {cores} unless runtime.under_contention = \"keep\""
+        );
+    }
     tch::set_num_threads(n as i32);
     Ok(())
 }

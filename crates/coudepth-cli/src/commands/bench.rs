@@ -192,7 +192,7 @@ fn compare_mode(a: &Args, mode: Mode) -> Result<serde_json::Value> {
     // bf16 where the CPU has it: elsewhere coudepth refuses it and autocast emulates it.
     let native = coudepth::device::this_cpu().native_bf16();
     if !native {
-        println!("bf16 rows skipped: {} has no native bf16 (avx512_bf16 / amx_bf16)", coudepth::device::this_cpu().model);
+        println!("bf16 rows skipped: no native bf16 on {}", coudepth::device::this_cpu().line());
     }
     let variants: &[bool] = if native { &[false, true] } else { &[false] };
     for round in 0..a.rounds.max(1) {
