@@ -6,8 +6,8 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, ReplayPool,
-    SmoothEdges, TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool,
+    ReplayStepDt, SmoothEdges, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -335,6 +335,14 @@ pub struct OnlineConfig {
     /// tracker on online losses D_t reaches 40–250 at the biggest changes (issue 18's note).
     #[serde(default)]
     pub reg_dt_cap: f64,
+    /// `"adam"` (default, the paper's: the penalty's gradient goes through Adam with the loss's)
+    /// or `"decoupled"` (Adam on the loss alone, then the penalty's own step, AdamW-style).
+    #[serde(default = "default_reg_update")]
+    pub reg_update: RegUpdate,
+    /// The D_t that weighs the penalty on a replay step: `"sample"` (default: the replayed
+    /// batch's own) or `"stream"` (the last online step's).
+    #[serde(default = "default_replay_step_dt")]
+    pub replay_step_dt: ReplayStepDt,
     /// α_L of the loss tracker (0.1).
     pub tracker_alpha: f64,
     /// Tracker variance update with the old mean (authors' code) instead of the new one.
@@ -392,6 +400,14 @@ pub struct RuntimeConfig {
     /// only the free cores, [`crate::device::ThreadGovernor`]) or `keep`.
     #[serde(default = "default_contention")]
     pub under_contention: Contention,
+}
+
+fn default_replay_step_dt() -> ReplayStepDt {
+    ReplayStepDt::Sample
+}
+
+fn default_reg_update() -> RegUpdate {
+    RegUpdate::Adam
 }
 
 fn default_contention() -> Contention {
@@ -468,6 +484,8 @@ impl Config {
                 beta2: 0.99,
                 gamma: 1e-2,
                 reg_dt_cap: 0.0,
+                reg_update: RegUpdate::Adam,
+                replay_step_dt: ReplayStepDt::Sample,
                 tracker_alpha: 0.1,
                 tracker_old_mean: false,
                 tracker_on_replay: false,
@@ -836,6 +854,10 @@ mod tests {
             ("online.gamma=-1", "online.gamma"),
             ("online.reg_dt_cap=-1", "online.reg_dt_cap"),
             ("online.reg_dt_cap=inf", "online.reg_dt_cap"),
+            ("online.reg_update=sgd", "online.reg_update"),
+            ("online.replay_step_dt=batch", "online.replay_step_dt"),
+            ("runtime.under_contention=ignore", "runtime.under_contention"),
+            ("model.precision=fp16", "model.precision"),
             ("online.beta2=1", "online.beta2"),
             ("online.tracker_alpha=0", "online.tracker_alpha"),
             ("online.jpeg_quality=0", "online.jpeg_quality"),

@@ -234,6 +234,32 @@ choice!(
 );
 
 choice!(
+    /// Which D_t weighs the regulariser on a replay step (`online.replay_step_dt`).
+    ReplayStepDt, "replay-step D_t" {
+        /// The replayed batch's own D_t against the stream's tracker (the loss formula read
+        /// literally; with the tracker on online losses, a replayed frame of another domain has
+        /// a large D_t: 57 of the 59 steps with D_t > 50 in a demo Prop. run were replay steps).
+        Sample = "sample",
+        /// The last online step's D_t: the stream's novelty.
+        Stream = "stream",
+    }
+);
+
+choice!(
+    /// How the regulariser's gradient reaches the weights (`online.reg_update`).
+    RegUpdate, "regulariser update" {
+        /// The paper's form: `γ·D_t·L_reg` joins the loss, so its gradient goes through Adam's
+        /// moments with the loss's.
+        Adam = "adam",
+        /// Decoupled from Adam, as AdamW decouples weight decay: Adam steps on the loss's
+        /// gradient alone, then θ −= lr·γ·D_t·|θ|·sign(θ − θ_{t−1}). A penalty gradient that
+        /// dwarfs the loss's can then no longer become a full-lr sign step on every weight, nor
+        /// inflate Adam's second moment for the ~1/(1 − β2) steps after it.
+        Decoupled = "decoupled",
+    }
+);
+
+choice!(
     /// What a training loop does when other processes compete for the CPU cores
     /// (`runtime.under_contention`, [`crate::device::ThreadGovernor`]).
     Contention, "contention policy" {

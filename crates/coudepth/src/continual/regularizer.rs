@@ -76,6 +76,39 @@ impl Regularizer {
         })
     }
 
+    /// The decoupled form's first half (`online.reg_update = "decoupled"`), before the
+    /// optimiser's step: for every parameter the penalty's gradient direction
+    /// `w = |θ|·sign(θ − anchor)`, then θ is copied into the anchor. Returns L_reg (before the
+    /// copy) and the `w`s, for [`Self::pull`] after the optimiser has stepped.
+    pub fn pulls(&mut self) -> (f64, Vec<Tensor>) {
+        let mut terms = Vec::with_capacity(self.params.len());
+        let mut ws = Vec::with_capacity(self.params.len());
+        tch::no_grad(|| {
+            for (p, a) in self.params.iter().zip(self.anchor.iter_mut()) {
+                let diff = p - &*a;
+                let mut w = p.abs();
+                let _ = w.g_mul_(&diff.sign());
+                terms.push(w.view([-1]).dot(&diff.view([-1])));
+                a.copy_(p);
+                ws.push(w);
+            }
+        });
+        (total(&terms), ws)
+    }
+
+    /// The decoupled form's second half: θ −= `step`·w for the `w`s of [`Self::pulls`]
+    /// (`step` = lr·γ·D_t).
+    pub fn pull(&self, ws: &[Tensor], step: f64) {
+        if step == 0.0 {
+            return;
+        }
+        tch::no_grad(|| {
+            for (p, w) in self.params.iter().zip(ws) {
+                let _ = p.shallow_clone().g_add_(&(w * -step));
+            }
+        });
+    }
+
     /// Names of the regularised parameters, sorted (the order of [`crate::train::Adam`]'s).
     pub fn names(&self) -> &[String] {
         &self.names
@@ -144,6 +177,28 @@ mod tests {
         }
         reg.update_anchor();
         assert_eq!(reg.penalty().double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn the_decoupled_pull_by_hand() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root().var("w", &[3], nn::Init::Const(0.0));
+        tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0])));
+        let mut reg = Regularizer::new(&vs, 0.01);
+        // θ = (0.5, −2, 1) against the anchor (1, −1, 1): θ − a = (−0.5, −1, 0).
+        tch::no_grad(|| p.shallow_clone().copy_(&Tensor::from_slice(&[0.5f32, -2.0, 1.0])));
+        let (l_reg, ws) = reg.pulls();
+        // L_reg = 0.5·0.5 + 2·1 + 1·0 = 2.25; w = |θ|·sign(θ − a) = (−0.5, −2, 0).
+        assert!((l_reg - 2.25).abs() < 1e-6, "{l_reg}");
+        assert_eq!(Vec::<f32>::try_from(&ws[0]).unwrap(), vec![-0.5, -2.0, 0.0]);
+        // The anchor is θ before the pull; the pull moves θ by −0.1·w = (0.05, 0.2, 0).
+        reg.pull(&ws, 0.1);
+        let got = Vec::<f32>::try_from(&p.detach()).unwrap();
+        for (g, w) in got.iter().zip([0.55f32, -1.8, 1.0]) {
+            assert!((g - w).abs() < 1e-6, "{got:?}");
+        }
+        let a = Vec::<f32>::try_from(reg.anchor(0)).unwrap();
+        assert_eq!(a, vec![0.5, -2.0, 1.0]);
     }
 
     #[test]

@@ -45,6 +45,10 @@ pub struct OnlineState {
     /// failed its checksum or did not decode (each logged with its file).
     #[serde(default)]
     pub replay_dropped: usize,
+    /// D_t of the last online (non-replay) step: the stream's novelty, which weighs the
+    /// penalty on replay steps with `online.replay_step_dt = "stream"`.
+    #[serde(default)]
+    pub last_online_dt: f64,
     /// State of the program driving the session (e.g. `coudepth stream`'s counters), saved in the
     /// same checkpoint.
     #[serde(default)]
@@ -281,6 +285,7 @@ impl<'a> OnlineSession<'a> {
                 skipped: 0,
                 finished: false,
                 replay_dropped: 0,
+                last_online_dt: 0.0,
                 extra: serde_json::Value::Null,
             }
         };
@@ -436,7 +441,13 @@ impl<'a> OnlineSession<'a> {
             Update::Applied
         };
         if update == Update::Applied {
-            l_reg = self.cont.update(&loss, d_t);
+            // The penalty's novelty: this batch's D_t, or on a replay step optionally the
+            // stream's (a replayed frame of another domain is no novelty of the stream).
+            let stream_dt = replay_step && self.cfg.online.replay_step_dt == crate::config::ReplayStepDt::Stream;
+            l_reg = self.cont.update(&loss, if stream_dt { self.state.last_online_dt } else { d_t });
+            if !replay_step {
+                self.state.last_online_dt = d_t;
+            }
             if !replay_step || self.cfg.online.tracker_on_replay {
                 self.state.tracker.update(l_t);
             }
@@ -617,6 +628,44 @@ mod tests {
         assert!((10..=30).contains(&replays), "{replays} replay steps of 40");
         assert!(stored > 0, "no frame was stored although the tracker started far below the loss");
         assert_eq!(stored, s.store.len(), "the memory (unbounded here) holds every stored frame");
+    }
+
+    #[test]
+    fn replay_steps_can_weigh_the_penalty_by_the_streams_novelty() {
+        // Two Prop. sessions from the same weights over the same frames, one weighing the
+        // penalty on replay steps by the replayed batch's D_t, one by the stream's last D_t:
+        // equal up to the first replay step, different from it on.
+        let run = |which: crate::config::ReplayStepDt| {
+            let mut cfg = Config::tiny();
+            cfg.online.method = crate::config::Method::Prop;
+            cfg.online.replay_step_dt = which;
+            crate::rng::seed_torch(5);
+            let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+            let pre = frames("highway", 4, &cfg);
+            let online = frames("city", 8, &cfg);
+            let d = tempfile::tempdir().unwrap();
+            let mut s = OnlineSession::open(&cfg, learner, &pre, (0.05, 0.001), d.path()).unwrap();
+            let mut out = Vec::new();
+            let mut last_online = 0.0;
+            for x in &online {
+                let rec = s.step(x, None).unwrap();
+                if !rec.replay {
+                    last_online = rec.d_t;
+                }
+                assert_eq!(s.state.last_online_dt, last_online, "the stream's D_t is the last online step's");
+                let w: Vec<Tensor> = crate::model::trainable(s.learner.vs()).into_iter().map(|(_, t)| t.detach().copy()).collect();
+                out.push((rec.replay, w));
+            }
+            out
+        };
+        let a = run(crate::config::ReplayStepDt::Sample);
+        let b = run(crate::config::ReplayStepDt::Stream);
+        let first_replay = a.iter().position(|(r, _)| *r).expect("a replay step among 8 coin flips with this seed");
+        for (k, ((ra, wa), (rb, wb))) in a.iter().zip(&b).enumerate() {
+            assert_eq!(ra, rb, "the same draws");
+            let same = wa.iter().zip(wb).all(|(x, y)| x.equal(y));
+            assert_eq!(same, k < first_replay, "step {k} (first replay step {first_replay})");
+        }
     }
 
     #[test]

@@ -38,6 +38,8 @@ pub struct ContinualStep {
     pub regularise: bool,
     /// Cap on D_t in the penalty's weight (`online.reg_dt_cap`; 0 = none).
     pub dt_cap: f64,
+    /// Through Adam (the paper's) or decoupled from it (`online.reg_update`).
+    pub reg_update: crate::config::RegUpdate,
 }
 
 impl ContinualStep {
@@ -49,6 +51,7 @@ impl ContinualStep {
             reg: Regularizer::new(learner.vs(), o.gamma),
             regularise,
             dt_cap: o.reg_dt_cap,
+            reg_update: o.reg_update,
         }
     }
 
@@ -63,12 +66,22 @@ impl ContinualStep {
 
     /// Back-propagates `loss` and updates the weights; regularising, the penalty's gradient
     /// `γ·D_t·|θ|·sign(θ − θ_{t−1})` joins the loss's and the anchor moves to θ_t, in the
-    /// optimiser's pass over memory. Returns L_reg (0 without the regulariser).
+    /// optimiser's pass over memory, or (`reg_update = decoupled`) Adam steps on the loss alone
+    /// and θ then moves by −lr·γ·D_t·|θ|·sign(θ − θ_{t−1}). Returns L_reg (0 without the
+    /// regulariser).
     pub fn update(&mut self, loss: &Tensor, d_t: f64) -> f64 {
         loss.backward();
         if self.regularise {
             let scale = self.reg.gamma * penalty_weight(d_t, self.dt_cap);
-            self.opt.step_with_penalty(&mut self.reg, scale)
+            match self.reg_update {
+                crate::config::RegUpdate::Adam => self.opt.step_with_penalty(&mut self.reg, scale),
+                crate::config::RegUpdate::Decoupled => {
+                    let (l_reg, ws) = self.reg.pulls();
+                    self.opt.step();
+                    self.reg.pull(&ws, self.opt.lr * scale);
+                    l_reg
+                }
+            }
         } else {
             self.opt.step();
             0.0
@@ -93,7 +106,43 @@ pub fn penalty_weight(d_t: f64, cap: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::penalty_weight;
+    use super::*;
+    use crate::config::RegUpdate;
+    use crate::data::synthetic::{Domain, Sequence};
+
+    /// One step from the same network with a huge D_t (a tracker far below the loss): FT,
+    /// the paper's in-Adam penalty, and the decoupled one. Returns each run's second moments and
+    /// weights after a first plain step (so that θ − θ_{t−1} ≠ 0) and the regularised one.
+    fn second_step(update: Option<RegUpdate>) -> (Vec<Tensor>, Vec<Tensor>) {
+        let mut cfg = crate::Config::tiny();
+        crate::rng::seed_torch(0);
+        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        cfg.online.reg_update = update.unwrap_or(RegUpdate::Adam);
+        let mut step = ContinualStep::new(&learner, &cfg.online, false);
+        let seq = Sequence::new(Domain::parse("city").unwrap(), 1, 3);
+        let (a, b) = (Sample::Stereo(seq.stereo(0, 96, 64)), Sample::Stereo(seq.stereo(1, 96, 64)));
+        let mut calm = LossTracker::new(0.2, 1.0, 0.1, false);
+        step.run(&learner, &[&a], 0.0, &mut calm).unwrap();
+        step.regularise = update.is_some();
+        let mut surprised = LossTracker::new(0.0, 1e-8, 0.1, false);
+        step.run(&learner, &[&b], 0.0, &mut surprised).unwrap();
+        let v = step.opt.state_tensors().into_iter().filter(|(n, _)| n.starts_with("v.")).map(|(_, t)| t.copy()).collect();
+        let w = crate::model::trainable(learner.vs()).into_iter().map(|(_, t)| t.detach().copy()).collect();
+        (v, w)
+    }
+
+    #[test]
+    fn the_decoupled_penalty_stays_out_of_adams_moments() {
+        let max_diff = |x: &[Tensor], y: &[Tensor]| x.iter().zip(y).map(|(a, b)| (a - b).abs().max().double_value(&[])).fold(0.0, f64::max);
+        let (v_ft, w_ft) = second_step(None);
+        let (v_adam, _) = second_step(Some(RegUpdate::Adam));
+        let (v_dec, w_dec) = second_step(Some(RegUpdate::Decoupled));
+        // In Adam, a penalty gradient of γ·D_t·|θ| (D_t ~ 1e3 here) swamps the second moment …
+        assert!(max_diff(&v_adam, &v_ft) > 1e-6, "the in-Adam penalty left v unchanged");
+        // … decoupled, v is the loss's alone, and the weights still feel the pull.
+        assert_eq!(max_diff(&v_dec, &v_ft), 0.0);
+        assert!(max_diff(&w_dec, &w_ft) > 0.0, "the decoupled pull moved nothing");
+    }
 
     #[test]
     fn the_cap_bounds_d_t_in_the_penalty_only_when_set() {
