@@ -261,7 +261,7 @@ fn compare_mode(a: &Args, mode: Mode) -> Result<serde_json::Value> {
     Ok(serde_json::to_value(&rows)?)
 }
 
-fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
+fn time<F: FnMut()>(reps: usize, mut f: F) -> Stat {
     for _ in 0..2 {
         f();
     }
@@ -272,6 +272,11 @@ fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
             t.elapsed().as_secs_f64() * 1e3
         })
         .collect();
+    spread(&mut v)
+}
+
+/// (median, min, max) of timings (sorts them); `v` must not be empty.
+fn spread(v: &mut [f64]) -> Stat {
     v.sort_by(|a, b| a.total_cmp(b));
     (v[v.len() / 2], v[0], v[v.len() - 1])
 }
@@ -304,11 +309,7 @@ fn ft_vs_prop(reps: usize, learner: &Learner, s: &Sample, beta: f64, device: tch
             }
         }
     }
-    let med = |v: &mut Vec<f64>| {
-        v.sort_by(|a, b| a.total_cmp(b));
-        (v[v.len() / 2], v[0], v[v.len() - 1])
-    };
-    Ok((med(&mut ft_v), med(&mut prop_v)))
+    Ok((spread(&mut ft_v), spread(&mut prop_v)))
 }
 
 /// A busy competitor: 512×512 matmuls on libtorch's threads until `secs` have passed or the
@@ -429,13 +430,7 @@ fn profile(a: &Args) -> Result<()> {
                 println!("{mode}, {} {precision}, {h}x{w}, batch 1", p.name());
                 println!("| phase | median ms (min–max) | share of the sum |");
                 println!("|---|---:|---:|");
-                let meds: Vec<(f64, f64, f64)> = phases
-                    .iter_mut()
-                    .map(|v| {
-                        v.sort_by(|x, y| x.total_cmp(y));
-                        (v[v.len() / 2], v[0], v[v.len() - 1])
-                    })
-                    .collect();
+                let meds: Vec<Stat> = phases.iter_mut().map(|v| spread(v)).collect();
                 let sum: f64 = meds.iter().map(|m| m.0).sum();
                 for (name, (med, lo, hi)) in names.iter().zip(&meds) {
                     println!("| {name} | {med:.1} ({lo:.1}–{hi:.1}) | {:.0} % |", 100.0 * med / sum);
@@ -567,12 +562,8 @@ fn contention(a: &Args) -> Result<()> {
                     all[k].extend(r?);
                 }
             }
-            let med = |v: &mut Vec<f64>| {
-                v.sort_by(|x, y| x.total_cmp(y));
-                v[v.len() / 2]
-            };
             let [mut alone, mut keep, mut fewer] = all;
-            let (t0, t1, t2) = (med(&mut alone), med(&mut keep), med(&mut fewer));
+            let (t0, t1, t2) = (spread(&mut alone).0, spread(&mut keep).0, spread(&mut fewer).0);
             println!(
                 "| {mode} Prop. online step {h}x{w} | {} | {t0:.1} | {t1:.1} ({:.2}x) | {t2:.1} ({:.2}x) |",
                 p.name(),

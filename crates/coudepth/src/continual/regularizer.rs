@@ -56,23 +56,31 @@ impl Regularizer {
     /// [`Self::apply`] for the `i`-th parameter (in name order): its L_reg term, a scalar
     /// tensor on the parameter's device.
     pub fn apply_one(&mut self, i: usize, scale: f64) -> Tensor {
+        let (v, mut w) = self.direction_one(i);
+        if scale != 0.0 {
+            let mut g = self.params[i].grad();
+            if g.defined() {
+                tch::no_grad(|| {
+                    let _ = w.g_mul_scalar_(scale);
+                    let _ = g.g_add_(&w);
+                });
+            }
+        }
+        v
+    }
+
+    /// The `i`-th parameter's L_reg term and penalty direction `w = |θ|·sign(θ − anchor)` (the
+    /// gradient of L_reg), then θ copied into the anchor. Few passes over memory: diff, w in
+    /// place, a fused dot for the value.
+    fn direction_one(&mut self, i: usize) -> (Tensor, Tensor) {
         let (p, a) = (&self.params[i], &mut self.anchor[i]);
         tch::no_grad(|| {
-            // Few passes over memory: diff, w = |θ|·sign(diff) in place, a fused dot for the
-            // value, w scaled in place and added to the gradient, then the anchor copy.
             let diff = p - &*a;
             let mut w = p.abs();
             let _ = w.g_mul_(&diff.sign());
             let v = w.view([-1]).dot(&diff.view([-1]));
-            if scale != 0.0 {
-                let mut g = p.grad();
-                if g.defined() {
-                    let _ = w.g_mul_scalar_(scale);
-                    let _ = g.g_add_(&w);
-                }
-            }
             a.copy_(p);
-            v
+            (v, w)
         })
     }
 
@@ -81,18 +89,7 @@ impl Regularizer {
     /// `w = |θ|·sign(θ − anchor)`, then θ is copied into the anchor. Returns L_reg (before the
     /// copy) and the `w`s, for [`Self::pull`] after the optimiser has stepped.
     pub fn pulls(&mut self) -> (f64, Vec<Tensor>) {
-        let mut terms = Vec::with_capacity(self.params.len());
-        let mut ws = Vec::with_capacity(self.params.len());
-        tch::no_grad(|| {
-            for (p, a) in self.params.iter().zip(self.anchor.iter_mut()) {
-                let diff = p - &*a;
-                let mut w = p.abs();
-                let _ = w.g_mul_(&diff.sign());
-                terms.push(w.view([-1]).dot(&diff.view([-1])));
-                a.copy_(p);
-                ws.push(w);
-            }
-        });
+        let (terms, ws): (Vec<Tensor>, Vec<Tensor>) = (0..self.params.len()).map(|i| self.direction_one(i)).unzip();
         (total(&terms), ws)
     }
 
