@@ -6,8 +6,8 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool,
-    ReplayStepDt, SmoothEdges, TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, LrSchedule, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, RegUpdate,
+    ReplayPool, ReplayStepDt, SmoothEdges, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -128,6 +128,10 @@ pub struct DataConfig {
     /// the intrinsics observable from motion (Gordon et al. 2019); 0 = off (default).
     #[serde(default)]
     pub camera_shake: f64,
+    /// Synthetic world: surface texture (`rich`, the default, or `flat`, the world before
+    /// issue 17; configs written without the field read as `rich`).
+    #[serde(default = "default_texture")]
+    pub texture: Texture,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
     pub online_group: Group,
     /// The other pre-training group (NDP is measured on it).
@@ -301,6 +305,23 @@ pub struct PretrainConfig {
     pub beta2: f64,
     /// Save a checkpoint every this many steps (0 = only per epoch).
     pub checkpoint_every: usize,
+    /// Learning-rate schedule: `constant`, or `step` (monodepth2's: ×0.1 for the last quarter
+    /// of the steps).
+    #[serde(default = "default_lr_schedule")]
+    pub lr_schedule: LrSchedule,
+    /// Stereo only: probability that a training pair is mirrored and its views swapped
+    /// (`flip(right)` becomes the left view, `flip(left)` the right one: a valid rectified
+    /// pair of a mirrored world), drawn per sample from the run's seed. 0 = off.
+    #[serde(default)]
+    pub flip_probability: f64,
+}
+
+fn default_texture() -> Texture {
+    Texture::Rich
+}
+
+fn default_lr_schedule() -> LrSchedule {
+    LrSchedule::Constant
 }
 
 /// Online continual learning (METHOD.md §3–4).
@@ -433,6 +454,7 @@ impl Config {
                 frame_gap: 1,
                 frame_gap_indoor: 1,
                 camera_shake: 0.0,
+                texture: Texture::Rich,
                 online_group: Group::Outdoor,
                 other_group: Group::Indoor,
                 pretrain_groups: PretrainGroups::Both,
@@ -471,7 +493,16 @@ impl Config {
                 sfm_auto_mask: true,
                 sfm_geometry: true,
             },
-            pretrain: PretrainConfig { epochs: 20, batch_size: 4, lr: 1e-4, beta1: 0.9, beta2: 0.999, checkpoint_every: 0 },
+            pretrain: PretrainConfig {
+                epochs: 20,
+                batch_size: 4,
+                lr: 1e-4,
+                beta1: 0.9,
+                beta2: 0.999,
+                checkpoint_every: 0,
+                lr_schedule: LrSchedule::Constant,
+                flip_probability: 0.0,
+            },
             online: OnlineConfig {
                 method: Method::Prop,
                 seed: 0,
@@ -641,6 +672,9 @@ impl Config {
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
+        }
+        if !(0.0..=1.0).contains(&self.pretrain.flip_probability) {
+            return Err(Error::config("pretrain.flip_probability", format!("must be in [0, 1], got {}", self.pretrain.flip_probability)));
         }
         let o = &self.online;
         for (k, v) in [("pretrain.lr", self.pretrain.lr), ("online.lr", o.lr)] {

@@ -336,3 +336,28 @@ mod tests {
         assert_eq!(toml::to_string(&t).unwrap(), "p = \"infer-only\"\nc = \"none\"\n");
     }
 }
+
+choice!(
+    /// The pre-training learning-rate schedule (`pretrain.lr_schedule`).
+    LrSchedule, "learning-rate schedule" {
+        /// `pretrain.lr` throughout.
+        Constant = "constant",
+        /// `pretrain.lr`, then ×0.1 for the last quarter of the steps (monodepth2 divides by 10
+        /// after 15 of its 20 epochs).
+        Step = "step",
+    }
+);
+
+choice!(
+    /// How the synthetic world's surfaces are textured (`data.texture`).
+    Texture, "synthetic texture" {
+        /// Strong large-scale stains (wavelengths of metres, contrast up to ×13) on every
+        /// surface, the road's asphalt included, and texture kept at grazing angles: walls and
+        /// roads give the matcher something to match, as real ones do (the default since
+        /// issue 17).
+        Rich = "rich",
+        /// The original world: weak stains (×0.7–1.3), plain asphalt, texture faded at grazing
+        /// angles. The README's figures measured before issue 17 used it.
+        Flat = "flat",
+    }
+);

@@ -23,6 +23,17 @@ impl Frame {
         let i = (v as usize * self.width as usize + u as usize) * 3;
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
+    /// The image mirrored left–right (column `u` becomes column `W − 1 − u`).
+    pub fn mirrored(&self) -> Frame {
+        let w = self.width as usize;
+        let mut data = Vec::with_capacity(self.data.len());
+        for row in self.data.chunks_exact(w * 3) {
+            for px in row.chunks_exact(3).rev() {
+                data.extend_from_slice(px);
+            }
+        }
+        Frame { width: self.width, height: self.height, data }
+    }
     /// Bilinear resize to `width` × `height` under the pixel-centre convention of
     /// [`Intrinsics::resized`] (continuous coordinates scale, centres at integers).
     pub fn resized(&self, width: u32, height: u32) -> Frame {
@@ -64,6 +75,12 @@ impl DepthMap {
     pub fn valid(d: f32) -> bool {
         d.is_finite() && d > 0.0
     }
+    /// The map mirrored left–right (column `u` becomes column `W − 1 − u`).
+    pub fn mirrored(&self) -> DepthMap {
+        let w = self.width as usize;
+        let data = self.data.chunks_exact(w.max(1)).flat_map(|row| row.iter().rev().copied()).collect();
+        DepthMap { width: self.width, height: self.height, data }
+    }
 }
 
 /// A rectified stereo pair. The right camera sits at +baseline along x of the left one.
@@ -85,6 +102,28 @@ pub struct StereoSample {
     pub domain: String,
     /// Identifier of the frame (for error messages and reports).
     pub id: String,
+}
+
+impl StereoSample {
+    /// The pair of the mirrored world: `flip(right)` is its left view and `flip(left)` its right
+    /// one (mirroring turns the camera at +baseline along x into the one at −baseline, so the
+    /// views swap roles and the pair stays rectified with the same baseline), with the depth maps
+    /// swapped and mirrored likewise and the principal point mirrored (`cx → W − 1 − cx` under
+    /// the integer-pixel-centre convention). Stereo training augmentation (monodepth's flip).
+    pub fn mirrored(&self) -> StereoSample {
+        let mut k = self.k;
+        k.cx = self.k.width as f64 - 1.0 - self.k.cx;
+        StereoSample {
+            left: self.right.mirrored(),
+            right: self.left.mirrored(),
+            depth_left: self.depth_right.as_ref().map(DepthMap::mirrored),
+            depth_right: self.depth_left.as_ref().map(DepthMap::mirrored),
+            k,
+            baseline: self.baseline,
+            domain: self.domain.clone(),
+            id: format!("{} (mirrored)", self.id),
+        }
+    }
 }
 
 /// Two consecutive frames of one moving camera.
@@ -158,5 +197,62 @@ impl Sample {
             }
             Sample::Video(v) => v.depth_t.as_ref(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirroring_reverses_each_row_by_hand() {
+        // 3×2 image, pixel value = 10·row + column in every channel.
+        let data = (0..2u8).flat_map(|r| (0..3u8).flat_map(move |c| [10 * r + c; 3])).collect();
+        let f = Frame { width: 3, height: 2, data };
+        let m = f.mirrored();
+        assert_eq!(m.get(0, 0), [2; 3]);
+        assert_eq!(m.get(2, 0), [0; 3]);
+        assert_eq!(m.get(0, 1), [12; 3]);
+        assert_eq!(m.get(1, 1), [11; 3]);
+        assert_eq!(m.mirrored(), f);
+        let d = DepthMap { width: 3, height: 2, data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] };
+        assert_eq!(d.mirrored().data, vec![3.0, 2.0, 1.0, 6.0, 5.0, 4.0]);
+    }
+
+    #[test]
+    fn a_mirrored_pair_is_a_rectified_pair_with_the_views_swapped() {
+        // Rectified with the right camera at +B: the right pixel u sees the left pixel
+        // u + fx·B/Z_right(u). That must hold for the mirrored pair with its own right depth,
+        // photometrically (nearest-pixel lookup on a synthetic city pair), and the relation
+        // must fail for the merely mirrored (unswapped) pair — so the test tells them apart.
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 3, 4);
+        let s = seq.stereo(1, 192, 128);
+        let err = |left: &Frame, right: &Frame, depth_right: &DepthMap| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for v in 0..right.height {
+                for u in 0..right.width {
+                    let z = depth_right.get(u, v);
+                    if !DepthMap::valid(z) {
+                        continue;
+                    }
+                    let ul = (u as f64 + s.k.fx * s.baseline / z as f64).round();
+                    if ul >= right.width as f64 {
+                        continue;
+                    }
+                    let (a, b) = (left.get(ul as u32, v), right.get(u, v));
+                    sum += (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0;
+                    n += 1;
+                }
+            }
+            sum / n as f64
+        };
+        let m = s.mirrored();
+        let original = err(&s.left, &s.right, s.depth_right.as_ref().unwrap());
+        let swapped = err(&m.left, &m.right, m.depth_right.as_ref().unwrap());
+        let unswapped = err(&s.left.mirrored(), &s.right.mirrored(), &s.depth_right.as_ref().unwrap().mirrored());
+        assert!(swapped < 1.5 * original + 1.0, "mirrored pair: {swapped} vs original {original}");
+        assert!(unswapped > 2.0 * swapped, "the unswapped mirror must not match: {unswapped} vs {swapped}");
+        assert_eq!(m.k.cx, 191.0 - s.k.cx);
+        assert_eq!(m.mirrored().left, s.left);
     }
 }

@@ -13,7 +13,7 @@
 use super::sample::Sample;
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
 pub use crate::config::Group;
-use crate::config::{Config, DataConfig, Mode};
+use crate::config::{Config, DataConfig, Mode, Texture};
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 
@@ -174,22 +174,25 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
 }
 
 /// Builds sequences on demand and keeps them (scene layouts are cheap but not free), all with
-/// the same camera shake (`data.camera_shake`, radians).
-#[derive(Default)]
+/// the same camera shake and texture.
 pub struct World {
     cache: HashMap<(Domain, u64, usize), Sequence>,
     shake: f64,
+    texture: Texture,
 }
 
 impl World {
-    /// An empty cache; every sequence gets `shake` radians of camera shake.
-    pub fn new(shake: f64) -> Self {
-        World { cache: HashMap::new(), shake }
+    /// An empty cache for the world of `data`: every sequence gets its camera shake
+    /// (`data.camera_shake`, radians) and surface texture (`data.texture`).
+    pub fn new(data: &DataConfig) -> Self {
+        World { cache: HashMap::new(), shake: data.camera_shake, texture: data.texture }
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
-        let shake = self.shake;
-        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(shake))
+        let (shake, texture) = (self.shake, self.texture);
+        self.cache
+            .entry((f.domain, f.seed, f.frames))
+            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(shake).with_texture(texture))
     }
 }
 
@@ -200,7 +203,7 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
     if cfg.mode == Mode::Sfm {
         refs.retain(|f| f.frame + f.gap < f.frames);
     }
-    let mut world = World::new(cfg.data.camera_shake);
+    let mut world = World::new(&cfg.data);
     let (w, h) = (cfg.data.width, cfg.data.height);
     refs.iter()
         .map(|f| {

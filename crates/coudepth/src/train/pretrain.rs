@@ -4,7 +4,7 @@
 use super::adam::Adam;
 use super::checkpoint::{self, State};
 use super::learner::Learner;
-use crate::config::{Config, Mode};
+use crate::config::{Config, LrSchedule, Mode};
 use crate::continual::LossTracker;
 use crate::data::sample::Sample;
 use crate::data::sets::SampleSet;
@@ -14,6 +14,24 @@ use crate::rng::SeededRng;
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
+
+/// The RNG stream of the stereo flip augmentation (`pretrain.flip_probability`).
+const FLIP_STREAM: u64 = 0xF11F_0000_0000;
+
+/// The learning rate of (0-based) step `step` of `total` under `schedule` with base rate `lr`:
+/// `step` keeps `lr` for the first ⌈0.75·total⌉ steps and uses `lr`/10 after them.
+pub fn lr_at(schedule: LrSchedule, lr: f64, step: usize, total: usize) -> f64 {
+    match schedule {
+        LrSchedule::Constant => lr,
+        LrSchedule::Step => {
+            if step >= (3 * total).div_ceil(4) {
+                lr * 0.1
+            } else {
+                lr
+            }
+        }
+    }
+}
 
 /// Progress of one step, for progress bars.
 #[derive(Clone, Debug)]
@@ -61,7 +79,7 @@ impl SyntheticSet {
             mode: cfg.mode,
             width: cfg.data.width,
             height: cfg.data.height,
-            world: std::sync::Mutex::new(World::new(cfg.data.camera_shake)),
+            world: std::sync::Mutex::new(World::new(&cfg.data)),
         }
     }
 }
@@ -198,7 +216,20 @@ pub fn pretrain(
         for (bi, chunk) in batches.iter().enumerate().skip(state.batch_in_epoch) {
             governor.tick();
             let t0 = Instant::now();
-            let owned: Vec<Sample> = chunk.iter().map(|&(g, i)| if g == 0 { a.sample(i) } else { b.sample(i) }).collect::<Result<_>>()?;
+            let mut owned: Vec<Sample> =
+                chunk.iter().map(|&(g, i)| if g == 0 { a.sample(i) } else { b.sample(i) }).collect::<Result<_>>()?;
+            if cfg.pretrain.flip_probability > 0.0 {
+                // Drawn from (seed, step), not from a running stream, so a resumed run flips
+                // exactly the samples the uninterrupted one would have.
+                let mut flips = SeededRng::derive(cfg.seed, FLIP_STREAM ^ state.step as u64);
+                for s in owned.iter_mut() {
+                    if flips.chance(cfg.pretrain.flip_probability) {
+                        if let Sample::Stereo(x) = s {
+                            *s = Sample::Stereo(x.mirrored());
+                        }
+                    }
+                }
+            }
             let batch: Vec<&Sample> = owned.iter().collect();
             opt.zero_grad();
             let (loss, terms) = learner.loss(&batch, cfg.loss.sfm_smooth_pretrain)?;
@@ -207,6 +238,7 @@ pub fn pretrain(
                 return Err(Error::Training(format!("non-finite loss at pre-training step {} ({terms:?})", state.step)));
             }
             loss.backward();
+            opt.lr = lr_at(cfg.pretrain.lr_schedule, cfg.pretrain.lr, state.step as usize, total);
             opt.step();
             state.step += 1;
             state.batch_in_epoch = bi + 1;
@@ -286,6 +318,62 @@ mod tests {
             let rows = std::fs::read_to_string(d.path().join("pretrain.csv")).unwrap().lines().count() - 1;
             assert_eq!(rows as i64, steps, "{groups}");
         }
+    }
+
+    #[test]
+    fn a_resumed_flip_run_flips_what_the_uninterrupted_one_flips() {
+        // Two epochs in one go against one epoch then a resume asked for two: the flips are
+        // drawn from (seed, step), so the logged losses agree row for row; and a run without
+        // flips logs different losses (the flips happened). All three start from one saved
+        // initial network (a zero-epoch run, copied), so that tests seeding libtorch's global
+        // RNG in parallel cannot change the start.
+        let losses = |dir: &Path| -> Vec<String> {
+            let text = std::fs::read_to_string(dir.join("pretrain.csv")).unwrap();
+            text.lines().skip(1).map(|l| l.split(',').take(5).collect::<Vec<_>>().join(",")).collect()
+        };
+        let mut cfg = Config::tiny();
+        cfg.data.frames_per_sequence = 5;
+        cfg.data.pretrain_sequences = 1;
+        cfg.pretrain.batch_size = 2;
+        cfg.pretrain.flip_probability = 0.5;
+        cfg.runtime.under_contention = crate::config::Contention::Keep;
+        cfg.pretrain.epochs = 0;
+        let init = tempfile::tempdir().unwrap();
+        pretrain(&cfg, init.path(), None, &mut |_| {}).unwrap();
+        let copy = || {
+            let d = tempfile::tempdir().unwrap();
+            let ck = d.path().join("checkpoint");
+            std::fs::create_dir(&ck).unwrap();
+            for e in std::fs::read_dir(init.path().join("checkpoint")).unwrap() {
+                let e = e.unwrap();
+                std::fs::copy(e.path(), ck.join(e.file_name())).unwrap();
+            }
+            d
+        };
+        let (whole, split, plain) = (copy(), copy(), copy());
+        cfg.pretrain.epochs = 2;
+        pretrain(&cfg, whole.path(), None, &mut |_| {}).unwrap();
+        cfg.pretrain.epochs = 1;
+        pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
+        cfg.pretrain.epochs = 2;
+        pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
+        assert_eq!(losses(whole.path()).len(), 16);
+        assert_eq!(losses(whole.path()), losses(split.path()));
+        cfg.pretrain.flip_probability = 0.0;
+        pretrain(&cfg, plain.path(), None, &mut |_| {}).unwrap();
+        assert_ne!(losses(whole.path()), losses(plain.path()));
+    }
+
+    #[test]
+    fn the_step_schedule_divides_by_ten_for_the_last_quarter() {
+        // 20 steps: 0..=14 at the base rate, 15..=19 (the last five) at a tenth.
+        assert_eq!(lr_at(LrSchedule::Step, 1e-4, 14, 20), 1e-4);
+        assert!((lr_at(LrSchedule::Step, 1e-4, 15, 20) - 1e-5).abs() < 1e-18);
+        assert!((lr_at(LrSchedule::Step, 1e-4, 19, 20) - 1e-5).abs() < 1e-18);
+        // 10 steps: ⌈7.5⌉ = 8 at the base rate.
+        assert_eq!(lr_at(LrSchedule::Step, 2.0, 7, 10), 2.0);
+        assert!((lr_at(LrSchedule::Step, 2.0, 8, 10) - 0.2).abs() < 1e-15);
+        assert_eq!(lr_at(LrSchedule::Constant, 3.0, 19, 20), 3.0);
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod texture;
 pub use layouts::SceneKind;
 pub use render::{Look, View};
 
+pub use crate::config::Texture;
 use crate::data::sample::{StereoSample, VideoSample};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
@@ -122,6 +123,7 @@ pub struct Sequence {
     layout: layouts::Layout,
     phases: [f64; 8],
     shake: f64,
+    texture: Texture,
 }
 
 impl Sequence {
@@ -135,7 +137,7 @@ impl Sequence {
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
         }
-        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0 }
+        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0, texture: Texture::Rich }
     }
 
     /// The same scene with an extra pitch, yaw and roll oscillation of amplitude `radians` about
@@ -143,6 +145,13 @@ impl Sequence {
     /// intrinsics observable from motion.
     pub fn with_shake(mut self, radians: f64) -> Self {
         self.shake = radians;
+        self
+    }
+
+    /// The same scene with its surfaces textured in `texture`'s style (default
+    /// [`Texture::Rich`]); geometry, poses and depth do not change.
+    pub fn with_texture(mut self, texture: Texture) -> Self {
+        self.texture = texture;
         self
     }
 
@@ -229,7 +238,16 @@ impl Sequence {
     pub fn render(&self, i: usize, cam: u8, width: u32, height: u32) -> View {
         let k = self.rig.intrinsics(width, height);
         let pose = if cam == 0 { self.world_from_left(i) } else { self.world_from_right(i) };
-        render::render(&self.layout, self.domain.look, self.domain.kind.indoor(), self.time(i), &pose, &k, self.noise_seed(i, cam as u64))
+        render::render(
+            &self.layout,
+            self.domain.look,
+            self.domain.kind.indoor(),
+            self.time(i),
+            &pose,
+            &k,
+            self.noise_seed(i, cam as u64),
+            self.texture,
+        )
     }
 
     /// The stereo pair at frame `i`, with ground-truth depth for both cameras.
@@ -317,7 +335,7 @@ mod tests {
         let layout = Layout { objects: vec![], unbounded: vec![wall], sky: false, road_half: 0.0, room: None };
         let k = Intrinsics::from_normalized(0.6, 0.8, 0.5, 0.5, 40, 30);
         let pose = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
-        let v = render::render(&layout, Look::Clear, false, 0.0, &pose, &k, 0);
+        let v = render::render(&layout, Look::Clear, false, 0.0, &pose, &k, 0, Texture::Rich);
         assert!(v.depth.data.iter().all(|&d| (d - 5.0).abs() < 1e-5), "{:?}", &v.depth.data[..4]);
     }
 
@@ -330,7 +348,7 @@ mod tests {
         let layout = Layout { objects: vec![sphere], unbounded: vec![], sky: true, road_half: 0.0, room: None };
         let k = Intrinsics::from_normalized(0.8, 1.0, 0.5, 0.5, 96, 64);
         let world_from_cam = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
-        let v = render::render(&layout, Look::Clear, false, 0.0, &world_from_cam, &k, 0);
+        let v = render::render(&layout, Look::Clear, false, 0.0, &world_from_cam, &k, 0, Texture::Rich);
         let cam_from_world = world_from_cam.inverse();
         // The sphere point along the ray to the centre (nearest to the camera).
         let cn = crate::geometry::pose::normalize(c);

@@ -3,6 +3,7 @@
 
 use super::layouts::Layout;
 use super::shapes::Object;
+use crate::config::Texture;
 use crate::data::sample::{DepthMap, Frame};
 use crate::geometry::pose::{add, dot, normalize, scale, sub};
 use crate::geometry::{Intrinsics, Pose};
@@ -180,8 +181,19 @@ fn tile_lists(objects: &[Object], time: f64, cam_from_world: &Pose, k: &Intrinsi
 
 /// Renders `layout` at scene time `time` (seconds) from a camera with pose `world_from_cam`
 /// and intrinsics `k` (pixels, for k.width × k.height). `noise_seed` selects this view's sensor
-/// noise and rain streaks. Returns the image and the exact z-depth (metres; 0 where the ray sees sky).
-pub fn render(layout: &Layout, look: Look, indoor: bool, time: f64, world_from_cam: &Pose, k: &Intrinsics, noise_seed: u64) -> View {
+/// noise and rain streaks; `texture` the surfaces' style. Returns the image and the exact z-depth
+/// (metres; 0 where the ray sees sky).
+#[allow(clippy::too_many_arguments)]
+pub fn render(
+    layout: &Layout,
+    look: Look,
+    indoor: bool,
+    time: f64,
+    world_from_cam: &Pose,
+    k: &Intrinsics,
+    noise_seed: u64,
+    texture: Texture,
+) -> View {
     let (w, h) = (k.width, k.height);
     let cam_from_world = world_from_cam.inverse();
     let (tx, _ty, lists) = tile_lists(&layout.objects, time, &cam_from_world, k);
@@ -247,8 +259,13 @@ pub fn render(layout: &Layout, look: Look, indoor: bool, time: f64, world_from_c
                         n = scale(n, -1.0);
                     }
                     let cos = dot(n, dn).abs().max(0.15);
-                    let footprint = hit.t / fxa / cos;
-                    let albedo = o.material.albedo(hit.u, hit.v, footprint);
+                    // The pixel's footprint on the surface (metres): `rich` shrinks the
+                    // grazing-angle stretch so that roads and walls seen obliquely keep texture.
+                    let footprint = match texture {
+                        Texture::Rich => hit.t / fxa / cos.sqrt(),
+                        Texture::Flat => hit.t / fxa / cos,
+                    };
+                    let albedo = o.material.albedo(hit.u, hit.v, footprint, texture);
                     let p = add(eye, scale(d, hit.t));
                     let ndl = dot(n, light.sun_dir).max(0.0);
                     let mut lamp = 0.0;

@@ -1,6 +1,8 @@
 //! Procedural textures evaluated in surface coordinates (metres), filtered by the pixel footprint
 //! so that far surfaces do not alias.
 
+use crate::config::Texture;
+
 /// Integer hash to [0, 1).
 fn hash3(x: i64, y: i64, s: u64) -> f64 {
     let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -111,8 +113,9 @@ fn mix(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
 }
 
 impl Material {
-    /// Albedo at surface coordinates (u, v) in metres, for a pixel footprint in metres.
-    pub fn albedo(&self, u: f64, v: f64, footprint: f64) -> [f64; 3] {
+    /// Albedo at surface coordinates (u, v) in metres, for a pixel footprint in metres, in the
+    /// world's `texture` style (see [`Texture`]).
+    pub fn albedo(&self, u: f64, v: f64, footprint: f64, texture: Texture) -> [f64; 3] {
         let fp = footprint;
         let s = self.seed;
         let t = match self.pattern {
@@ -167,7 +170,13 @@ impl Material {
                     let edge = if (lateral - (half - 0.3)).abs() < 0.08_f64.max(fp * 0.5) { 1.0 } else { 0.0 };
                     let line = centre.max(edge);
                     // Marked lanes are bright: encode as > 1 and let `b` be the lane colour.
-                    return mix(mix(self.a, [0.05, 0.05, 0.05], 1.0 - asphalt), [0.9, 0.9, 0.85], line);
+                    let c = mix(mix(self.a, [0.05, 0.05, 0.05], 1.0 - asphalt), [0.9, 0.9, 0.85], line);
+                    if texture == Texture::Rich {
+                        // Patches, repairs and wear: asphalt is far from uniform at metre scale.
+                        let st = (1.0 + 2.5 * (fbm(u, v, 1.5, fp, s ^ 0x5757, 7) - 0.5)).clamp(0.3, 1.7);
+                        return [c[0] * st, c[1] * st, c[2] * st];
+                    }
+                    return c;
                 }
                 0.2 + 0.8 * fbm(u, v, 2.5, fp, s.wrapping_add(3), 7)
             }
@@ -180,7 +189,11 @@ impl Material {
         let d = 1.0 - self.detail + self.detail * 2.0 * fbm(u * 1.7, v * 1.7, 0.08, fp, s ^ 0xA5A5, 4);
         // Large-scale stains and weathering (wavelengths of metres), so that surfaces keep
         // texture when seen from far away, as real ones do.
-        let stain = 0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4);
+        let stain = if texture == Texture::Rich {
+            (1.0 + 3.5 * (fbm(u, v, 2.0, fp, s ^ 0x5757, 7) - 0.5)).clamp(0.15, 2.0)
+        } else {
+            0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4)
+        };
         let k = d * stain;
         [base[0] * k, base[1] * k, base[2] * k]
     }
@@ -204,12 +217,38 @@ mod tests {
     fn far_textures_are_filtered_towards_the_mean() {
         // With a footprint much larger than the pattern, a checker becomes uniform grey.
         let m = Material { pattern: Pattern::Checker(0.1), a: [0.0; 3], b: [1.0; 3], detail: 0.0, seed: 1 };
-        let v1 = m.albedo(0.03, 0.03, 10.0)[0];
-        let v2 = m.albedo(0.13, 0.03, 10.0)[0];
+        let v1 = m.albedo(0.03, 0.03, 10.0, Texture::Flat)[0];
+        let v2 = m.albedo(0.13, 0.03, 10.0, Texture::Flat)[0];
         assert!((v1 - v2).abs() < 0.1, "{v1} vs {v2}");
         // Close up the two cells differ strongly.
-        let c1 = m.albedo(0.05, 0.05, 0.001)[0];
-        let c2 = m.albedo(0.15, 0.05, 0.001)[0];
+        let c1 = m.albedo(0.05, 0.05, 0.001, Texture::Flat)[0];
+        let c2 = m.albedo(0.15, 0.05, 0.001, Texture::Flat)[0];
         assert!((c1 - c2).abs() > 0.5, "{c1} vs {c2}");
+    }
+
+    #[test]
+    fn rich_texture_keeps_metre_scale_contrast_where_flat_is_near_uniform() {
+        // A uniform material (a = b, no fine detail), seen from ~20 m at 96 px width (footprint
+        // 0.3 m): only the large-scale stain varies. Flat stains stay within 0.7–1.3 of the
+        // base (max/min ≤ 1.3/0.7 ≈ 1.86 by construction); rich ones (clamped to 0.15–2.0, at
+        // most ×13.3) must exceed ×3 over a 40 m patch. Asphalt, which under `flat` has no stain
+        // at all, must vary at least 1.5× as much under `rich`.
+        let spread = |m: &Material, t: Texture| {
+            let vals: Vec<f64> = (0..400).map(|i| m.albedo((i % 20) as f64 * 2.0, (i / 20) as f64 * 2.0, 0.3, t)[1]).collect();
+            let (lo, hi) = vals.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+            hi / lo
+        };
+        let wall = Material { pattern: Pattern::Noise(1.0), a: [0.5; 3], b: [0.5; 3], detail: 0.0, seed: 4 };
+        assert!(spread(&wall, Texture::Flat) <= 1.3 / 0.7 + 1e-9, "flat wall {}", spread(&wall, Texture::Flat));
+        assert!(spread(&wall, Texture::Rich) > 3.0, "rich wall {}", spread(&wall, Texture::Rich));
+        // The road: u is lateral, keep inside the asphalt (half-width 40 m here).
+        let road = Material { pattern: Pattern::Road(40.0), a: [0.3; 3], b: [0.3; 3], detail: 0.0, seed: 4 };
+        let asphalt = |t: Texture| {
+            let vals: Vec<f64> =
+                (0..400).map(|i| road.albedo(1.0 + (i % 20) as f64 * 1.9, (i / 20) as f64 * 2.0 + 1.0, 0.3, t)[1]).collect();
+            let (lo, hi) = vals.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+            hi / lo
+        };
+        assert!(asphalt(Texture::Rich) > 1.5 * asphalt(Texture::Flat), "rich {} flat {}", asphalt(Texture::Rich), asphalt(Texture::Flat));
     }
 }

@@ -1,0 +1,94 @@
+//! Where a stereo network's depth error is: AbsRel contribution, signed log bias and pixel share
+//! per ground-truth depth band, and for the pixels of the right view that the left one does not
+//! see (its right edge, `u + fx·B/Z > W − 1`) against the rest, on the outdoor and weather test
+//! sets under the run's protocol (issue 17).
+//!
+//! `cargo run --release -p coudepth --example stereo_errors -- RUN [key=value ...]`
+use coudepth::config::Group;
+use coudepth::data::sample::{DepthMap, Sample};
+use coudepth::eval::metrics::in_garg_crop;
+use coudepth::eval::protocol_for;
+use coudepth::eval::suite::TestSet;
+use coudepth::train::{Learner, RunDir};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let run = RunDir::new(&args[0]);
+    let mut cfg = run.config()?;
+    for s in &args[1..] {
+        cfg.set(s)?;
+    }
+    let Learner::Stereo(l) = run.learner(&cfg)? else { return Err("a stereo run".into()) };
+    let bands = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0];
+    for g in [Group::Outdoor, Group::Weather] {
+        let set = TestSet::load(&cfg, g)?;
+        let p = protocol_for(&cfg, false, false);
+        // Per band: (sum |p−g|/g, sum ln(p/g), n); index 5 = right-edge unmatched, 6 = matched.
+        let mut acc = [(0.0f64, 0.0f64, 0usize); 7];
+        for s in &set.samples {
+            let Sample::Stereo(x) = s else { continue };
+            let gt: &DepthMap = x.depth_right.as_ref().ok_or("no right depth")?;
+            let pred = l.predict_depth(x, false, None)?;
+            let (w, h) = (gt.width, gt.height);
+            for v in 0..h {
+                for u in 0..w {
+                    let (gv, pv) = (gt.get(u, v) as f64, pred.get(u, v) as f64);
+                    if !(gv > p.min_depth && gv < p.max_depth) || (p.garg_crop && !in_garg_crop(v, u, h, w)) || pv <= 0.0 {
+                        continue;
+                    }
+                    let pv = if p.clamp { pv.clamp(p.min_depth, p.max_depth) } else { pv };
+                    let (e, b) = ((pv - gv).abs() / gv, (pv / gv).ln());
+                    let band = bands.windows(2).position(|r| gv >= r[0] && gv < r[1]).unwrap_or(4);
+                    let unmatched = u as f64 + x.k.fx * x.baseline / gv > (w - 1) as f64;
+                    for i in [band, if unmatched { 5 } else { 6 }] {
+                        acc[i].0 += e;
+                        acc[i].1 += b;
+                        acc[i].2 += 1;
+                    }
+                }
+            }
+        }
+        // The loss at the ground-truth disparity against the loss at the prediction: if the
+        // truth scores worse, the loss (not the optimiser) prefers the network's answer.
+        let (mut lp, mut lg, mut sp, mut sg, mut n) = (0.0, 0.0, 0.0, 0.0, 0);
+        for s in &set.samples {
+            let Sample::Stereo(x) = s else { continue };
+            let gt = x.depth_right.as_ref().ok_or("no right depth")?;
+            let lt = coudepth::data::tensor::batch(&[&x.left], tch::Device::Cpu)?;
+            let rt = coudepth::data::tensor::batch(&[&x.right], tch::Device::Cpu)?;
+            let dp = tch::no_grad(|| l.disparity(&lt, &rt, false));
+            // GT disparity (width fraction); sky (depth 0) gets the prediction's value.
+            let w = gt.width as f64;
+            let g: Vec<f32> =
+                gt.data.iter().map(|&z| if z > 0.0 { (x.k.fx * x.baseline / (z as f64 * w)).min(0.3) as f32 } else { f32::NAN }).collect();
+            let gtd = tch::Tensor::from_slice(&g).view([1, 1, gt.height as i64, gt.width as i64]);
+            let gtd = dp.where_self(&gtd.isnan(), &gtd);
+            let a = coudepth::loss::stereo::stereo_loss(&lt, &rt, &dp, &cfg.loss);
+            let b = coudepth::loss::stereo::stereo_loss(&lt, &rt, &gtd, &cfg.loss);
+            lp += a.photometric.double_value(&[]);
+            lg += b.photometric.double_value(&[]);
+            sp += a.smoothness.double_value(&[]);
+            sg += b.smoothness.double_value(&[]);
+            n += 1;
+        }
+        let n = n as f64;
+        println!("  photometric at prediction {:.4}, at GT {:.4}; smoothness {:.4} / {:.4}", lp / n, lg / n, sp / n, sg / n);
+        let total: usize = acc[..5].iter().map(|a| a.2).sum();
+        let sum_e: f64 = acc[..5].iter().map(|a| a.0).sum();
+        println!("{} ({} px, pixel-pooled AbsRel {:.4})", g.name(), total, sum_e / total as f64);
+        let names = ["0-5 m", "5-10 m", "10-20 m", "20-40 m", "40-80 m", "unmatched", "matched"];
+        for (n, a) in names.iter().zip(acc.iter()) {
+            if a.2 == 0 {
+                continue;
+            }
+            println!(
+                "  {n:10} share {:5.1} %  AbsRel {:.4}  mean ln(pred/gt) {:+.3}  share of the AbsRel sum {:5.1} %",
+                100.0 * a.2 as f64 / total as f64,
+                a.0 / a.2 as f64,
+                a.1 / a.2 as f64,
+                100.0 * a.0 / sum_e
+            );
+        }
+    }
+    Ok(())
+}
