@@ -25,6 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let p = protocol_for(&cfg, false, false);
         // Per band: (sum |p−g|/g, sum ln(p/g), n); index 5 = right-edge unmatched, 6 = matched.
         let mut acc = [(0.0f64, 0.0f64, 0usize); 7];
+        // Near pixels (GT < 5 m) by image row (eighths of the height) and column (thirds).
+        let mut near_rows = [(0.0f64, 0usize); 8];
+        let mut near_cols = [(0.0f64, 0usize); 3];
         for s in &set.samples {
             let Sample::Stereo(x) = s else { continue };
             let gt: &DepthMap = x.depth_right.as_ref().ok_or("no right depth")?;
@@ -39,6 +42,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let pv = if p.clamp { pv.clamp(p.min_depth, p.max_depth) } else { pv };
                     let (e, b) = ((pv - gv).abs() / gv, (pv / gv).ln());
                     let band = bands.windows(2).position(|r| gv >= r[0] && gv < r[1]).unwrap_or(4);
+                    if gv < 5.0 {
+                        let r = (8 * v / h) as usize;
+                        near_rows[r].0 += b;
+                        near_rows[r].1 += 1;
+                        let c = (3 * u / w) as usize;
+                        near_cols[c].0 += b;
+                        near_cols[c].1 += 1;
+                    }
                     let unmatched = u as f64 + x.k.fx * x.baseline / gv > (w - 1) as f64;
                     for i in [band, if unmatched { 5 } else { 6 }] {
                         acc[i].0 += e;
@@ -76,6 +87,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let total: usize = acc[..5].iter().map(|a| a.2).sum();
         let sum_e: f64 = acc[..5].iter().map(|a| a.0).sum();
         println!("{} ({} px, pixel-pooled AbsRel {:.4})", g.name(), total, sum_e / total as f64);
+        let f =
+            |a: &[(f64, usize)]| a.iter().map(|(b, n)| format!("{:+.2} ({})", b / (*n).max(1) as f64, n)).collect::<Vec<_>>().join("  ");
+        println!("  near (<5 m) mean ln(pred/gt) by row eighth: {}", f(&near_rows));
+        println!("  near (<5 m) mean ln(pred/gt) by column third: {}", f(&near_cols));
         let names = ["0-5 m", "5-10 m", "10-20 m", "20-40 m", "40-80 m", "unmatched", "matched"];
         for (n, a) in names.iter().zip(acc.iter()) {
             if a.2 == 0 {

@@ -275,6 +275,11 @@ pub struct LossConfig {
     /// weight 1 and no geometry term (an ablation).
     #[serde(default = "yes")]
     pub sfm_geometry: bool,
+    /// Stereo: monodepth2's multi-scale loss (disparities at full, 1/2, 1/4 and 1/8 resolution,
+    /// each upsampled for its photometric term, smoothness weighed 1/2^s; ResNet decoder only).
+    /// Default off: the paper's loss is single-scale.
+    #[serde(default)]
+    pub multi_scale: bool,
 }
 
 fn both() -> PretrainGroups {
@@ -492,6 +497,7 @@ impl Config {
                 sfm_smooth_on_depth: false,
                 sfm_auto_mask: true,
                 sfm_geometry: true,
+                multi_scale: false,
             },
             pretrain: PretrainConfig {
                 epochs: 20,
@@ -672,6 +678,9 @@ impl Config {
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
+        }
+        if self.loss.multi_scale && self.model.network != Network::Resnet18 {
+            return Err(Error::config("loss.multi_scale", "is built for the resnet18 network's decoder only"));
         }
         if !(0.0..=1.0).contains(&self.pretrain.flip_probability) {
             return Err(Error::config("pretrain.flip_probability", format!("must be in [0, 1], got {}", self.pretrain.flip_probability)));

@@ -26,3 +26,74 @@ pub fn stereo_loss(left: &Tensor, right: &Tensor, disp: &Tensor, cfg: &LossConfi
     let total = &photo + &smooth * cfg.smooth_weight;
     StereoLoss { total, photometric: photo, smoothness: smooth }
 }
+
+/// monodepth2's multi-scale form of [`stereo_loss`]: `disps[s]` is the disparity (width
+/// fraction) of scale s, N×1×(H/2^s)×(W/2^s), on the right view's grid. Each is upsampled
+/// bilinearly to H×W for its photometric term (the reconstruction is always at full
+/// resolution); its smoothness is taken at its own resolution against the edge image resized
+/// to it and weighed by 1/2^s. The photometric and smoothness terms are the means over the
+/// scales; total = photometric + β_s·smoothness. With one scale it is [`stereo_loss`].
+pub fn stereo_loss_multiscale(left: &Tensor, right: &Tensor, disps: &[Tensor], cfg: &LossConfig) -> StereoLoss {
+    let s = right.size();
+    let (h, w) = (s[2], s[3]);
+    let edges = if cfg.stereo_smooth_edges == crate::config::SmoothEdges::Target { right } else { left };
+    let zero = || Tensor::zeros([], (Kind::Float, right.device()));
+    let (mut photo, mut smooth) = (zero(), zero());
+    for (i, d) in disps.iter().enumerate() {
+        let ds = d.size();
+        let same = (ds[2], ds[3]) == (h, w);
+        let full = if same { d.shallow_clone() } else { d.upsample_bilinear2d([h, w], false, None, None) };
+        let recon = reconstruct_right_from_left(left, &full);
+        photo = photo + photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float);
+        let e = if same { edges.shallow_clone() } else { edges.upsample_bilinear2d([ds[2], ds[3]], false, None, None) };
+        smooth = smooth + edge_aware_smoothness(d, &e) / f64::powi(2.0, i as i32);
+    }
+    let n = disps.len().max(1) as f64;
+    let (photo, smooth) = (photo / n, smooth / n);
+    let total = &photo + &smooth * cfg.smooth_weight;
+    StereoLoss { total, photometric: photo, smoothness: smooth }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn cfg() -> LossConfig {
+        crate::config::Config::tiny().loss
+    }
+
+    #[test]
+    fn multi_scale_with_one_constant_disparity_at_every_scale_is_the_single_scale_loss() {
+        // A right view that is the left one shifted by 3 px, and the disparity 3/W at every
+        // scale: upsampling a constant gives the same map, so each scale's photometric term is
+        // the single-scale one, and a constant has zero smoothness at every scale.
+        tch::manual_seed(3);
+        let (h, w) = (32i64, 64i64);
+        let left = Tensor::rand([1, 3, h, w], (Kind::Float, Device::Cpu));
+        let right = left.roll([-3], [3]);
+        let d = |s: i64| Tensor::full([1, 1, h >> s, w >> s], 3.0 / w as f64, (Kind::Float, Device::Cpu));
+        let single = stereo_loss(&left, &right, &d(0), &cfg());
+        let multi = stereo_loss_multiscale(&left, &right, &[d(0), d(1), d(2), d(3)], &cfg());
+        let (a, b) = (single.total.double_value(&[]), multi.total.double_value(&[]));
+        assert!((a - b).abs() < 1e-6, "single {a} multi {b}");
+        assert_eq!(multi.smoothness.double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn a_coarse_scale_s_smoothness_counts_at_one_over_two_to_the_s() {
+        // Constant images (edge weights exp(0) = 1). Scale 1 (16×32) carries the ramp
+        // d = a + b·u, the others are constant: d/mean(d) has ∂x = b/mean(d) everywhere
+        // (mean(d) = a + b·(w−1)/2) and ∂y = 0, so the scale's smoothness is b/mean(d), weighed
+        // 1/2 and averaged over 4 scales.
+        let (h, w) = (32i64, 64i64);
+        let img = Tensor::full([1, 3, h, w], 0.5, (Kind::Float, Device::Cpu));
+        let c = |s: i64| Tensor::full([1, 1, h >> s, w >> s], 0.05, (Kind::Float, Device::Cpu));
+        let (a, b, w1) = (0.02, 0.001, 32.0);
+        let ramp = (Tensor::arange(32, (Kind::Float, Device::Cpu)) * b + a).view([1, 1, 1, 32]).expand([1, 1, 16, 32], false).contiguous();
+        let l = stereo_loss_multiscale(&img, &img, &[c(0), ramp, c(2), c(3)], &cfg());
+        let want = b / (a + b * (w1 - 1.0) / 2.0) / 2.0 / 4.0;
+        let got = l.smoothness.double_value(&[]);
+        assert!((got - want).abs() < 1e-5 * want.max(1e-3), "smoothness {got}, closed form {want}");
+    }
+}

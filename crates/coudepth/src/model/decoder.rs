@@ -1,5 +1,6 @@
 //! The monodepth2-style disparity decoder: 3×3 reflection-padded convolutions with ELU, nearest
-//! 2× upsampling, skip connections, and a sigmoid disparity head at full resolution.
+//! 2× upsampling, skip connections, and a sigmoid disparity head at full resolution (with
+//! `loss.multi_scale`, also monodepth2's heads at 1/2, 1/4 and 1/8 resolution).
 
 use super::conv::Conv;
 use tch::{Tensor, nn};
@@ -44,14 +45,16 @@ pub struct DispDecoder {
     up0: Vec<ConvBlock>,
     up1: Vec<ConvBlock>,
     head: Conv3x3,
-    _unused_heads: Vec<Conv3x3>,
+    /// The scale 1–3 heads (`dispconv_1..3`): built for the multi-scale loss, or for parameter
+    /// parity with the authors' decoder (`model.unused_heads`), empty otherwise.
+    side_heads: Vec<Conv3x3>,
 }
 
 impl DispDecoder {
     /// `enc` = encoder tap channels (5), `dec` = decoder channels per scale 0..4 (paper:
-    /// 16, 32, 64, 128, 256). `unused_heads` builds the scale 1–3 heads of the authors' decoder
-    /// (never used in the loss; only for parameter parity).
-    pub fn new(p: &nn::Path, enc: &[i64], dec: &[i64], unused_heads: bool, bf16: bool) -> Self {
+    /// 16, 32, 64, 128, 256). `side_heads` builds the scale 1–3 heads of the authors' decoder
+    /// (used by [`Self::forward_scales`]; without the multi-scale loss only for parameter parity).
+    pub fn new(p: &nn::Path, enc: &[i64], dec: &[i64], side_heads: bool, bf16: bool) -> Self {
         let mut up0 = Vec::new();
         let mut up1 = Vec::new();
         for i in (0..5).rev() {
@@ -61,14 +64,26 @@ impl DispDecoder {
             up1.push(ConvBlock::new(&(p / format!("upconv_{i}_1")), dec[i] + skip, dec[i], bf16));
         }
         let head = Conv3x3::new(&(p / "dispconv_0"), dec[0], 1, bf16);
-        let unused =
-            if unused_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1, bf16)).collect() } else { Vec::new() };
-        DispDecoder { up0, up1, head, _unused_heads: unused }
+        let side =
+            if side_heads { (1..4).map(|s| Conv3x3::new(&(p / format!("dispconv_{s}")), dec[s], 1, bf16)).collect() } else { Vec::new() };
+        DispDecoder { up0, up1, head, side_heads: side }
     }
 
     /// Taps `[f0..f4]` → N×1×H×W sigmoid (H = 2 × f0's height).
     pub fn forward(&self, f: &[Tensor]) -> Tensor {
+        self.run(f, false).swap_remove(0)
+    }
+
+    /// Taps `[f0..f4]` → the sigmoids of scales 0..=3, N×1×(H/2^s)×(W/2^s) (monodepth2's
+    /// multi-scale outputs: the stage-s features through head `dispconv_s`). Only scale 0 when
+    /// the side heads were not built.
+    pub fn forward_scales(&self, f: &[Tensor]) -> Vec<Tensor> {
+        self.run(f, true)
+    }
+
+    fn run(&self, f: &[Tensor], all: bool) -> Vec<Tensor> {
         let mut x = f[4].shallow_clone();
+        let mut side = Vec::new();
         for (n, i) in (0..5).rev().enumerate() {
             x = self.up0[n].forward(&x);
             let (h, w) = (x.size()[2], x.size()[3]);
@@ -77,7 +92,15 @@ impl DispDecoder {
                 x = Tensor::cat(&[&x, &f[i - 1]], 1);
             }
             x = self.up1[n].forward(&x);
+            if all && (1..4).contains(&i) {
+                if let Some(head) = self.side_heads.get(i - 1) {
+                    side.push(head.forward(&x).sigmoid());
+                }
+            }
         }
-        self.head.forward(&x).sigmoid()
+        let mut out = vec![self.head.forward(&x).sigmoid()];
+        // Collected from coarse to fine: scale 3 first.
+        out.extend(side.into_iter().rev());
+        out
     }
 }

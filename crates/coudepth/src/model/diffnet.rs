@@ -200,7 +200,8 @@ mod tests {
             c.set("model.network=diffnet").unwrap();
             c.set(&format!("model.precision={precision}")).unwrap();
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6).unwrap();
+            let net =
+                crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6, false).unwrap();
             assert!(matches!(net, crate::model::DispNet::Diff(_)));
             let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
             let y = net.forward_t(&x, true);

@@ -32,14 +32,20 @@ pub enum DispNet {
 
 impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo), its
-    /// convolutions in bf16 when `bf16` (the resolved `model.precision`, [`resolved_bf16`]).
-    pub fn new(path: &nn::Path, cfg: &ModelConfig, bf16: bool, in_channels: i64) -> Result<Self> {
+    /// convolutions in bf16 when `bf16` (the resolved `model.precision`, [`resolved_bf16`]), with
+    /// the scale 1–3 heads when `multi_scale` (`loss.multi_scale`; ResNet decoder only).
+    pub fn new(path: &nn::Path, cfg: &ModelConfig, bf16: bool, in_channels: i64, multi_scale: bool) -> Result<Self> {
         match cfg.network {
             Network::Resnet18 => {
                 let encoder =
                     resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, false, bf16);
-                let decoder =
-                    decoder::DispDecoder::new(&(path / "decoder"), &cfg.encoder_channels, &cfg.decoder_channels, cfg.unused_heads, bf16);
+                let decoder = decoder::DispDecoder::new(
+                    &(path / "decoder"),
+                    &cfg.encoder_channels,
+                    &cfg.decoder_channels,
+                    cfg.unused_heads || multi_scale,
+                    bf16,
+                );
                 Ok(DispNet::ResNet { encoder, decoder })
             }
             Network::Diffnet => {
@@ -57,6 +63,16 @@ impl DispNet {
         };
         // bf16 convolutions leave bf16 activations: the output is fp32 again.
         y.to_kind(tch::Kind::Float)
+    }
+
+    /// The sigmoids of scales 0..=3 (N×1×(H/2^s)×(W/2^s), fp32) for the multi-scale loss; the
+    /// full-resolution one alone for DiffNet or a decoder built without side heads.
+    pub fn forward_scales_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
+        let ys = match self {
+            DispNet::ResNet { encoder, decoder } => decoder.forward_scales(&encoder.forward_t(x, train)),
+            DispNet::Diff(d) => vec![d.forward_t(x, train)],
+        };
+        ys.into_iter().map(|y| y.to_kind(tch::Kind::Float)).collect()
     }
 }
 
@@ -127,7 +143,7 @@ mod tests {
     fn feature_taps_and_output_have_the_documented_shapes() {
         let cfg = Config::tiny().model;
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = DispNet::new(&vs.root(), &cfg, false, 6).unwrap();
+        let net = DispNet::new(&vs.root(), &cfg, false, 6, false).unwrap();
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
         let DispNet::ResNet { encoder, .. } = &net else { panic!("resnet18 is the default") };
         let f = encoder.forward_t(&x, false);

@@ -9,7 +9,7 @@ use crate::data::tensor;
 use crate::error::{Error, Result};
 use crate::geometry::warp::k_tensor;
 use crate::loss::sfm::sfm_loss;
-use crate::loss::stereo::{StereoLoss, stereo_loss};
+use crate::loss::stereo::{StereoLoss, stereo_loss, stereo_loss_multiscale};
 use crate::model::pose::PoseNet;
 use crate::model::{DispNet, sfm_disparity, stereo_disparity};
 use std::path::Path;
@@ -34,7 +34,7 @@ impl StereoLearner {
     /// weights when `model.imagenet_weights` names a file).
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
-        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6)?;
+        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6, cfg.loss.multi_scale)?;
         let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
         if let Some(w) = &cfg.model.imagenet_weights {
             load_imagenet(&mut l.vs, w)?;
@@ -55,8 +55,14 @@ impl StereoLearner {
         self.disparity(&right.flip([3]), &left.flip([3]), train).flip([3])
     }
 
-    /// The stereo loss on a batch (training mode).
+    /// The stereo loss on a batch (training mode): single-scale (METHOD.md), or over the
+    /// decoder's four scales with `loss.multi_scale`.
     pub fn loss(&self, left: &Tensor, right: &Tensor) -> StereoLoss {
+        if self.loss_cfg.multi_scale {
+            let x = Tensor::cat(&[left, right], 1);
+            let disps: Vec<Tensor> = self.net.forward_scales_t(&x, true).iter().map(|s| stereo_disparity(s, self.max_disp)).collect();
+            return stereo_loss_multiscale(left, right, &disps, &self.loss_cfg);
+        }
         let disp = self.disparity(left, right, true);
         stereo_loss(left, right, &disp, &self.loss_cfg)
     }
@@ -104,7 +110,7 @@ impl SfmLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let bf16 = crate::model::resolved_bf16(cfg, device)?;
-        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3)?;
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
@@ -361,6 +367,37 @@ mod tests {
         assert!(with_grad > 10);
         let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
         assert!(l.loss(&[&stereo], 0.001).is_err());
+    }
+
+    /// The multi-scale stereo loss trains the decoder's scale 1–3 heads (their gradients are
+    /// defined and non-zero); without it they are not built at all.
+    #[test]
+    fn the_multi_scale_loss_reaches_the_side_heads() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 2, 4);
+        let s = Sample::Stereo(seq.stereo(1, 96, 64));
+        for multi in [true, false] {
+            let mut cfg = Config::tiny();
+            cfg.loss.multi_scale = multi;
+            let l = Learner::new(&cfg, Device::Cpu).unwrap();
+            let (loss, _) = l.loss(&[&s], 0.001).unwrap();
+            loss.backward();
+            let vars = l.vs().variables();
+            for k in 1..4 {
+                let name = format!("decoder.dispconv_{k}.conv.weight");
+                match vars.get(&name) {
+                    Some(t) => {
+                        assert!(multi, "{name} built without the multi-scale loss");
+                        let g = t.grad();
+                        assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}: no gradient");
+                    }
+                    None => assert!(
+                        !multi,
+                        "{name} missing with the multi-scale loss (have {:?})",
+                        vars.keys().filter(|k| k.contains("dispconv")).collect::<Vec<_>>()
+                    ),
+                }
+            }
+        }
     }
 
     /// bf16 convolutions (fp32 master weights) give the fp32 loss and gradients to bf16 precision,

@@ -634,13 +634,16 @@ mod tests {
     fn replay_steps_can_weigh_the_penalty_by_the_streams_novelty() {
         // Two Prop. sessions from the same weights over the same frames, one weighing the
         // penalty on replay steps by the replayed batch's D_t, one by the stream's last D_t:
-        // equal up to the first replay step, different from it on.
+        // equal up to the first replay step, different from it on. Both copy one start (tests
+        // running in parallel share libtorch's global RNG, so two seeded constructions can differ).
+        crate::rng::seed_torch(5);
+        let start = Learner::new(&Config::tiny(), tch::Device::Cpu).unwrap();
         let run = |which: crate::config::ReplayStepDt| {
             let mut cfg = Config::tiny();
             cfg.online.method = crate::config::Method::Prop;
             cfg.online.replay_step_dt = which;
-            crate::rng::seed_torch(5);
-            let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+            let mut learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+            learner.vs_mut().copy(start.vs()).unwrap();
             let pre = frames("highway", 4, &cfg);
             let online = frames("city", 8, &cfg);
             let d = tempfile::tempdir().unwrap();
