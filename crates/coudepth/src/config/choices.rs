@@ -351,10 +351,10 @@ choice!(
 choice!(
     /// How the synthetic world's surfaces are textured (`data.texture`).
     Texture, "synthetic texture" {
-        /// Strong large-scale stains (wavelengths of metres, contrast up to ×13) on every
-        /// surface, the road's asphalt included, and texture kept at grazing angles: walls and
-        /// roads give the matcher something to match, as real ones do (the default since
-        /// issue 17).
+        /// Strong large-scale stains (wavelengths of metres, contrast up to ×13) and a grain at
+        /// decimetres on every surface, the road's asphalt included, and texture kept at grazing
+        /// angles: walls and roads give the matcher something to match near and far, as real
+        /// ones do (the default since issue 17).
         Rich = "rich",
         /// The original world: weak stains (×0.7–1.3), plain asphalt, texture faded at grazing
         /// angles. The README's figures measured before issue 17 used it.

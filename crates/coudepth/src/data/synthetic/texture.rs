@@ -194,7 +194,12 @@ impl Material {
         } else {
             0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4)
         };
-        let k = d * stain;
+        let mut k = d * stain;
+        if texture == Texture::Rich {
+            // Grain at decimetres (0.35 m down to 4 cm): what a wall or a car body shows from a
+            // few metres, where the stains are too coarse and `detail` too fine to match on.
+            k *= 1.0 + 1.2 * (fbm(u, v, 0.35, fp, s ^ 0x3C3C, 4) - 0.5);
+        }
         [base[0] * k, base[1] * k, base[2] * k]
     }
 }
@@ -230,8 +235,8 @@ mod tests {
     fn rich_texture_keeps_metre_scale_contrast_where_flat_is_near_uniform() {
         // A uniform material (a = b, no fine detail), seen from ~20 m at 96 px width (footprint
         // 0.3 m): only the large-scale stain varies. Flat stains stay within 0.7–1.3 of the
-        // base (max/min ≤ 1.3/0.7 ≈ 1.86 by construction); rich ones (clamped to 0.15–2.0, at
-        // most ×13.3) must exceed ×3 over a 40 m patch. Asphalt, which under `flat` has no stain
+        // base (max/min ≤ 1.3/0.7 ≈ 1.86 by construction); rich ones (stains clamped to 0.15–2.0
+        // times a decimetre grain of 0.4–1.6) must exceed ×3 over a 40 m patch. Asphalt, which under `flat` has no stain
         // at all, must vary at least 1.5× as much under `rich`.
         let spread = |m: &Material, t: Texture| {
             let vals: Vec<f64> = (0..400).map(|i| m.albedo((i % 20) as f64 * 2.0, (i / 20) as f64 * 2.0, 0.3, t)[1]).collect();
