@@ -17,39 +17,33 @@ pub struct StereoLoss {
 }
 
 /// `left`, `right`: N×3×H×W normalised images; `disp`: N×1×H×W disparity (width fraction) on
-/// the right view's grid.
+/// the right view's grid. The single-scale case of [`stereo_loss_multiscale`].
 pub fn stereo_loss(left: &Tensor, right: &Tensor, disp: &Tensor, cfg: &LossConfig) -> StereoLoss {
-    let recon = reconstruct_right_from_left(left, disp);
-    let photo = photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float);
-    let edges = if cfg.stereo_smooth_edges == crate::config::SmoothEdges::Target { right } else { left };
-    let smooth = edge_aware_smoothness(disp, edges);
-    let total = &photo + &smooth * cfg.smooth_weight;
-    StereoLoss { total, photometric: photo, smoothness: smooth }
+    stereo_loss_multiscale(left, right, std::slice::from_ref(disp), cfg)
 }
 
-/// monodepth2's multi-scale form of [`stereo_loss`]: `disps[s]` is the disparity (width
-/// fraction) of scale s, N×1×(H/2^s)×(W/2^s), on the right view's grid. Each is upsampled
-/// bilinearly to H×W for its photometric term (the reconstruction is always at full
+/// monodepth2's multi-scale form of [`stereo_loss`]: `disps[s]` (at least one) is the disparity
+/// (width fraction) of scale s, N×1×(H/2^s)×(W/2^s), on the right view's grid. Each is
+/// upsampled bilinearly to H×W for its photometric term (the reconstruction is always at full
 /// resolution); its smoothness is taken at its own resolution against the edge image resized
 /// to it and weighed by 1/2^s. The photometric and smoothness terms are the means over the
-/// scales; total = photometric + β_s·smoothness. With one scale it is [`stereo_loss`].
+/// scales; total = photometric + β_s·smoothness.
 pub fn stereo_loss_multiscale(left: &Tensor, right: &Tensor, disps: &[Tensor], cfg: &LossConfig) -> StereoLoss {
     let s = right.size();
     let (h, w) = (s[2], s[3]);
     let edges = if cfg.stereo_smooth_edges == crate::config::SmoothEdges::Target { right } else { left };
-    let zero = || Tensor::zeros([], (Kind::Float, right.device()));
-    let (mut photo, mut smooth) = (zero(), zero());
+    let (mut photos, mut smooths) = (Vec::new(), Vec::new());
     for (i, d) in disps.iter().enumerate() {
         let ds = d.size();
         let same = (ds[2], ds[3]) == (h, w);
         let full = if same { d.shallow_clone() } else { d.upsample_bilinear2d([h, w], false, None, None) };
         let recon = reconstruct_right_from_left(left, &full);
-        photo = photo + photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float);
+        photos.push(photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float));
         let e = if same { edges.shallow_clone() } else { edges.upsample_bilinear2d([ds[2], ds[3]], false, None, None) };
-        smooth = smooth + edge_aware_smoothness(d, &e) / f64::powi(2.0, i as i32);
+        smooths.push(edge_aware_smoothness(d, &e) / f64::powi(2.0, i as i32));
     }
-    let n = disps.len().max(1) as f64;
-    let (photo, smooth) = (photo / n, smooth / n);
+    let photo = Tensor::stack(&photos, 0).mean(Kind::Float);
+    let smooth = Tensor::stack(&smooths, 0).mean(Kind::Float);
     let total = &photo + &smooth * cfg.smooth_weight;
     StereoLoss { total, photometric: photo, smoothness: smooth }
 }

@@ -9,7 +9,7 @@ use crate::data::tensor;
 use crate::error::{Error, Result};
 use crate::geometry::warp::k_tensor;
 use crate::loss::sfm::sfm_loss;
-use crate::loss::stereo::{StereoLoss, stereo_loss, stereo_loss_multiscale};
+use crate::loss::stereo::{StereoLoss, stereo_loss_multiscale};
 use crate::model::pose::PoseNet;
 use crate::model::{DispNet, sfm_disparity, stereo_disparity};
 use std::path::Path;
@@ -58,13 +58,13 @@ impl StereoLearner {
     /// The stereo loss on a batch (training mode): single-scale (METHOD.md), or over the
     /// decoder's four scales with `loss.multi_scale`.
     pub fn loss(&self, left: &Tensor, right: &Tensor) -> StereoLoss {
-        if self.loss_cfg.multi_scale {
+        let disps = if self.loss_cfg.multi_scale {
             let x = Tensor::cat(&[left, right], 1);
-            let disps: Vec<Tensor> = self.net.forward_scales_t(&x, true).iter().map(|s| stereo_disparity(s, self.max_disp)).collect();
-            return stereo_loss_multiscale(left, right, &disps, &self.loss_cfg);
-        }
-        let disp = self.disparity(left, right, true);
-        stereo_loss(left, right, &disp, &self.loss_cfg)
+            self.net.forward_scales_t(&x, true).iter().map(|s| stereo_disparity(s, self.max_disp)).collect()
+        } else {
+            vec![self.disparity(left, right, true)]
+        };
+        stereo_loss_multiscale(left, right, &disps, &self.loss_cfg)
     }
 
     /// Metric depth (metres) of the right camera, `fx·B / (disp·W)`, at `size` (W, H) (the

@@ -189,17 +189,17 @@ impl Material {
         let d = 1.0 - self.detail + self.detail * 2.0 * fbm(u * 1.7, v * 1.7, 0.08, fp, s ^ 0xA5A5, 4);
         // Large-scale stains and weathering (wavelengths of metres), so that surfaces keep
         // texture when seen from far away, as real ones do.
-        let stain = if texture == Texture::Rich {
-            (1.0 + 3.5 * (fbm(u, v, 2.0, fp, s ^ 0x5757, 7) - 0.5)).clamp(0.15, 2.0)
-        } else {
-            0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4)
+        let (stain, grain) = match texture {
+            // Rich: strong stains, and a grain at decimetres (0.35 m down to 4 cm) — what a wall
+            // or a car body shows from a few metres, where the stains are too coarse and
+            // `detail` too fine to match on.
+            Texture::Rich => (
+                (1.0 + 3.5 * (fbm(u, v, 2.0, fp, s ^ 0x5757, 7) - 0.5)).clamp(0.15, 2.0),
+                1.0 + 1.2 * (fbm(u, v, 0.35, fp, s ^ 0x3C3C, 4) - 0.5),
+            ),
+            Texture::Flat => (0.7 + 0.6 * fbm(u, v, 3.0, fp, s ^ 0x5757, 4), 1.0),
         };
-        let mut k = d * stain;
-        if texture == Texture::Rich {
-            // Grain at decimetres (0.35 m down to 4 cm): what a wall or a car body shows from a
-            // few metres, where the stains are too coarse and `detail` too fine to match on.
-            k *= 1.0 + 1.2 * (fbm(u, v, 0.35, fp, s ^ 0x3C3C, 4) - 0.5);
-        }
+        let k = d * stain * grain;
         [base[0] * k, base[1] * k, base[2] * k]
     }
 }
