@@ -7,7 +7,7 @@ pub(crate) use choices::choice;
 use crate::error::{Error, Result};
 pub use choices::{
     Contention, Crop, Dataset, FrameCodec, Group, LrSchedule, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, RegUpdate,
-    ReplayPool, ReplayStepDt, SmoothEdges, Texture, TrackerInit, TrackerSource,
+    ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -207,6 +207,17 @@ pub struct ModelConfig {
     pub precision: Precision,
     /// Maximum stereo disparity as a fraction of the width (paper: 0.3).
     pub stereo_max_disp: f64,
+    /// Stereo network input: `concat` (the paper's 6 channels, default) or `correlation`
+    /// (plus a learned-feature correlation volume, [`crate::model::correlation`]).
+    #[serde(default = "default_stereo_input")]
+    pub stereo_input: StereoInput,
+    /// Stereo: the disparity (width fraction) the network starts at, by its head's bias
+    /// (`bias = logit(init / stereo_max_disp)`); unset = the library's default initialisation
+    /// (sigmoid ≈ 0.5 · max, 14 px at W = 96), except with `stereo_input = "correlation"`,
+    /// which starts at [`CORRELATION_INIT_DISP`] (without it that network collapsed to a
+    /// spatially constant disparity within 20 steps at seed 0).
+    #[serde(default)]
+    pub stereo_init_disp: Option<f64>,
     /// Optional ImageNet ResNet18 weights (`.safetensors`, torchvision names); empty = none.
     #[serde(with = "choices::optional_path")]
     pub imagenet_weights: Option<PathBuf>,
@@ -223,6 +234,22 @@ pub struct ModelConfig {
 
 fn one() -> f64 {
     1.0
+}
+
+/// The starting disparity (width fraction) of the correlation network when
+/// `model.stereo_init_disp` is unset: 2 % of the width, 1.9 px at W = 96 (the synthetic outdoor
+/// scenes' disparities are mostly 1–6 px there).
+pub const CORRELATION_INIT_DISP: f64 = 0.02;
+
+impl ModelConfig {
+    /// `stereo_init_disp`, or [`CORRELATION_INIT_DISP`] for the correlation input when unset.
+    pub fn resolved_stereo_init_disp(&self) -> Option<f64> {
+        match (self.stereo_init_disp, self.stereo_input) {
+            (Some(d), _) => Some(d),
+            (None, StereoInput::Correlation) => Some(CORRELATION_INIT_DISP),
+            (None, StereoInput::Concat) => None,
+        }
+    }
 }
 
 /// The HRNet encoder of DiffNet (Wang et al. 2020): a stem of two stride-2 3×3 convolutions,
@@ -319,6 +346,10 @@ pub struct PretrainConfig {
     /// pair of a mirrored world), drawn per sample from the run's seed. 0 = off.
     #[serde(default)]
     pub flip_probability: f64,
+}
+
+fn default_stereo_input() -> StereoInput {
+    StereoInput::Concat
 }
 
 fn default_texture() -> Texture {
@@ -482,6 +513,8 @@ impl Config {
                 unused_heads: false,
                 precision: Precision::Auto,
                 stereo_max_disp: 0.3,
+                stereo_input: StereoInput::Concat,
+                stereo_init_disp: None,
                 imagenet_weights: None,
                 pose_head_channels: 256,
                 learn_intrinsics: true,
@@ -734,6 +767,14 @@ impl Config {
             && e.max_depth_indoor.is_finite())
         {
             return Err(Error::config("eval.min_depth/max_depth_*", "need 0 < min_depth < max_depth_indoor, max_depth_outdoor (finite)"));
+        }
+        if let Some(d) = self.model.stereo_init_disp
+            && !(d > 0.0 && d < self.model.stereo_max_disp)
+        {
+            return Err(Error::config(
+                "model.stereo_init_disp",
+                format!("must lie strictly between 0 and model.stereo_max_disp ({}), got {d}", self.model.stereo_max_disp),
+            ));
         }
         if !(self.model.stereo_max_disp > 0.0 && self.model.stereo_max_disp <= 1.0) {
             return Err(Error::config("model.stereo_max_disp", format!("must be in (0, 1], got {}", self.model.stereo_max_disp)));

@@ -361,3 +361,16 @@ choice!(
         Flat = "flat",
     }
 );
+
+choice!(
+    /// What the stereo disparity network sees (`model.stereo_input`).
+    StereoInput, "stereo network input" {
+        /// concat(left, right), 6 channels: the paper's network (METHOD.md §1.1).
+        Concat = "concat",
+        /// concat(left, right) plus a 1-D correlation volume of learned features over
+        /// [`crate::model::correlation::SHIFTS`] disparities from 0 to `model.stereo_max_disp`
+        /// (DispNetC-style): explicit matching evidence for small networks and budgets. Not the
+        /// paper's network; an option for the demo's scale (issue 17).
+        Correlation = "correlation",
+    }
+);

@@ -20,6 +20,10 @@ impl Conv3x3 {
     pub fn forward(&self, x: &Tensor) -> Tensor {
         self.conv.forward(&x.reflection_pad2d([1, 1, 1, 1]))
     }
+    /// The bias (o values; shares storage with the parameter).
+    pub fn bias(&self) -> Option<Tensor> {
+        self.conv.conv.bs.as_ref().map(|b| b.shallow_clone())
+    }
 }
 
 /// Conv3x3 followed by ELU.
@@ -51,6 +55,11 @@ pub struct DispDecoder {
 }
 
 impl DispDecoder {
+    /// The full-resolution disparity head's bias (one value).
+    pub fn head_bias(&self) -> Option<Tensor> {
+        self.head.bias()
+    }
+
     /// `enc` = encoder tap channels (5), `dec` = decoder channels per scale 0..4 (paper:
     /// 16, 32, 64, 128, 256). `side_heads` builds the scale 1–3 heads of the authors' decoder
     /// (used by [`Self::forward_scales`]; without the multi-scale loss only for parameter parity).

@@ -67,6 +67,11 @@ pub struct DiffNet {
 }
 
 impl DiffNet {
+    /// The disparity head's bias (one value).
+    pub fn head_bias(&self) -> Option<Tensor> {
+        self.head.bias()
+    }
+
     /// Builds DiffNet under `p` (`encoder.*`, `decoder.*`) for `in_channels` inputs, with
     /// decoder channels `dec` (5) and, with `unused_heads`, the never-used scale 1–3 heads of
     /// the authors' decoder (parameter parity only).
@@ -201,8 +206,9 @@ mod tests {
             c.set(&format!("model.precision={precision}")).unwrap();
             let vs = nn::VarStore::new(Device::Cpu);
             let net =
-                crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6, false).unwrap();
-            assert!(matches!(net, crate::model::DispNet::Diff(_)));
+                crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6, false, None)
+                    .unwrap();
+            assert!(matches!(net.body, crate::model::DispBody::Diff(_)));
             let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
             let y = net.forward_t(&x, true);
             assert_eq!(y.size(), [2, 1, 64, 96]);

@@ -4,6 +4,7 @@
 
 pub mod attention;
 pub mod conv;
+pub mod correlation;
 pub mod decoder;
 pub mod diffnet;
 pub mod hrnet;
@@ -16,9 +17,19 @@ use tch::{Tensor, nn};
 
 pub use crate::config::MIN_INPUT_SIDE;
 
-/// The disparity generator (`model.network`): encoder + decoder + sigmoid head.
+/// The disparity generator (`model.network`): an optional correlation volume in front
+/// (`model.stereo_input = "correlation"`), then encoder + decoder + sigmoid head.
 #[derive(Debug)]
-pub enum DispNet {
+pub struct DispNet {
+    /// The stereo correlation volume, when the network has one (its parameters under `matcher`).
+    pub matcher: Option<correlation::CostVolume>,
+    /// Encoder and decoder.
+    pub body: DispBody,
+}
+
+/// Encoder and decoder of the disparity generator (`model.network`).
+#[derive(Debug)]
+pub enum DispBody {
     /// The proposed network: ResNet encoder + monodepth2-style decoder.
     ResNet {
         /// Encoder.
@@ -33,12 +44,32 @@ pub enum DispNet {
 impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo), its
     /// convolutions in bf16 when `bf16` (the resolved `model.precision`, [`resolved_bf16`]), with
-    /// the scale 1–3 heads when `multi_scale` (`loss.multi_scale`; ResNet decoder only).
-    pub fn new(path: &nn::Path, cfg: &ModelConfig, bf16: bool, in_channels: i64, multi_scale: bool) -> Result<Self> {
-        match cfg.network {
+    /// the scale 1–3 heads when `multi_scale` (`loss.multi_scale`; ResNet decoder only). With
+    /// `correlation = Some(max_disp)` (stereo, `model.stereo_input = "correlation"`; 6 input
+    /// channels) a [`correlation::CostVolume`] up to `max_disp` (width fraction) feeds the encoder.
+    pub fn new(
+        path: &nn::Path,
+        cfg: &ModelConfig,
+        bf16: bool,
+        in_channels: i64,
+        multi_scale: bool,
+        correlation: Option<f64>,
+    ) -> Result<Self> {
+        let matcher = match correlation {
+            Some(max_disp) if in_channels == 6 => Some(correlation::CostVolume::new(&(path / "matcher"), max_disp, bf16)),
+            Some(_) => {
+                return Err(crate::error::Error::config(
+                    "model.stereo_input",
+                    format!("the correlation volume needs a stereo pair (6 input channels), not {in_channels}"),
+                ));
+            }
+            None => None,
+        };
+        let enc_in = if matcher.is_some() { correlation::CostVolume::out_channels() } else { in_channels };
+        let body = match cfg.network {
             Network::Resnet18 => {
                 let encoder =
-                    resnet::ResNetEncoder::new(&(path / "encoder"), in_channels, &cfg.encoder_channels, &cfg.encoder_blocks, false, bf16);
+                    resnet::ResNetEncoder::new(&(path / "encoder"), enc_in, &cfg.encoder_channels, &cfg.encoder_blocks, false, bf16);
                 let decoder = decoder::DispDecoder::new(
                     &(path / "decoder"),
                     &cfg.encoder_channels,
@@ -46,20 +77,52 @@ impl DispNet {
                     cfg.unused_heads || multi_scale,
                     bf16,
                 );
-                Ok(DispNet::ResNet { encoder, decoder })
+                DispBody::ResNet { encoder, decoder }
             }
             Network::Diffnet => {
-                Ok(DispNet::Diff(diffnet::DiffNet::new(path, in_channels, &cfg.hrnet, &cfg.decoder_channels, cfg.unused_heads, bf16)))
+                DispBody::Diff(diffnet::DiffNet::new(path, enc_in, &cfg.hrnet, &cfg.decoder_channels, cfg.unused_heads, bf16))
             }
+        };
+        Ok(DispNet { matcher, body })
+    }
+
+    /// Sets the disparity head's bias so that the network starts at sigmoid output `p` (0 < p < 1)
+    /// everywhere its last features are zero: bias = logit(p) (`model.stereo_init_disp`).
+    pub fn init_output(&mut self, p: f64) -> Result<()> {
+        if !(p > 0.0 && p < 1.0) {
+            return Err(crate::error::Error::config(
+                "model.stereo_init_disp",
+                format!("must lie strictly between 0 and model.stereo_max_disp (sigmoid {p})"),
+            ));
+        }
+        let bias = match &self.body {
+            DispBody::ResNet { decoder, .. } => decoder.head_bias(),
+            DispBody::Diff(d) => d.head_bias(),
+        };
+        let Some(mut b) = bias else {
+            return Err(crate::error::Error::config("model.stereo_init_disp", "the disparity head has no bias"));
+        };
+        tch::no_grad(|| {
+            let _ = b.fill_((p / (1.0 - p)).ln());
+        });
+        Ok(())
+    }
+
+    /// The encoder's input: `x` itself, or `x` with its correlation volume.
+    fn input(&self, x: &Tensor) -> Tensor {
+        match &self.matcher {
+            Some(m) => m.forward(x),
+            None => x.shallow_clone(),
         }
     }
 
     /// Sigmoid output at full resolution, N×1×H×W in (0, 1), for normalised input
     /// N×C×H×W (H, W multiples of 32). `train` selects batch-norm's training mode.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = match self {
-            DispNet::ResNet { encoder, decoder } => decoder.forward(&encoder.forward_t(x, train)),
-            DispNet::Diff(d) => d.forward_t(x, train),
+        let x = self.input(x);
+        let y = match &self.body {
+            DispBody::ResNet { encoder, decoder } => decoder.forward(&encoder.forward_t(&x, train)),
+            DispBody::Diff(d) => d.forward_t(&x, train),
         };
         // bf16 convolutions leave bf16 activations: the output is fp32 again.
         y.to_kind(tch::Kind::Float)
@@ -68,9 +131,10 @@ impl DispNet {
     /// The sigmoids of scales 0..=3 (N×1×(H/2^s)×(W/2^s), fp32) for the multi-scale loss; the
     /// full-resolution one alone for DiffNet or a decoder built without side heads.
     pub fn forward_scales_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
-        let ys = match self {
-            DispNet::ResNet { encoder, decoder } => decoder.forward_scales(&encoder.forward_t(x, train)),
-            DispNet::Diff(d) => vec![d.forward_t(x, train)],
+        let x = self.input(x);
+        let ys = match &self.body {
+            DispBody::ResNet { encoder, decoder } => decoder.forward_scales(&encoder.forward_t(&x, train)),
+            DispBody::Diff(d) => vec![d.forward_t(&x, train)],
         };
         ys.into_iter().map(|y| y.to_kind(tch::Kind::Float)).collect()
     }
@@ -143,9 +207,9 @@ mod tests {
     fn feature_taps_and_output_have_the_documented_shapes() {
         let cfg = Config::tiny().model;
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = DispNet::new(&vs.root(), &cfg, false, 6, false).unwrap();
+        let net = DispNet::new(&vs.root(), &cfg, false, 6, false, None).unwrap();
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
-        let DispNet::ResNet { encoder, .. } = &net else { panic!("resnet18 is the default") };
+        let DispBody::ResNet { encoder, .. } = &net.body else { panic!("resnet18 is the default") };
         let f = encoder.forward_t(&x, false);
         let c = &cfg.encoder_channels;
         let want = [(c[0], 32, 48), (c[1], 16, 24), (c[2], 8, 12), (c[3], 4, 6), (c[4], 2, 3)];

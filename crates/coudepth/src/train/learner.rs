@@ -34,8 +34,15 @@ impl StereoLearner {
     /// weights when `model.imagenet_weights` names a file).
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
-        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6, cfg.loss.multi_scale)?;
+        let correlation = match cfg.model.stereo_input {
+            crate::config::StereoInput::Concat => None,
+            crate::config::StereoInput::Correlation => Some(cfg.model.stereo_max_disp),
+        };
+        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6, cfg.loss.multi_scale, correlation)?;
         let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
+        if let Some(d) = cfg.model.resolved_stereo_init_disp() {
+            l.net.init_output(d / cfg.model.stereo_max_disp)?;
+        }
         if let Some(w) = &cfg.model.imagenet_weights {
             load_imagenet(&mut l.vs, w)?;
         }
@@ -110,7 +117,7 @@ impl SfmLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let bf16 = crate::model::resolved_bf16(cfg, device)?;
-        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false)?;
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false, None)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
@@ -323,7 +330,8 @@ pub fn disparity_to_depth(disp: &Tensor, fx: f64, baseline: f64, width: u32, hei
 
 /// Copies ImageNet ResNet18 weights (torchvision names: `conv1.weight`, `bn1.*`, `layerN.B.*`)
 /// from a `.safetensors` file into the encoder. A 6-channel first convolution gets the RGB kernel
-/// repeated twice along the input channels and halved.
+/// repeated twice along the input channels and halved; the correlation channels of
+/// `model.stereo_input = "correlation"` get zero weights.
 pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
     let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Data { path: path.to_path_buf(), message: e.to_string() })?;
     let vars = vs.variables();
@@ -332,8 +340,11 @@ pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
         let key = format!("encoder.{name}");
         let Some(dst) = vars.get(&key) else { continue };
         let mut src = t.to_kind(dst.kind()).to_device(dst.device());
-        if name == "conv1.weight" && dst.size()[1] == 2 * src.size()[1] {
-            src = Tensor::cat(&[&src, &src], 1) / 2.0;
+        if name == "conv1.weight" && dst.size()[1] >= 2 * src.size()[1] {
+            // The correlation channels (model.stereo_input = "correlation") start at zero.
+            let (d, c) = (dst.size(), src.size());
+            let extra = Tensor::zeros([c[0], d[1] - 2 * c[1], c[2], c[3]], (src.kind(), src.device()));
+            src = Tensor::cat(&[&src / 2.0, &src / 2.0, extra], 1);
         }
         if src.size() != dst.size() {
             return Err(Error::data(path, format!("'{name}' has shape {:?}, the encoder expects {:?}", src.size(), dst.size())));
@@ -352,6 +363,7 @@ pub fn load_imagenet(vs: &mut nn::VarStore, path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::StereoInput;
 
     #[test]
     fn sfm_learner_loss_is_finite_and_differentiable() {
@@ -398,6 +410,53 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The correlation input builds its matcher (and a 38-channel stem), trains it, and starts
+    /// the disparity head at the configured disparity: sigmoid(bias) = init / max_disp. The
+    /// paper's input has neither.
+    #[test]
+    fn the_correlation_input_trains_its_matcher_and_starts_at_its_initial_disparity() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 2, 4);
+        let s = Sample::Stereo(seq.stereo(1, 96, 64));
+        for (input, init, want) in [
+            (StereoInput::Correlation, None, Some(crate::config::CORRELATION_INIT_DISP)),
+            (StereoInput::Correlation, Some(0.05), Some(0.05)),
+            (StereoInput::Concat, Some(0.01), Some(0.01)),
+            (StereoInput::Concat, None, None),
+        ] {
+            let mut cfg = Config::tiny();
+            cfg.model.stereo_input = input;
+            cfg.model.stereo_init_disp = init;
+            tch::manual_seed(0);
+            let l = Learner::new(&cfg, Device::Cpu).unwrap();
+            let vars = l.vs().variables();
+            let stem = vars["encoder.conv1.weight"].size()[1];
+            let bias = 1.0 / (1.0 + (-vars["decoder.dispconv_0.conv.bias"].double_value(&[0])).exp());
+            match want {
+                Some(d) => assert!((bias * cfg.model.stereo_max_disp - d).abs() < 1e-6, "{input:?} {init:?}: starts at {bias}"),
+                // PyTorch's default bias init: uniform in ±1/sqrt(fan_in), far from any logit set here.
+                None => assert!((bias - 0.5).abs() < 0.1, "{bias}"),
+            }
+            let (loss, _) = l.loss(&[&s], 0.001).unwrap();
+            loss.backward();
+            let matcher = vars.get("matcher.feat_0.conv.weight");
+            match input {
+                StereoInput::Correlation => {
+                    assert_eq!(stem, crate::model::correlation::CostVolume::out_channels());
+                    let g = matcher.expect("matcher built").grad();
+                    assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "no gradient in the matcher");
+                }
+                StereoInput::Concat => {
+                    assert_eq!(stem, 6);
+                    assert!(matcher.is_none());
+                }
+            }
+        }
+        let mut cfg = Config::tiny();
+        cfg.model.stereo_init_disp = Some(0.3);
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("model.stereo_init_disp"), "{e}");
     }
 
     /// bf16 convolutions (fp32 master weights) give the fp32 loss and gradients to bf16 precision,
