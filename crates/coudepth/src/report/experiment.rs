@@ -300,12 +300,12 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
             let s = &ch.spike;
             let _ = writeln!(
                 md,
-                "| {label} | {} | {} | {} | {:.4} → {:.4} | {:.2} | {} of {} | {} |",
+                "| {label} | {} | {} | {} | {} → {} | {:.2} | {} of {} | {} |",
                 c.seed,
                 s.position,
                 s.domain,
-                ch.loss_before,
-                ch.loss_after,
+                mean_or_dash(ch.loss_before),
+                mean_or_dash(ch.loss_after),
                 s.max_d_t,
                 s.rank,
                 ch.online_steps,
@@ -353,4 +353,10 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
             if c.tdp.mean.abs_rel <= ft.tdp.mean.abs_rel { "yes" } else { "no" }
         );
     }
+}
+
+/// A window's mean online loss to 4 decimals, or "–" when no online step fell in the window
+/// (under coin mixing every one of its frames can be a replay step).
+fn mean_or_dash(x: f64) -> String {
+    if x.is_finite() { format!("{x:.4}") } else { "–".to_string() }
 }
