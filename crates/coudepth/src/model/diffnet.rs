@@ -206,8 +206,7 @@ mod tests {
             c.set(&format!("model.precision={precision}")).unwrap();
             let vs = nn::VarStore::new(Device::Cpu);
             let net =
-                crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6, false, None)
-                    .unwrap();
+                crate::model::DispNet::new(&vs.root(), &c.model, crate::model::resolved_bf16(&c, Device::Cpu).unwrap(), 6, false).unwrap();
             assert!(matches!(net.body, crate::model::DispBody::Diff(_)));
             let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
             let y = net.forward_t(&x, true);

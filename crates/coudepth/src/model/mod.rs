@@ -44,27 +44,12 @@ pub enum DispBody {
 impl DispNet {
     /// Builds the network under `path` for `in_channels` inputs (3 for SfM, 6 for stereo), its
     /// convolutions in bf16 when `bf16` (the resolved `model.precision`, [`resolved_bf16`]), with
-    /// the scale 1–3 heads when `multi_scale` (`loss.multi_scale`; ResNet decoder only). With
-    /// `correlation = Some(max_disp)` (stereo, `model.stereo_input = "correlation"`; 6 input
-    /// channels) a [`correlation::CostVolume`] up to `max_disp` (width fraction) feeds the encoder.
-    pub fn new(
-        path: &nn::Path,
-        cfg: &ModelConfig,
-        bf16: bool,
-        in_channels: i64,
-        multi_scale: bool,
-        correlation: Option<f64>,
-    ) -> Result<Self> {
-        let matcher = match correlation {
-            Some(max_disp) if in_channels == 6 => Some(correlation::CostVolume::new(&(path / "matcher"), max_disp, bf16)),
-            Some(_) => {
-                return Err(crate::error::Error::config(
-                    "model.stereo_input",
-                    format!("the correlation volume needs a stereo pair (6 input channels), not {in_channels}"),
-                ));
-            }
-            None => None,
-        };
+    /// the scale 1–3 heads when `multi_scale` (`loss.multi_scale`; ResNet decoder only). A
+    /// stereo network (6 input channels) with `model.stereo_input = "correlation"` gets a
+    /// [`correlation::CostVolume`] up to `model.stereo_max_disp` in front of its encoder.
+    pub fn new(path: &nn::Path, cfg: &ModelConfig, bf16: bool, in_channels: i64, multi_scale: bool) -> Result<Self> {
+        let matcher = (cfg.stereo_input == crate::config::StereoInput::Correlation && in_channels == 6)
+            .then(|| correlation::CostVolume::new(&(path / "matcher"), cfg.stereo_max_disp, bf16));
         let enc_in = if matcher.is_some() { correlation::CostVolume::out_channels() } else { in_channels };
         let body = match cfg.network {
             Network::Resnet18 => {
@@ -207,7 +192,7 @@ mod tests {
     fn feature_taps_and_output_have_the_documented_shapes() {
         let cfg = Config::tiny().model;
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = DispNet::new(&vs.root(), &cfg, false, 6, false, None).unwrap();
+        let net = DispNet::new(&vs.root(), &cfg, false, 6, false).unwrap();
         let x = Tensor::randn([2, 6, 64, 96], (Kind::Float, Device::Cpu));
         let DispBody::ResNet { encoder, .. } = &net.body else { panic!("resnet18 is the default") };
         let f = encoder.forward_t(&x, false);

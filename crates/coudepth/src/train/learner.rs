@@ -34,11 +34,7 @@ impl StereoLearner {
     /// weights when `model.imagenet_weights` names a file).
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
-        let correlation = match cfg.model.stereo_input {
-            crate::config::StereoInput::Concat => None,
-            crate::config::StereoInput::Correlation => Some(cfg.model.stereo_max_disp),
-        };
-        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6, cfg.loss.multi_scale, correlation)?;
+        let net = DispNet::new(&vs.root(), &cfg.model, crate::model::resolved_bf16(cfg, device)?, 6, cfg.loss.multi_scale)?;
         let mut l = StereoLearner { vs, net, max_disp: cfg.model.stereo_max_disp, loss_cfg: cfg.loss.clone(), device };
         if let Some(d) = cfg.model.resolved_stereo_init_disp() {
             l.net.init_output(d / cfg.model.stereo_max_disp)?;
@@ -117,7 +113,7 @@ impl SfmLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let bf16 = crate::model::resolved_bf16(cfg, device)?;
-        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false, None)?;
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
