@@ -73,15 +73,17 @@ fn unit_channels(f: &Tensor) -> Tensor {
 }
 
 /// Σ_c right(c, v, u)·left(c, v, u + k) for an integer k ≥ 0, zero where u + k ≥ W.
-/// N×C×H×W each → N×1×H×W.
+/// N×C×H×W each → N×1×H×W. The product is taken between column views of the two inputs
+/// (no shifted copy) and only the one-channel sum is padded, so autograd keeps no C-channel
+/// tensor per shift: the volume's memory grows with the shifts by one channel each, not C.
 fn integer_correlation(right: &Tensor, left: &Tensor, k: i64) -> Tensor {
     let s = right.size();
     let w = s[3];
     if k >= w {
         return Tensor::zeros([s[0], 1, s[2], s[3]], (right.kind(), right.device()));
     }
-    let shifted = left.narrow(3, k, w - k).constant_pad_nd([0, k]);
-    (right * shifted).sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
+    let product = right.narrow(3, 0, w - k) * left.narrow(3, k, w - k);
+    product.sum_dim_intlist([1i64].as_slice(), true, Kind::Float).constant_pad_nd([0, k])
 }
 
 /// The correlation volume: channel k = Σ_c right(c, v, u)·left(c, v, u + s_k) with `left`
