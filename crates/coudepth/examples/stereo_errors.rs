@@ -1,7 +1,8 @@
 //! Where a stereo network's depth error is: AbsRel contribution, signed log bias and pixel share
 //! per ground-truth depth band, and for the pixels of the right view that the left one does not
 //! see (its right edge, `u + fx·B/Z > W − 1`) against the rest, on the outdoor and weather test
-//! sets under the run's protocol (issue 17).
+//! sets under the run's protocol (issue 17), and the predicted disparity of the pixels whose true
+//! disparity is under 2 px (does it lock to whole pixels?).
 //!
 //! `cargo run --release -p coudepth --example stereo_errors -- RUN [key=value ...]`
 use coudepth::config::Group;
@@ -28,6 +29,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Near pixels (GT < 5 m) by image row (eighths of the height) and column (thirds).
         let mut near_rows = [(0.0f64, 0usize); 8];
         let mut near_cols = [(0.0f64, 0usize); 3];
+        // Sub-pixel: by GT disparity (pixels) in [0, 0.5), [0.5, 1), [1, 1.5), [1.5, 2): the sum of
+        // the predicted disparity (pixels), the count of predictions within 0.15 px of an integer
+        // (30 % if the fractional part were uniform; more = pixel-locking), and n.
+        let mut subpx = [(0.0f64, 0usize, 0usize); 4];
         for s in &set.samples {
             let Sample::Stereo(x) = s else { continue };
             let gt: &DepthMap = x.depth_right.as_ref().ok_or("no right depth")?;
@@ -50,6 +55,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         near_cols[c].0 += b;
                         near_cols[c].1 += 1;
                     }
+                    let (gd, pd) = (x.k.fx * x.baseline / gv, x.k.fx * x.baseline / pv);
+                    if gd < 2.0 {
+                        let s = &mut subpx[(gd / 0.5) as usize];
+                        s.0 += pd;
+                        s.1 += usize::from((pd - pd.round()).abs() < 0.15);
+                        s.2 += 1;
+                    }
                     let unmatched = u as f64 + x.k.fx * x.baseline / gv > (w - 1) as f64;
                     for i in [band, if unmatched { 5 } else { 6 }] {
                         acc[i].0 += e;
@@ -62,6 +74,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // The loss at the ground-truth disparity against the loss at the prediction: if the
         // truth scores worse, the loss (not the optimiser) prefers the network's answer.
         let (mut lp, mut lg, mut sp, mut sg, mut n) = (0.0, 0.0, 0.0, 0.0, 0);
+        // Per GT depth band: the photometric error (mean over channels) at the prediction and at
+        // the GT disparity, summed, and the pixel count.
+        let mut band_photo = [(0.0f64, 0.0f64, 0usize); 5];
         for s in &set.samples {
             let Sample::Stereo(x) = s else { continue };
             let gt = x.depth_right.as_ref().ok_or("no right depth")?;
@@ -76,6 +91,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let gtd = dp.where_self(&gtd.isnan(), &gtd);
             let a = coudepth::loss::stereo::stereo_loss(&lt, &rt, &dp, &cfg.loss);
             let b = coudepth::loss::stereo::stereo_loss(&lt, &rt, &gtd, &cfg.loss);
+            let map = |d: &tch::Tensor| {
+                let recon = coudepth::geometry::warp::reconstruct_right_from_left(&lt, d);
+                let e = coudepth::loss::photometric(&recon, &rt, cfg.loss.l1_weight, cfg.loss.ssim_weight);
+                Vec::<f32>::try_from(e.mean_dim(1, false, tch::Kind::Float).flatten(0, -1)).unwrap_or_default()
+            };
+            let (ep, eg) = (map(&dp), map(&gtd));
+            for (i, &z) in gt.data.iter().enumerate() {
+                let z = z as f64;
+                if !(z > p.min_depth && z < p.max_depth) || i >= ep.len() || i >= eg.len() {
+                    continue;
+                }
+                let band = bands.windows(2).position(|r| z >= r[0] && z < r[1]).unwrap_or(4);
+                band_photo[band].0 += ep[i] as f64;
+                band_photo[band].1 += eg[i] as f64;
+                band_photo[band].2 += 1;
+            }
             lp += a.photometric.double_value(&[]);
             lg += b.photometric.double_value(&[]);
             sp += a.smoothness.double_value(&[]);
@@ -84,6 +115,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let n = n as f64;
         println!("  photometric at prediction {:.4}, at GT {:.4}; smoothness {:.4} / {:.4}", lp / n, lg / n, sp / n, sg / n);
+        let by_band: Vec<String> = band_photo
+            .iter()
+            .zip(["0-5", "5-10", "10-20", "20-40", "40-80"])
+            .map(|((a, b, c), name)| format!("{name} m {:.4} / {:.4}", a / (*c).max(1) as f64, b / (*c).max(1) as f64))
+            .collect();
+        println!("  photometric at prediction / at GT by GT depth band: {}", by_band.join(", "));
         let total: usize = acc[..5].iter().map(|a| a.2).sum();
         let sum_e: f64 = acc[..5].iter().map(|a| a.0).sum();
         println!("{} ({} px, pixel-pooled AbsRel {:.4})", g.name(), total, sum_e / total as f64);
@@ -91,6 +128,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             |a: &[(f64, usize)]| a.iter().map(|(b, n)| format!("{:+.2} ({})", b / (*n).max(1) as f64, n)).collect::<Vec<_>>().join("  ");
         println!("  near (<5 m) mean ln(pred/gt) by row eighth: {}", f(&near_rows));
         println!("  near (<5 m) mean ln(pred/gt) by column third: {}", f(&near_cols));
+        for (i, (sum, locked, n)) in subpx.iter().enumerate() {
+            let m = (*n).max(1) as f64;
+            println!(
+                "  GT disparity {:.1}-{:.1} px ({n} px): mean predicted {:.2} px, {:.0} % within 0.15 px of an integer",
+                0.5 * i as f64,
+                0.5 * (i + 1) as f64,
+                sum / m,
+                100.0 * *locked as f64 / m
+            );
+        }
         let names = ["0-5 m", "5-10 m", "10-20 m", "20-40 m", "40-80 m", "unmatched", "matched"];
         for (n, a) in names.iter().zip(acc.iter()) {
             if a.2 == 0 {

@@ -307,6 +307,12 @@ pub struct LossConfig {
     /// Default off: the paper's loss is single-scale.
     #[serde(default)]
     pub multi_scale: bool,
+    /// Stereo: leave out of the photometric term the right-view pixels whose match in the left
+    /// view is hidden behind a nearer pixel of the same row or lies outside the image, by the
+    /// current (detached) disparity ([`crate::loss::stereo::visible_in_left`]). Default off: the
+    /// paper's photometric term covers the whole image.
+    #[serde(default)]
+    pub stereo_occlusion_mask: bool,
 }
 
 fn both() -> PretrainGroups {
@@ -531,6 +537,7 @@ impl Config {
                 sfm_auto_mask: true,
                 sfm_geometry: true,
                 multi_scale: false,
+                stereo_occlusion_mask: false,
             },
             pretrain: PretrainConfig {
                 epochs: 20,

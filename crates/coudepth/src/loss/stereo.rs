@@ -38,7 +38,13 @@ pub fn stereo_loss_multiscale(left: &Tensor, right: &Tensor, disps: &[Tensor], c
         let same = (ds[2], ds[3]) == (h, w);
         let full = if same { d.shallow_clone() } else { d.upsample_bilinear2d([h, w], false, None, None) };
         let recon = reconstruct_right_from_left(left, &full);
-        photos.push(photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight).mean(Kind::Float));
+        let e = photometric(&recon, right, cfg.l1_weight, cfg.ssim_weight);
+        photos.push(if cfg.stereo_occlusion_mask {
+            let m = visible_in_left(&full.detach());
+            (e * &m).sum(Kind::Float) / (m.sum(Kind::Float) * s[1]).clamp_min(1.0)
+        } else {
+            e.mean(Kind::Float)
+        });
         let e = if same { edges.shallow_clone() } else { edges.upsample_bilinear2d([ds[2], ds[3]], false, None, None) };
         smooths.push(edge_aware_smoothness(d, &e) / f64::powi(2.0, i as i32));
     }
@@ -47,6 +53,27 @@ pub fn stereo_loss_multiscale(left: &Tensor, right: &Tensor, disps: &[Tensor], c
     let total = &photo + &smooth * cfg.smooth_weight;
     StereoLoss { total, photometric: photo, smoothness: smooth }
 }
+
+/// Whether each right-view pixel's match in the left view is seen there: 1 where the pixel
+/// u (disparity d(u), width fraction, N×1×H×W) lands at u + d(u)·W inside the left image
+/// (≤ W − 1) and no pixel u′ < u of its row lands beyond it by more than
+/// [`OCCLUSION_TOLERANCE_PX`] (max_{u′≤u} (u′ + d(u′)·W) − (u + d(u)·W) ≤ tolerance: a nearer
+/// pixel to its left would cover it in the left view), 0 elsewhere. N×1×H×W, of `disp`'s kind.
+/// A background strip of width d_f − d_b px right of a foreground edge is hidden, as the
+/// geometry of a rectified pair says.
+pub fn visible_in_left(disp: &Tensor) -> Tensor {
+    let w = disp.size()[3];
+    let u = Tensor::arange(w, (disp.kind(), disp.device())).view([1, 1, 1, w]);
+    let lands = u + disp * w as f64;
+    let (reach, _) = lands.cummax(3);
+    let seen = (&reach - &lands).le(OCCLUSION_TOLERANCE_PX);
+    let inside = lands.le((w - 1) as f64);
+    seen.logical_and(&inside).to_kind(disp.kind())
+}
+
+/// How far (pixels) a nearer pixel may land beyond a pixel's match before that match counts
+/// as hidden ([`visible_in_left`]).
+pub const OCCLUSION_TOLERANCE_PX: f64 = 0.5;
 
 #[cfg(test)]
 mod tests {
@@ -72,6 +99,52 @@ mod tests {
         let (a, b) = (single.total.double_value(&[]), multi.total.double_value(&[]));
         assert!((a - b).abs() < 1e-6, "single {a} multi {b}");
         assert_eq!(multi.smoothness.double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn a_strip_right_of_a_nearer_object_and_matches_beyond_the_border_are_hidden() {
+        // One row of 20 px: background at 1 px disparity, a foreground object at columns 5..=8
+        // at 5 px. Background pixel u lands at u + 1; the object's last pixel lands at 8 + 5 =
+        // 13, so background pixels with u + 1 < 13 − 0.5, u = 9, 10, 11, are hidden (a strip of
+        // d_f − d_b − 1 = 3 px beyond the edge: pixel 12 lands at 13, tied, and is seen). Pixel
+        // 19 lands at 20 > W − 1 = 19: outside. Everything else is seen.
+        let w = 20i64;
+        let mut d = vec![1.0f32; w as usize];
+        for x in d.iter_mut().take(9).skip(5) {
+            *x = 5.0;
+        }
+        let disp = Tensor::from_slice(&d).view([1, 1, 1, w]) / w as f64;
+        let m = Vec::<f32>::try_from(visible_in_left(&disp).flatten(0, -1)).unwrap();
+        let hidden: Vec<usize> = m.iter().enumerate().filter(|(_, v)| **v == 0.0).map(|(i, _)| i).collect();
+        assert_eq!(hidden, vec![9, 10, 11, 19]);
+    }
+
+    #[test]
+    fn the_occlusion_mask_leaves_hidden_pixels_out_of_the_photometric_mean() {
+        // The same row (on four rows); a left image of random values and a right image that matches the left
+        // at every seen pixel's disparity but is garbage at the hidden ones: the masked
+        // photometric term (L1 only) is 0, the unmasked one is not.
+        tch::manual_seed(5);
+        let w = 20i64;
+        let mut d = vec![1.0f32; w as usize];
+        for x in d.iter_mut().take(9).skip(5) {
+            *x = 5.0;
+        }
+        // Four identical rows (the SSIM window needs more than one, even at weight 0).
+        let disp = (Tensor::from_slice(&d).view([1, 1, 1, w]) / w as f64).expand([1, 1, 4, w], false).contiguous();
+        let left = Tensor::rand([1, 3, 4, w], (Kind::Float, Device::Cpu));
+        let recon = reconstruct_right_from_left(&left, &disp);
+        let m = visible_in_left(&disp);
+        let right = &recon * &m + (1.0 - &m) * 7.0;
+        let mut c = cfg();
+        c.l1_weight = 1.0;
+        c.ssim_weight = 0.0;
+        c.smooth_weight = 0.0;
+        let plain = stereo_loss(&left, &right, &disp, &c).photometric.double_value(&[]);
+        c.stereo_occlusion_mask = true;
+        let masked = stereo_loss(&left, &right, &disp, &c).photometric.double_value(&[]);
+        assert!(masked.abs() < 1e-6, "masked {masked}");
+        assert!(plain > 0.5, "unmasked {plain}");
     }
 
     #[test]
