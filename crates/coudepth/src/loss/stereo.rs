@@ -26,8 +26,10 @@ pub fn stereo_loss(left: &Tensor, right: &Tensor, disp: &Tensor, cfg: &LossConfi
 /// (width fraction) of scale s, N×1×(H/2^s)×(W/2^s), on the right view's grid. Each is
 /// upsampled bilinearly to H×W for its photometric term (the reconstruction is always at full
 /// resolution); its smoothness is taken at its own resolution against the edge image resized
-/// to it and weighed by 1/2^s. The photometric and smoothness terms are the means over the
-/// scales; total = photometric + β_s·smoothness.
+/// to it and weighed by 1/2^s. Each photometric term is the mean over pixels and channels, or
+/// with `loss.stereo_occlusion_mask` over the pixels [`visible_in_left`] by that scale's
+/// upsampled disparity. The photometric and smoothness terms are the means over the scales;
+/// total = photometric + β_s·smoothness.
 pub fn stereo_loss_multiscale(left: &Tensor, right: &Tensor, disps: &[Tensor], cfg: &LossConfig) -> StereoLoss {
     let s = right.size();
     let (h, w) = (s[2], s[3]);
@@ -121,7 +123,7 @@ mod tests {
 
     #[test]
     fn the_occlusion_mask_leaves_hidden_pixels_out_of_the_photometric_mean() {
-        // The same row (on four rows); a left image of random values and a right image that matches the left
+        // The same row; a left image of random values and a right image that matches the left
         // at every seen pixel's disparity but is garbage at the hidden ones: the masked
         // photometric term (L1 only) is 0, the unmasked one is not.
         tch::manual_seed(5);
