@@ -21,6 +21,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let Learner::Stereo(l) = run.learner(&cfg)? else { return Err("a stereo run".into()) };
     let bands = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0];
+    // Index of the GT depth band of z (metres); the last band takes anything beyond.
+    let band_of = |z: f64| bands.windows(2).position(|r| z >= r[0] && z < r[1]).unwrap_or(4);
     for g in [Group::Outdoor, Group::Weather] {
         let set = TestSet::load(&cfg, g)?;
         let p = protocol_for(&cfg, false, false);
@@ -46,7 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     }
                     let pv = if p.clamp { pv.clamp(p.min_depth, p.max_depth) } else { pv };
                     let (e, b) = ((pv - gv).abs() / gv, (pv / gv).ln());
-                    let band = bands.windows(2).position(|r| gv >= r[0] && gv < r[1]).unwrap_or(4);
+                    let band = band_of(gv);
                     if gv < 5.0 {
                         let r = (8 * v / h) as usize;
                         near_rows[r].0 += b;
@@ -62,7 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         s.1 += usize::from((pd - pd.round()).abs() < 0.15);
                         s.2 += 1;
                     }
-                    let unmatched = u as f64 + x.k.fx * x.baseline / gv > (w - 1) as f64;
+                    let unmatched = u as f64 + gd > (w - 1) as f64;
                     for i in [band, if unmatched { 5 } else { 6 }] {
                         acc[i].0 += e;
                         acc[i].1 += b;
@@ -91,18 +93,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let gtd = dp.where_self(&gtd.isnan(), &gtd);
             let a = coudepth::loss::stereo::stereo_loss(&lt, &rt, &dp, &cfg.loss);
             let b = coudepth::loss::stereo::stereo_loss(&lt, &rt, &gtd, &cfg.loss);
-            let map = |d: &tch::Tensor| {
+            let map = |d: &tch::Tensor| -> Result<Vec<f32>, tch::TchError> {
                 let recon = coudepth::geometry::warp::reconstruct_right_from_left(&lt, d);
                 let e = coudepth::loss::photometric(&recon, &rt, cfg.loss.l1_weight, cfg.loss.ssim_weight);
-                Vec::<f32>::try_from(e.mean_dim(1, false, tch::Kind::Float).flatten(0, -1)).unwrap_or_default()
+                Vec::<f32>::try_from(e.mean_dim(1, false, tch::Kind::Float).flatten(0, -1))
             };
-            let (ep, eg) = (map(&dp), map(&gtd));
+            let (ep, eg) = (map(&dp)?, map(&gtd)?);
             for (i, &z) in gt.data.iter().enumerate() {
                 let z = z as f64;
-                if !(z > p.min_depth && z < p.max_depth) || i >= ep.len() || i >= eg.len() {
+                if !(z > p.min_depth && z < p.max_depth) {
                     continue;
                 }
-                let band = bands.windows(2).position(|r| z >= r[0] && z < r[1]).unwrap_or(4);
+                let band = band_of(z);
                 band_photo[band].0 += ep[i] as f64;
                 band_photo[band].1 += eg[i] as f64;
                 band_photo[band].2 += 1;

@@ -103,6 +103,14 @@ mod tests {
         assert_eq!(multi.smoothness.double_value(&[]), 0.0);
     }
 
+    /// `rows` identical rows of 20 px (1×1×rows×20, width fraction): background at 1 px of
+    /// disparity, a foreground object at columns 5..=8 at 5 px.
+    fn step_disparity(rows: i64) -> Tensor {
+        let w = 20i64;
+        let d: Vec<f32> = (0..w).map(|u| if (5..=8).contains(&u) { 5.0 } else { 1.0 }).collect();
+        (Tensor::from_slice(&d).view([1, 1, 1, w]) / w as f64).expand([1, 1, rows, w], false).contiguous()
+    }
+
     #[test]
     fn a_strip_right_of_a_nearer_object_and_matches_beyond_the_border_are_hidden() {
         // One row of 20 px: background at 1 px disparity, a foreground object at columns 5..=8
@@ -110,13 +118,7 @@ mod tests {
         // 13, so background pixels with u + 1 < 13 − 0.5, u = 9, 10, 11, are hidden (a strip of
         // d_f − d_b − 1 = 3 px beyond the edge: pixel 12 lands at 13, tied, and is seen). Pixel
         // 19 lands at 20 > W − 1 = 19: outside. Everything else is seen.
-        let w = 20i64;
-        let mut d = vec![1.0f32; w as usize];
-        for x in d.iter_mut().take(9).skip(5) {
-            *x = 5.0;
-        }
-        let disp = Tensor::from_slice(&d).view([1, 1, 1, w]) / w as f64;
-        let m = Vec::<f32>::try_from(visible_in_left(&disp).flatten(0, -1)).unwrap();
+        let m = Vec::<f32>::try_from(visible_in_left(&step_disparity(1)).flatten(0, -1)).unwrap();
         let hidden: Vec<usize> = m.iter().enumerate().filter(|(_, v)| **v == 0.0).map(|(i, _)| i).collect();
         assert_eq!(hidden, vec![9, 10, 11, 19]);
     }
@@ -127,14 +129,9 @@ mod tests {
         // at every seen pixel's disparity but is garbage at the hidden ones: the masked
         // photometric term (L1 only) is 0, the unmasked one is not.
         tch::manual_seed(5);
-        let w = 20i64;
-        let mut d = vec![1.0f32; w as usize];
-        for x in d.iter_mut().take(9).skip(5) {
-            *x = 5.0;
-        }
         // Four identical rows (the SSIM window needs more than one, even at weight 0).
-        let disp = (Tensor::from_slice(&d).view([1, 1, 1, w]) / w as f64).expand([1, 1, 4, w], false).contiguous();
-        let left = Tensor::rand([1, 3, 4, w], (Kind::Float, Device::Cpu));
+        let disp = step_disparity(4);
+        let left = Tensor::rand([1, 3, 4, 20], (Kind::Float, Device::Cpu));
         let recon = reconstruct_right_from_left(&left, &disp);
         let m = visible_in_left(&disp);
         let right = &recon * &m + (1.0 - &m) * 7.0;
