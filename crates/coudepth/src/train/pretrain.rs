@@ -152,7 +152,7 @@ pub fn pretrain(
     let mut opt = Adam::new(learner.vs(), cfg.pretrain.lr, cfg.pretrain.beta1, cfg.pretrain.beta2);
     let ck = run_dir.join("checkpoint");
     let mut state = if checkpoint::exists(&ck, "state.json") {
-        let mut s = checkpoint::load(&ck, learner.vs_mut(), &mut opt)?;
+        let s = checkpoint::load_state(&ck)?;
         if s.mode != cfg.mode {
             return Err(Error::config(
                 "mode",
@@ -160,8 +160,23 @@ pub fn pretrain(
             ));
         }
         if s.epoch >= cfg.pretrain.epochs {
+            // Done: only the weights are read, so a finished checkpoint without optimiser
+            // moments (shipped weights, `train::shipped`) loads too.
+            checkpoint::load_model(&ck, learner.vs_mut())?;
             return Ok((learner, s));
         }
+        if !checkpoint::current(&ck).join("optim.safetensors").exists() {
+            return Err(Error::config(
+                "pretrain.epochs",
+                format!(
+                    "{} holds {} finished epochs without optimiser moments (shipped weights); asking for {} cannot continue it — pre-train from scratch in another folder",
+                    ck.display(),
+                    s.epoch,
+                    cfg.pretrain.epochs
+                ),
+            ));
+        }
+        let mut s = checkpoint::load(&ck, learner.vs_mut(), &mut opt)?;
         // A finished run asked for more epochs continues where it stopped.
         s.finished = false;
         tracing::info!("resuming pre-training at epoch {} batch {}", s.epoch, s.batch_in_epoch);
