@@ -110,13 +110,15 @@ mod tests {
     use crate::config::RegUpdate;
     use crate::data::synthetic::{Domain, Sequence};
 
-    /// One step from the same network with a huge D_t (a tracker far below the loss): FT,
-    /// the paper's in-Adam penalty, and the decoupled one. Returns each run's second moments and
-    /// weights after a first plain step (so that θ − θ_{t−1} ≠ 0) and the regularised one.
-    fn second_step(update: Option<RegUpdate>) -> (Vec<Tensor>, Vec<Tensor>) {
+    /// One step from the same network `init` with a huge D_t (a tracker far below the loss):
+    /// FT, the paper's in-Adam penalty, and the decoupled one. Returns each run's second moments
+    /// and weights after a first plain step (so that θ − θ_{t−1} ≠ 0) and the regularised one.
+    fn second_step(init: &Learner, update: Option<RegUpdate>) -> (Vec<Tensor>, Vec<Tensor>) {
         let mut cfg = crate::Config::tiny();
-        crate::rng::seed_torch(0);
-        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        // A copy of one initial network, not a re-seeded one: tests seeding libtorch's global
+        // generator in parallel could change a re-seeded start.
+        let mut learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        learner.vs_mut().copy(init.vs()).unwrap();
         cfg.online.reg_update = update.unwrap_or(RegUpdate::Adam);
         let mut step = ContinualStep::new(&learner, &cfg.online, false);
         let seq = Sequence::new(Domain::parse("city").unwrap(), 1, 3);
@@ -134,13 +136,19 @@ mod tests {
     #[test]
     fn the_decoupled_penalty_stays_out_of_adams_moments() {
         let max_diff = |x: &[Tensor], y: &[Tensor]| x.iter().zip(y).map(|(a, b)| (a - b).abs().max().double_value(&[])).fold(0.0, f64::max);
-        let (v_ft, w_ft) = second_step(None);
-        let (v_adam, _) = second_step(Some(RegUpdate::Adam));
-        let (v_dec, w_dec) = second_step(Some(RegUpdate::Decoupled));
+        let init = Learner::new(&crate::Config::tiny(), tch::Device::Cpu).unwrap();
+        let (v_ft, w_ft) = second_step(&init, None);
+        let (v_adam, _) = second_step(&init, Some(RegUpdate::Adam));
+        let (v_dec, w_dec) = second_step(&init, Some(RegUpdate::Decoupled));
         // In Adam, a penalty gradient of γ·D_t·|θ| (D_t ~ 1e3 here) swamps the second moment …
-        assert!(max_diff(&v_adam, &v_ft) > 1e-6, "the in-Adam penalty left v unchanged");
-        // … decoupled, v is the loss's alone, and the weights still feel the pull.
-        assert_eq!(max_diff(&v_dec, &v_ft), 0.0);
+        let penalty_in_v = max_diff(&v_adam, &v_ft);
+        assert!(penalty_in_v > 1e-6, "the in-Adam penalty left v unchanged");
+        // … decoupled, v is the loss's alone (up to the summation order of libtorch's kernels,
+        // which parallel tests can change by changing the global thread count: ~1e-6 of v), and
+        // the weights still feel the pull.
+        let v_max = v_ft.iter().map(|t| t.abs().max().double_value(&[])).fold(0.0, f64::max);
+        let dec_in_v = max_diff(&v_dec, &v_ft);
+        assert!(dec_in_v <= 1e-4 * v_max, "decoupled v moved by {dec_in_v} (largest v {v_max}; the in-Adam penalty: {penalty_in_v})");
         assert!(max_diff(&w_dec, &w_ft) > 0.0, "the decoupled pull moved nothing");
     }
 
