@@ -457,3 +457,38 @@ fn bench_profiles_the_online_steps_and_times_them_under_contention() {
         assert!(String::from_utf8_lossy(&o.stdout).trim().is_empty(), "a --burn competitor outlived bench --contention");
     }
 }
+
+#[test]
+fn the_demo_starts_its_stereo_half_from_the_shipped_weights() {
+    // The demo's own stereo experiment, shortened only where pre-training does not look
+    // (one online seed, one sequence of two domains, one test sequence), so that the shipped
+    // weights apply; then `--from-scratch` on that folder is refused rather than mixed in.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = out.to_str().unwrap();
+    let printed = ok(&[
+        "demo",
+        "--only",
+        "stereo",
+        "--seeds",
+        "1",
+        "--out",
+        o,
+        "--set",
+        "data.online_sequences=1",
+        "--set",
+        "data.test_sequences=1",
+        "--set",
+        "data.online_order=['residential-overcast', 'residential-night']",
+    ]);
+    assert!(printed.contains("starting from the weights shipped in weights/demo-stereo"), "{printed}");
+    let pre = out.join("stereo").join("pretrain");
+    assert!(pre.join("SHIPPED.md").exists() && !pre.join("pretrain.csv").exists(), "the shipped run was pre-trained again");
+    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../weights/demo-stereo/model.safetensors")).unwrap();
+    assert_eq!(std::fs::read(pre.join("checkpoint").join("model.safetensors")).unwrap(), shipped);
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("Stereo pre-training: the weights shipped in `weights/demo-stereo/`"), "{report}");
+    let again = coudepth(&["demo", "--only", "stereo", "--from-scratch", "--out", o]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("holds the shipped weights"), "{}", String::from_utf8_lossy(&again.stderr));
+}

@@ -22,6 +22,11 @@ pub struct Args {
     /// Run one half only: stereo or sfm (default: both).
     #[arg(long, value_enum)]
     only: Option<coudepth::Mode>,
+    /// Pre-train the stereo network here instead of starting from the weights shipped in
+    /// `weights/demo-stereo/` (which this produced; 15–28 min more on 2 CPU cores: 871 s and 1678 s
+    /// measured on two days).
+    #[arg(long)]
+    from_scratch: bool,
     #[command(flatten)]
     opts: RunOptions,
 }
@@ -62,8 +67,10 @@ pub fn run(a: Args) -> Result<()> {
         spec.seeds = (0..a.seeds.max(1)).collect();
         spec.set.extend(a.opts.overrides.iter().cloned());
         let out = a.out.join(name);
+        let origin = if mode == coudepth::Mode::Stereo { stereo_start(&spec, &out, a.from_scratch)? } else { String::new() };
         let md = super::run::run_spec(spec, &out, a.opts.device.as_deref(), a.opts.threads)?;
         println!("{md}");
+        report.push_str(&origin);
         report.push_str(&md);
         report.push_str(&format!("\nFigures of this experiment are in `{name}/`.\n\n"));
     }
@@ -71,6 +78,41 @@ pub fn run(a: Args) -> Result<()> {
     std::fs::write(a.out.join("report.md"), &report)?;
     println!("report: {} (wall time {:.0} s)", a.out.join("report.md").display(), t0.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// Where the stereo half's pre-trained network comes from: the shipped weights, installed into
+/// `out/pretrain/` unless `from_scratch`, a `--set` changes what pre-training would do, or the
+/// folder already holds a pre-training. Returns the report's line saying which.
+fn stereo_start(spec: &Spec, out: &std::path::Path, from_scratch: bool) -> Result<String> {
+    let shipped = coudepth::train::shipped::DEMO_STEREO;
+    let pre = out.join("pretrain");
+    let installed = pre.join("SHIPPED.md").exists();
+    if from_scratch && installed {
+        anyhow::bail!("{} holds the shipped weights; give --from-scratch another --out", pre.display());
+    }
+    if coudepth::train::checkpoint::exists(&pre.join("checkpoint"), "state.json") {
+        return Ok(if installed {
+            format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name)
+        } else {
+            "Stereo pre-training: trained in this folder.\n\n".into()
+        });
+    }
+    if from_scratch {
+        return Ok("Stereo pre-training: from scratch (`--from-scratch`).\n\n".into());
+    }
+    let cfg = spec.config()?;
+    let differ = shipped.differences(&cfg)?;
+    if !differ.is_empty() {
+        println!(
+            "stereo: {} differ from the shipped weights' pre-training; pre-training from scratch (15–28 min on 2 CPU cores)",
+            differ.join(", ")
+        );
+        return Ok(format!("Stereo pre-training: from scratch ({} differ from the shipped weights').\n\n", differ.join(", ")));
+    }
+    mkdir(&pre)?;
+    shipped.install(&cfg, &pre)?;
+    println!("stereo: starting from the weights shipped in weights/{} (`--from-scratch` re-trains them)", shipped.name);
+    Ok(format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name))
 }
 
 fn write_time(s: &mut String, secs: f64) -> std::fmt::Result {

@@ -9,6 +9,7 @@ pub mod learner;
 pub mod online;
 pub mod pretrain;
 pub mod run_dir;
+pub mod shipped;
 pub mod step;
 
 pub use adam::Adam;

@@ -1,0 +1,23 @@
+//! The weights shipped for the demo's stereo half (`weights/demo-stereo/`) are what the issue
+//! asked of them: installed as a run's pre-training they load and, on the outdoor synthetic
+//! test set, give metric AbsRel ≤ 0.15, far below a constant depth and the untrained network.
+
+use coudepth::config::Group;
+use coudepth::eval::suite::{TestSet, suite};
+use coudepth::train::shipped::DEMO_STEREO;
+
+#[test]
+fn the_shipped_stereo_network_beats_0_15_outdoors_and_both_baselines() {
+    let cfg = DEMO_STEREO.config().unwrap();
+    let d = tempfile::tempdir().unwrap();
+    DEMO_STEREO.install(&cfg, d.path()).unwrap();
+    let (learner, _) = coudepth::train::pretrain::pretrain(&cfg, d.path(), None, &mut |_| panic!("the shipped run trained")).unwrap();
+    let sets = [TestSet::load(&cfg, Group::Outdoor).unwrap()];
+    let s = suite(&cfg, &[("shipped", &learner)], &sets, true).unwrap();
+    let abs_rel = |row: &str| s.rows.iter().find(|(n, _)| n == row).unwrap().1["outdoor"].mean.abs_rel;
+    let (shipped, constant, untrained) = (abs_rel("shipped"), abs_rel("constant"), abs_rel("untrained"));
+    // Issue 17, must-show 1. Measured when shipped: 0.1468, constant 0.6932, untrained 0.8556;
+    // other CPU classes' kernels move the third decimal at most.
+    assert!(shipped <= 0.15, "shipped network outdoor AbsRel {shipped:.4}");
+    assert!(shipped < 0.3 * constant && shipped < 0.3 * untrained, "{shipped:.4} against constant {constant:.4}, untrained {untrained:.4}");
+}
