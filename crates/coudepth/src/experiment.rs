@@ -94,7 +94,9 @@ pub struct Cell {
     pub tdp: EvalResult,
     /// Final model on the other group's test set.
     pub ndp: EvalResult,
-    /// After each domain of the stream: (domain, TDP AbsRel, NDP AbsRel).
+    /// After each domain of the stream: (domain, TDP AbsRel, NDP AbsRel). Evaluated for the
+    /// first seed only (the report's forgetting curve); empty for the other seeds, whose
+    /// snapshots stay in `online/<method>-s<seed>/domains/` for `coudepth eval`.
     pub after_domain: Vec<(String, f64, f64)>,
     /// Samples stored in the replay memory at the end.
     pub stored: usize,
@@ -229,7 +231,10 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             on_event(Event::Evaluating(method.name()));
             let (tdp, ndp) = eval_pair(&c, &l, &sets)?;
             let mut after_domain = Vec::new();
-            for (domain, model) in RunDir::new(&dir).domain_snapshots()? {
+            // Only the first seed's curve is reported; evaluating the others' snapshots took
+            // a fifth of the demo's stereo half at 192x128 (4 s an evaluation, 6 per run).
+            let snapshots = if seed == spec.seeds[0] { RunDir::new(&dir).domain_snapshots()? } else { Vec::new() };
+            for (domain, model) in snapshots {
                 let sl = RunDir::learner_from(&c, &model)?;
                 let (t, n) = eval_pair(&c, &sl, &sets)?;
                 after_domain.push((domain, t.mean.abs_rel, n.mean.abs_rel));
