@@ -87,15 +87,13 @@ fn stereo_start(spec: &Spec, out: &std::path::Path, from_scratch: bool) -> Resul
     let shipped = coudepth::train::shipped::DEMO_STEREO;
     let pre = out.join("pretrain");
     let installed = pre.join("SHIPPED.md").exists();
+    let from_shipped =
+        format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name);
     if from_scratch && installed {
         anyhow::bail!("{} holds the shipped weights; give --from-scratch another --out", pre.display());
     }
     if coudepth::train::checkpoint::exists(&pre.join("checkpoint"), "state.json") {
-        return Ok(if installed {
-            format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name)
-        } else {
-            "Stereo pre-training: trained in this folder.\n\n".into()
-        });
+        return Ok(if installed { from_shipped } else { "Stereo pre-training: trained in this folder.\n\n".into() });
     }
     if from_scratch {
         return Ok("Stereo pre-training: from scratch (`--from-scratch`).\n\n".into());
@@ -112,7 +110,7 @@ fn stereo_start(spec: &Spec, out: &std::path::Path, from_scratch: bool) -> Resul
     mkdir(&pre)?;
     shipped.install(&cfg, &pre)?;
     println!("stereo: starting from the weights shipped in weights/{} (`--from-scratch` re-trains them)", shipped.name);
-    Ok(format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name))
+    Ok(from_shipped)
 }
 
 fn write_time(s: &mut String, secs: f64) -> std::fmt::Result {
