@@ -52,9 +52,12 @@ pub fn exists(dir: &Path, state_name: &str) -> bool {
     current(dir).join(state_name).exists()
 }
 
+/// The tensor group holding Adam's moments (`optim.safetensors`).
+const OPTIM: &str = "optim";
+
 /// Writes a checkpoint into `dir`.
 pub fn save(dir: &Path, vs: &nn::VarStore, opt: &Adam, state: &State) -> Result<()> {
-    save_parts(dir, vs, &[("optim", opt.state_tensors())], "state.json", state)
+    save_parts(dir, vs, &[(OPTIM, opt.state_tensors())], "state.json", state)
 }
 
 /// Reads `state.json` of a checkpoint.
@@ -82,11 +85,16 @@ pub fn load_model(dir: &Path, vs: &mut nn::VarStore) -> Result<()> {
     vs.load(&mp).map_err(|e| Error::Data { path: mp.clone(), message: e.to_string() })
 }
 
+/// Whether the checkpoint `dir` holds optimiser moments (shipped weights do not).
+pub fn has_optimiser(dir: &Path) -> bool {
+    current(dir).join(format!("{OPTIM}.safetensors")).exists()
+}
+
 /// Loads model, optimiser and state.
 pub fn load(dir: &Path, vs: &mut nn::VarStore, opt: &mut Adam) -> Result<State> {
     let state = load_state(dir)?;
     load_model(dir, vs)?;
-    opt.load_state(load_group(dir, "optim")?, state.step)?;
+    opt.load_state(load_group(dir, OPTIM)?, state.step)?;
     Ok(state)
 }
 

@@ -165,7 +165,7 @@ pub fn pretrain(
             checkpoint::load_model(&ck, learner.vs_mut())?;
             return Ok((learner, s));
         }
-        if !checkpoint::current(&ck).join("optim.safetensors").exists() {
+        if !checkpoint::has_optimiser(&ck) {
             return Err(Error::config(
                 "pretrain.epochs",
                 format!(
