@@ -75,6 +75,17 @@ impl Lcg {
     }
 }
 
+/// Polls `child` every 10 ms until `done()` holds; whether the child exited first.
+fn poll_until(child: &mut std::process::Child, mut done: impl FnMut() -> bool) -> bool {
+    while !done() {
+        if child.try_wait().unwrap().is_some() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    false
+}
+
 #[test]
 fn sigkill_at_random_moments_never_breaks_the_state() {
     let dir = tempfile::tempdir().unwrap();
@@ -88,18 +99,20 @@ fn sigkill_at_random_moments_never_breaks_the_state() {
     let mut rng = Lcg(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1) | 1);
     let mut last_steps = 0i64;
     let mut kills = 0;
+    // Whether any round so far left a saved state; from then on one must exist after every kill.
+    let mut ever_saved = false;
     for round in 0..5 {
         let mut child = bin().args(args()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         let wait = Duration::from_secs_f64(0.4 + 1.6 * rng.next());
-        let t0 = Instant::now();
-        let mut exited = false;
-        while t0.elapsed() < wait {
-            if child.try_wait().unwrap().is_some() {
-                exited = true;
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        // Until a first state is saved, the random moment counts from that save (a kill before
+        // the first save has its own test); a slow start on a loaded machine must not use up the
+        // rounds.
+        let t_start = Instant::now();
+        let exited =
+            poll_until(&mut child, || ever_saved || state.join("checkpoint").exists() || t_start.elapsed() > Duration::from_secs(300)) || {
+                let t0 = Instant::now();
+                poll_until(&mut child, || t0.elapsed() >= wait)
+            };
         if exited {
             break;
         }
@@ -108,9 +121,10 @@ fn sigkill_at_random_moments_never_breaks_the_state() {
         kills += 1;
         let saved = state.join("checkpoint").exists() || state.join("checkpoint.old").exists();
         if !saved {
-            assert_eq!(round, 0, "a state existed before and is gone after a kill");
+            assert!(!ever_saved, "round {round}: a state existed before and is gone after a kill");
             continue;
         }
+        ever_saved = true;
         // The state loads, its replay samples are all intact (size, checksum, decodable).
         let r = check(&state, &pre);
         let steps = r["steps"].as_i64().unwrap();
