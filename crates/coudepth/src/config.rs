@@ -6,8 +6,8 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, LrSchedule, Method, Mixing, Mode, Network, Policy, Precision, PretrainGroups, RegUpdate,
-    ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy, Precision,
+    PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -132,6 +132,11 @@ pub struct DataConfig {
     /// issue 17; configs written without the field read as `rich`).
     #[serde(default = "default_texture")]
     pub texture: Texture,
+    /// Synthetic world: how the camera moves (`steady`, the default, or `rich`: lane changes,
+    /// pitching ground and roll outdoors, pan, tilt and roll indoors); configs written without
+    /// the field read as `steady`.
+    #[serde(default = "default_motion")]
+    pub motion: Motion,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
     pub online_group: Group,
     /// The other pre-training group (NDP is measured on it).
@@ -358,6 +363,10 @@ fn default_stereo_input() -> StereoInput {
     StereoInput::Concat
 }
 
+fn default_motion() -> Motion {
+    Motion::Steady
+}
+
 fn default_texture() -> Texture {
     Texture::Rich
 }
@@ -497,6 +506,7 @@ impl Config {
                 frame_gap_indoor: 1,
                 camera_shake: 0.0,
                 texture: Texture::Rich,
+                motion: Motion::Steady,
                 online_group: Group::Outdoor,
                 other_group: Group::Indoor,
                 pretrain_groups: PretrainGroups::Both,

@@ -363,6 +363,22 @@ choice!(
 );
 
 choice!(
+    /// How the synthetic camera moves (`data.motion`).
+    Motion, "synthetic camera motion" {
+        /// The world before issue 17's decision: outdoors near-pure forward translation (a
+        /// 0.25 m sway in the lane, heading within 2°, pitch within 0.7°); indoors a walk
+        /// with a slow pan. The default while the shipped weights were trained on it.
+        Steady = "steady",
+        /// Motion that rotates the way real footage does. Outdoors: lane changes (lateral
+        /// amplitude up to 1.75 m, the heading follows the path, up to 17°), pitching ground
+        /// (two bumps, 1.7 and 3.1 rad/s, about 1.7° together) and body roll (0.7°). Indoors: the walk
+        /// with a faster pan added (±6° at 1.2 rad/s), tilt (±3.4° at 1.1 rad/s) and
+        /// hand-held roll (±4.6°).
+        Rich = "rich",
+    }
+);
+
+choice!(
     /// What the stereo disparity network sees (`model.stereo_input`).
     StereoInput, "stereo network input" {
         /// concat(left, right), 6 channels: the paper's network (METHOD.md §1.1).

@@ -13,7 +13,7 @@
 use super::sample::Sample;
 use super::synthetic::{Domain, Look, SceneKind, Sequence};
 pub use crate::config::Group;
-use crate::config::{Config, DataConfig, Mode, Texture};
+use crate::config::{Config, DataConfig, Mode, Motion, Texture};
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 
@@ -174,25 +174,26 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
 }
 
 /// Builds sequences on demand and keeps them (scene layouts are cheap but not free), all with
-/// the same camera shake and texture.
+/// the same camera motion, shake and texture.
 pub struct World {
     cache: HashMap<(Domain, u64, usize), Sequence>,
     shake: f64,
     texture: Texture,
+    motion: Motion,
 }
 
 impl World {
-    /// An empty cache for the world of `data`: every sequence gets its camera shake
-    /// (`data.camera_shake`, radians) and surface texture (`data.texture`).
+    /// An empty cache for the world of `data`: every sequence gets its camera motion
+    /// (`data.motion`), shake (`data.camera_shake`, radians) and surface texture (`data.texture`).
     pub fn new(data: &DataConfig) -> Self {
-        World { cache: HashMap::new(), shake: data.camera_shake, texture: data.texture }
+        World { cache: HashMap::new(), shake: data.camera_shake, texture: data.texture, motion: data.motion }
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
-        let (shake, texture) = (self.shake, self.texture);
+        let (shake, texture, motion) = (self.shake, self.texture, self.motion);
         self.cache
             .entry((f.domain, f.seed, f.frames))
-            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_shake(shake).with_texture(texture))
+            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_motion(motion).with_shake(shake).with_texture(texture))
     }
 }
 

@@ -92,6 +92,11 @@ pub struct Layout {
     pub sky: bool,
     /// Road half-width (outdoor) in metres.
     pub road_half: f64,
+    /// Outdoor: the lateral band `[lo, hi]` (x, metres) that no parked or moving car and no
+    /// pedestrian of the layout reaches, less a margin for the ego car's body (1 m from cars,
+    /// 0.5 m from people): where [`super::Motion::Rich`]'s lane changes may take the camera.
+    /// Indoor: `[0, 0]`.
+    pub clear: [f64; 2],
     /// Room half extents (indoor); the floor is at y = 0, the room centred on x = z = 0.
     pub room: Option<[f64; 3]>,
 }
@@ -148,13 +153,18 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
     let mut objects = Vec::new();
     let mut unbounded = Vec::new();
     let mut road_half = 0.0;
+    let mut clear = [0.0, 0.0];
     let mut room = None;
+    // Half the widest car body (`car`: 1.6–1.9 m) plus the ego car's margin.
+    let car_clear = 0.95 + 1.0;
     let z0 = -30.0;
     let z1 = length + 120.0;
     match kind {
         SceneKind::City => {
             let road = rng.range(5.5, 7.5);
             road_half = road;
+            // Parked cars at ±(road − 1.2), traffic at −0.4·road ± 0.3.
+            clear = [-0.4 * road + 0.3 + car_clear, road - 1.2 - car_clear];
             unbounded.push(ground(rng, road, [0.55, 0.53, 0.5]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -206,6 +216,8 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
         SceneKind::Residential => {
             let road = rng.range(3.5, 4.5);
             road_half = road;
+            // Parked cars at ±(road − 1.1), traffic at −0.5·road.
+            clear = [-0.5 * road + car_clear, road - 1.1 - car_clear];
             unbounded.push(ground(rng, road, [0.25, 0.45, 0.2]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -245,6 +257,8 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
         SceneKind::Highway => {
             let road = rng.range(8.0, 11.0);
             road_half = road;
+            // Traffic in lanes 0..2 (x up to 1), the ego lane and the kerb beyond.
+            clear = [1.0 + car_clear, road - 1.2];
             unbounded.push(ground(rng, road, [0.45, 0.42, 0.25]));
             for side in [-1.0, 1.0] {
                 let m = mat(rng.next_u64(), Pattern::Stripes(2.0), [0.55, 0.55, 0.55], [0.75, 0.75, 0.75], 0.2);
@@ -282,6 +296,8 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
         SceneKind::Campus => {
             let road = rng.range(2.0, 3.0);
             road_half = road;
+            // People walk at |x| ≥ 1.2 (radius 0.22).
+            clear = [-(1.2 - 0.22 - 0.5), 1.2 - 0.22 - 0.5];
             unbounded.push(ground(rng, road, [0.2, 0.5, 0.18]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -320,7 +336,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
             room = Some(indoor_layout(kind, rng, &mut objects, &mut unbounded));
         }
     }
-    Layout { objects, unbounded, sky: !kind.indoor(), road_half, room }
+    Layout { objects, unbounded, sky: !kind.indoor(), road_half, clear, room }
 }
 
 /// Half extents (x, y, z) in metres of an indoor scene's room.

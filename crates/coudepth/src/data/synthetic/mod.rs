@@ -13,7 +13,7 @@ pub mod texture;
 pub use layouts::SceneKind;
 pub use render::{Look, View};
 
-pub use crate::config::Texture;
+pub use crate::config::{Motion, Texture};
 use crate::data::sample::{StereoSample, VideoSample};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
@@ -124,6 +124,14 @@ pub struct Sequence {
     phases: [f64; 8],
     shake: f64,
     texture: Texture,
+    motion: Motion,
+}
+
+/// The image's downward direction (world, y up) of a camera with heading `yaw` rolled by `roll`
+/// (radians) about its optical axis; [`Pose::looking`] orthogonalises it against the forward
+/// direction. `roll` 0 gives straight down.
+fn rolled_down(yaw: f64, roll: f64) -> [f64; 3] {
+    [roll.sin() * yaw.cos(), -roll.cos(), -roll.sin() * yaw.sin()]
 }
 
 impl Sequence {
@@ -137,7 +145,14 @@ impl Sequence {
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
         }
-        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0, texture: Texture::Rich }
+        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0, texture: Texture::Rich, motion: Motion::Steady }
+    }
+
+    /// The same scene with the camera moving as `motion` says (default [`Motion::Steady`]); the
+    /// layout, and so every surface, does not change.
+    pub fn with_motion(mut self, motion: Motion) -> Self {
+        self.motion = motion;
+        self
     }
 
     /// The same scene with an extra pitch, yaw and roll oscillation of amplitude `radians` about
@@ -175,7 +190,7 @@ impl Sequence {
     fn steady_world_from_left(&self, i: usize) -> Pose {
         let t = self.time(i);
         let p = &self.phases;
-        let down = [0.0, -1.0, 0.0];
+        let rich = self.motion == Motion::Rich;
         match self.layout.room {
             None => {
                 let road = self.layout.road_half;
@@ -188,13 +203,26 @@ impl Sequence {
                 // Speed varies smoothly (stop-and-go in the city); lateral sway within the lane.
                 let s = self.rig.speed;
                 let z = s * t + 0.15 * s / 0.4 * (0.4 * t + p[0]).sin() - 0.15 * s / 0.4 * p[0].sin();
-                let x = lane + 0.25 * (0.3 * t + p[1]).sin();
-                let dxdz = 0.25 * 0.3 * (0.3 * t + p[1]).cos() / s.max(0.1);
+                let (mut x, mut dxdz) = (lane + 0.25 * (0.3 * t + p[1]).sin(), 0.25 * 0.3 * (0.3 * t + p[1]).cos() / s.max(0.1));
+                let (mut pitch, mut roll) = (0.012 * (1.3 * t + p[3]).sin(), 0.0);
+                let mut y = self.rig.height + 0.02 * (2.1 * t + p[4]).sin();
+                if rich {
+                    // Lane changes: a lateral swing of amplitude `a` (metres) at 0.6 rad/s across
+                    // the band no car or pedestrian enters (`Layout::clear`); the heading follows
+                    // the path (dx/dz ≤ a·0.6/s ≤ 0.3 rad).
+                    let [lo, hi] = self.layout.clear;
+                    let a = 1.75f64.min(0.5 * (hi - lo).max(0.0)).min(0.5 * s);
+                    x = 0.5 * (lo + hi) + a * (0.6 * t + p[1]).sin();
+                    dxdz = a * 0.6 * (0.6 * t + p[1]).cos() / s.max(0.1);
+                    // Pitching ground: two bumps; the body heaves with the slower one.
+                    pitch = 0.02 * (1.7 * t + p[3]).sin() + 0.01 * (3.1 * t + p[5]).sin();
+                    y = self.rig.height + 0.04 * (1.7 * t + p[3] + 0.5).sin();
+                    // Body roll with the lane change.
+                    roll = 0.012 * (0.6 * t + p[1] + 0.3).sin();
+                }
                 let yaw = dxdz.atan() + 0.03 * (0.7 * t + p[2]).sin();
-                let pitch = 0.012 * (1.3 * t + p[3]).sin();
                 let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
-                let y = self.rig.height + 0.02 * (2.1 * t + p[4]).sin();
-                Pose::looking([x, y, z], fwd, down)
+                Pose::looking([x, y, z], fwd, rolled_down(yaw, roll))
             }
             Some(room) => {
                 let free_x = (room[0] - 1.3).max(0.25);
@@ -214,13 +242,19 @@ impl Sequence {
                     let dz = free_z * a.cos();
                     (x, z, dx.atan2(dz))
                 };
-                let yaw = yaw0 + 0.45 * (0.35 * t + p[2]).sin();
-                let pitch = -0.28 + 0.1 * (0.5 * t + p[3]).sin();
+                let mut yaw = yaw0 + 0.45 * (0.35 * t + p[2]).sin();
+                let mut pitch = -0.28 + 0.1 * (0.5 * t + p[3]).sin();
+                let mut roll = 0.03 * (0.8 * t + p[5]).sin();
+                if rich {
+                    // A hand-held camera: a faster pan and tilt on top of the slow look-around,
+                    // and roll.
+                    yaw += 0.1 * (1.2 * t + p[6]).sin();
+                    pitch += 0.06 * (1.1 * t + p[7]).sin();
+                    roll = 0.08 * (0.8 * t + p[5]).sin();
+                }
                 let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
-                let roll = 0.03 * (0.8 * t + p[5]).sin();
-                let d = [roll.sin() * yaw.cos(), -roll.cos(), -roll.sin() * yaw.sin()];
                 let y = self.rig.height + 0.05 * (0.9 * t + p[4]).sin();
-                Pose::looking([x, y, z], fwd, d)
+                Pose::looking([x, y, z], fwd, rolled_down(yaw, roll))
             }
         }
     }
@@ -332,7 +366,7 @@ mod tests {
             material: grey(),
             velocity: [0.0; 3],
         };
-        let layout = Layout { objects: vec![], unbounded: vec![wall], sky: false, road_half: 0.0, room: None };
+        let layout = Layout { objects: vec![], unbounded: vec![wall], sky: false, road_half: 0.0, clear: [0.0; 2], room: None };
         let k = Intrinsics::from_normalized(0.6, 0.8, 0.5, 0.5, 40, 30);
         let pose = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
         let v = render::render(&layout, Look::Clear, false, 0.0, &pose, &k, 0, Texture::Rich);
@@ -345,7 +379,7 @@ mod tests {
         // camera. Project that point with K: the depth at that pixel must be its z.
         let c = [0.7, 0.3, 6.0];
         let sphere = Object { shape: Shape::Sphere { c, r: 1.0 }, material: grey(), velocity: [0.0; 3] };
-        let layout = Layout { objects: vec![sphere], unbounded: vec![], sky: true, road_half: 0.0, room: None };
+        let layout = Layout { objects: vec![sphere], unbounded: vec![], sky: true, road_half: 0.0, clear: [0.0; 2], room: None };
         let k = Intrinsics::from_normalized(0.8, 1.0, 0.5, 0.5, 96, 64);
         let world_from_cam = Pose::looking([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
         let v = render::render(&layout, Look::Clear, false, 0.0, &world_from_cam, &k, 0, Texture::Rich);
@@ -437,14 +471,116 @@ mod tests {
         }
     }
 
+    /// Rotation angles (radians) between consecutive frames of `seq`, sorted.
+    fn frame_to_frame_rotations(seq: &Sequence) -> Vec<f64> {
+        let mut r: Vec<f64> = (0..seq.frames - 1).map(|i| seq.t_from_t1(i).rotation_angle()).collect();
+        r.sort_by(f64::total_cmp);
+        r
+    }
+
+    /// |change| of `angle` (radians) between consecutive frames of `seq`, sorted.
+    fn per_frame_change(seq: &Sequence, angle: fn(&Pose) -> f64) -> Vec<f64> {
+        let mut r: Vec<f64> =
+            (0..seq.frames - 1).map(|i| (angle(&seq.world_from_left(i + 1)) - angle(&seq.world_from_left(i))).abs()).collect();
+        r.sort_by(f64::total_cmp);
+        r
+    }
+
+    /// Elevation of a camera's optical axis above the horizon (world y is up), radians.
+    fn elevation(p: &Pose) -> f64 {
+        p.rotate([0.0, 0.0, 1.0])[1].asin()
+    }
+
+    /// Roll of a camera: the elevation of its x axis (world y is up), radians.
+    fn roll(p: &Pose) -> f64 {
+        p.rotate([1.0, 0.0, 0.0])[1].asin()
+    }
+
+    #[test]
+    fn rich_motion_changes_lanes_on_the_road_and_rotates_more_than_steady_motion() {
+        let frames = 300;
+        for kind in SceneKind::ALL.iter().copied() {
+            let domain = Domain { kind, look: Look::Clear };
+            let steady = Sequence::new(domain, 5, frames);
+            let rich = steady.clone().with_motion(Motion::Rich);
+            // Only the motion changes: the same camera rig and scene.
+            assert_eq!(steady.layout.road_half, rich.layout.road_half);
+            let p90 = |v: &[f64]| v[v.len() * 9 / 10];
+            if kind.indoor() {
+                // Indoors the steady walk already pans (0.1 rad a frame at its 90th percentile):
+                // the rich motion adds tilt (the forward axis's elevation moves at up to 0.05 +
+                // 0.066 rad/s instead of 0.05) and roll (0.064 rad/s instead of 0.024).
+                let (ts, tr) = (per_frame_change(&steady, elevation), per_frame_change(&rich, elevation));
+                assert!(p90(&tr) >= 1.5 * p90(&ts), "{kind:?}: tilt per frame p90 {} rich vs {} steady", p90(&tr), p90(&ts));
+                let (ls, lr) = (per_frame_change(&steady, roll), per_frame_change(&rich, roll));
+                assert!(p90(&lr) >= 2.0 * p90(&ls), "{kind:?}: roll per frame p90 {} rich vs {} steady", p90(&lr), p90(&ls));
+                // The walk is the steady one: the same camera centres.
+                for i in [0, 77, frames - 1] {
+                    let (a, b) = (steady.world_from_left(i).t, rich.world_from_left(i).t);
+                    assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-12), "{kind:?} frame {i}: the walk changed");
+                }
+                continue;
+            }
+            // Outdoors the steady camera barely rotates; the rich one at least doubles the 90th
+            // percentile of its frame-to-frame rotation.
+            let (rs, rr) = (frame_to_frame_rotations(&steady), frame_to_frame_rotations(&rich));
+            assert!(p90(&rr) >= 2.0 * p90(&rs), "{kind:?}: rotation per frame p90 {} rich vs {} steady", p90(&rr), p90(&rs));
+            // Outdoors the camera stays on the road, 1.95 m clear of every car's centre line and
+            // 0.7 m of every pedestrian's (the lanes and walks of layouts.rs), looks within
+            // 0.3 + 0.03 rad of the road's direction (+z) and changes lanes where the road has
+            // room: the lateral range covers 1.5× the swing's amplitude
+            // min(1.75, half the clear band, 0.5·speed) metres.
+            let road = rich.layout.road_half;
+            let xs: Vec<f64> = (0..frames).map(|i| rich.world_from_left(i).t[0]).collect();
+            assert!(xs.iter().all(|x| x.abs() <= road - 1.2 + 1e-9), "{kind:?}: off the road (half width {road})");
+            let (cars, people): (&[f64], &[f64]) = match kind {
+                SceneKind::City => (&[road - 1.2, -road + 1.2, -0.4 * road - 0.3, -0.4 * road + 0.3], &[]),
+                SceneKind::Residential => (&[road - 1.1, -road + 1.1, -0.5 * road], &[]),
+                SceneKind::Highway => (&[1.0], &[]),
+                _ => (&[], &[1.2, -1.2]),
+            };
+            for x in &xs {
+                assert!(cars.iter().all(|c| (x - c).abs() >= 1.95 - 1e-9), "{kind:?}: x {x} within 1.95 m of a car lane {cars:?}");
+                assert!(people.iter().all(|c| (x - c).abs() >= 0.7 - 1e-9), "{kind:?}: x {x} within 0.7 m of a walk {people:?}");
+            }
+            // Highway lanes beyond x = 1 and the city's kerb side are clear of traffic.
+            if kind == SceneKind::Highway {
+                assert!(xs.iter().all(|x| *x >= 2.95 - 1e-9));
+            }
+            let span = xs.iter().copied().fold(f64::MIN, f64::max) - xs.iter().copied().fold(f64::MAX, f64::min);
+            let [lo, hi] = rich.layout.clear;
+            let a = 1.75f64.min(0.5 * (hi - lo)).min(0.5 * rich.rig.speed);
+            assert!(span >= 1.5 * a, "{kind:?}: lateral span {span} m for a swing of {a} m");
+            if matches!(kind, SceneKind::City | SceneKind::Highway) {
+                assert!(a >= 1.0, "{kind:?}: a lane change needs room, swing {a} m");
+            }
+            for i in 0..frames {
+                let z = rich.world_from_left(i).rotate([0.0, 0.0, 1.0]);
+                let heading = z[0].atan2(z[2]);
+                assert!(heading.abs() <= 0.33 + 1e-9, "{kind:?} frame {i}: heading {heading} rad");
+            }
+        }
+    }
+
     #[test]
     fn warping_frame_t1_into_t_with_gt_depth_and_pose_reconstructs_t() {
         // Highway and campus are left out: fast lane markings without anti-aliasing, many moving
         // objects and smooth grass make their no-motion error small (ratio ~0.5–0.8 there).
-        // The second pass shakes the camera (data.camera_shake): the rendered pair and its
-        // ground-truth pose must still agree.
-        for (name, shake) in [("rooms", 0.0), ("office", 0.0), ("residential", 0.0), ("city", 0.0), ("rooms", 0.1), ("city", 0.1)] {
-            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_shake(shake);
+        // The later passes shake the camera (data.camera_shake) or move it with the rich motion
+        // (data.motion): the rendered pair and its ground-truth pose must still agree.
+        let (steady, rich) = (Motion::Steady, Motion::Rich);
+        for (name, shake, motion) in [
+            ("rooms", 0.0, steady),
+            ("office", 0.0, steady),
+            ("residential", 0.0, steady),
+            ("city", 0.0, steady),
+            ("rooms", 0.1, steady),
+            ("city", 0.1, steady),
+            ("rooms", 0.0, rich),
+            ("residential", 0.0, rich),
+            ("city", 0.0, rich),
+        ] {
+            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_shake(shake).with_motion(motion);
             let s = seq.video(5, 128, 96);
             let (w, h) = (128i64, 96i64);
             let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data).view([1, 1, h, w]).to_kind(Kind::Double);
