@@ -6,7 +6,7 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy, Precision,
+    Contention, Crop, Dataset, FrameCodec, Group, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy, Precision,
     PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
@@ -235,6 +235,15 @@ pub struct ModelConfig {
     /// as the 0.01 on the pose outputs does.
     #[serde(default = "one")]
     pub intrinsics_scale: f64,
+    /// SfM, learned intrinsics: predicted per pair by the pose network's head (`pair`, the
+    /// default) or one learned K for the camera (`camera`); configs written without the field
+    /// read as `pair`.
+    #[serde(default = "default_intrinsics_model")]
+    pub intrinsics_model: IntrinsicsModel,
+}
+
+fn default_intrinsics_model() -> IntrinsicsModel {
+    IntrinsicsModel::Pair
 }
 
 fn one() -> f64 {
@@ -535,6 +544,7 @@ impl Config {
                 pose_head_channels: 256,
                 learn_intrinsics: true,
                 intrinsics_scale: 1.0,
+                intrinsics_model: IntrinsicsModel::Pair,
             },
             loss: LossConfig {
                 l1_weight: 0.15,

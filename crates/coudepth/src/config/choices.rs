@@ -379,6 +379,20 @@ choice!(
 );
 
 choice!(
+    /// Where learned SfM intrinsics come from (`model.intrinsics_model`, with
+    /// `model.learn_intrinsics = true`).
+    IntrinsicsModel, "learned intrinsics model" {
+        /// The pose network's head predicts K for every pair (Gordon et al. 2019; METHOD.md
+        /// §1.2; the default).
+        Pair = "pair",
+        /// One K for the camera: four learned numbers shared by every pair, through the same
+        /// mappings as the head's (Fang et al. 2022 learn K per sequence). The weak evidence
+        /// each pair gives about K adds up over all pairs instead of being re-guessed per pair.
+        Camera = "camera",
+    }
+);
+
+choice!(
     /// What the stereo disparity network sees (`model.stereo_input`).
     StereoInput, "stereo network input" {
         /// concat(left, right), 6 channels: the paper's network (METHOD.md §1.1).

@@ -15,7 +15,15 @@ pub struct PoseNet {
     c4: nn::Conv2D,
     /// Multiplier of the four raw intrinsics outputs (1 = METHOD.md §1.2).
     pub intrinsics_scale: f64,
+    /// `model.intrinsics_model = "camera"`: the four raw intrinsics numbers (4, divided by
+    /// [`CAMERA_K_GAIN`]) shared by every pair, in place of the head's last four outputs.
+    camera: Option<Tensor>,
 }
+
+/// Gain of the shared camera intrinsics: raw = gain × parameter. Adam moves a parameter by
+/// about the learning rate per step; the gain lets K cross its range (raw fy ≈ 1.8 for KITTI's
+/// fy/H) in a few hundred steps at the tiny preset's 5e-4, as the head's many weights do.
+pub const CAMERA_K_GAIN: f64 = 10.0;
 
 /// The outputs for a batch of pairs.
 pub struct PoseOutput {
@@ -39,8 +47,17 @@ impl PoseNet {
             c3: c("pose_1", head, head, 3),
             c4: c("pose_2", head, 10, 1),
             intrinsics_scale: 1.0,
+            camera: None,
             encoder,
         }
+    }
+
+    /// The same network with one learned K for the camera (`model.intrinsics_model = "camera"`):
+    /// a variable `camera_k` (4) under `p`, zero at the start (fx = ln 2·W, fy = ln 2·H, the
+    /// principal point at the image centre).
+    pub fn with_camera_intrinsics(mut self, p: &nn::Path) -> Self {
+        self.camera = Some(p.zeros("camera_k", &[4]));
+        self
     }
 
     /// The 10 raw numbers for normalised frames `a`, `b` (N×3×H×W each): N×10.
@@ -57,7 +74,10 @@ impl PoseNet {
         let out = self.raw(a, b, train);
         let pose6 = out.narrow(1, 0, 6) * 0.01;
         let b_from_a = pose_matrix(&pose6);
-        let o = out.narrow(1, 6, 4) * self.intrinsics_scale;
+        let o = match &self.camera {
+            Some(c) => (c * CAMERA_K_GAIN).to_kind(Kind::Float).unsqueeze(0).expand([s[0], 4], false),
+            None => out.narrow(1, 6, 4),
+        } * self.intrinsics_scale;
         let fx = o.select(1, 0).softplus() * w;
         let fy = o.select(1, 1).softplus() * h;
         // Continuous principal point (o + 0.5)·W, converted to the integer-pixel-centre convention.
@@ -139,6 +159,44 @@ mod tests {
                 assert!((g - w).abs() < 1e-3 * (1.0 + w.abs()), "scale {s}: {got:?} vs {want:?}");
             }
         }
+    }
+
+    #[test]
+    fn camera_intrinsics_are_one_k_for_every_pair_from_the_shared_numbers() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false).with_camera_intrinsics(&vs.root());
+        // At the start: fx = ln 2·W, fy = ln 2·H, the principal point at the centre.
+        let a = Tensor::randn([3, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let b = Tensor::randn([3, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let k = net.forward_t(&a, &b, false).k;
+        let ln2 = 2f64.ln();
+        for n in 0..3 {
+            let got = [k.double_value(&[n, 0, 0]), k.double_value(&[n, 1, 1]), k.double_value(&[n, 0, 2]), k.double_value(&[n, 1, 2])];
+            let want = [ln2 * 96.0, ln2 * 64.0, 47.5, 31.5];
+            for (g, w) in got.iter().zip(want) {
+                assert!((g - w).abs() < 1e-4, "pair {n}: {got:?} vs {want:?}");
+            }
+        }
+        // Set the shared numbers to raw (fx, fy, cx, cy) = (0.5, 1.8, 0.02, −0.03) through the
+        // gain: fx = softplus(0.5)·96 = 0.974077·96, fy = softplus(1.8)·64 = 1.952978·64,
+        // cx = 0.52·96 − 0.5 = 49.42, cy = 0.47·64 − 0.5 = 29.58, for any pair.
+        let raw = [0.5f64, 1.8, 0.02, -0.03];
+        tch::no_grad(|| {
+            let _ = net.camera.as_ref().unwrap().shallow_clone().copy_(&Tensor::from_slice(&raw.map(|r| (r / CAMERA_K_GAIN) as f32)));
+        });
+        let k = net.forward_t(&a, &b, false).k;
+        let want = [0.974077 * 96.0, 1.952978 * 64.0, 49.42, 29.58];
+        for n in 0..3 {
+            let got = [k.double_value(&[n, 0, 0]), k.double_value(&[n, 1, 1]), k.double_value(&[n, 0, 2]), k.double_value(&[n, 1, 2])];
+            for (g, w) in got.iter().zip(want) {
+                assert!((g - w).abs() < 1e-3, "pair {n}: {got:?} vs {want:?}");
+            }
+        }
+        // d(sum of cx over 3 pairs)/d(parameter 2) = 3 pairs × gain × W.
+        let p = net.camera.as_ref().unwrap();
+        let g = Tensor::run_backward(&[net.forward_t(&a, &b, true).k.select(1, 0).select(1, 2).sum(Kind::Float)], &[p], false, false);
+        assert!((g[0].double_value(&[2]) - 3.0 * CAMERA_K_GAIN * 96.0).abs() < 1e-2, "{}", g[0]);
+        assert_eq!(g[0].double_value(&[0]), 0.0);
     }
 
     #[test]

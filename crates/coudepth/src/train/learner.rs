@@ -118,6 +118,9 @@ impl SfmLearner {
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
         pose.intrinsics_scale = m.intrinsics_scale;
+        if m.learn_intrinsics && m.intrinsics_model == crate::config::IntrinsicsModel::Camera {
+            pose = pose.with_camera_intrinsics(&(vs.root() / "pose"));
+        }
         Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
     }
 
