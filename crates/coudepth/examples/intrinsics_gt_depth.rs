@@ -8,13 +8,18 @@
 //!
 //! `cargo run --release -p coudepth --example intrinsics_gt_depth -- GROUP STEPS [key=value ...]`
 //!
+//! `depth_scale=S` among the keys trains on the ground-truth depth × S (the translations × S;
+//! the loss is the same): metric outdoor translations of ~1 m a frame are 100 in the pose
+//! head's 0.01-scaled outputs, which that tiny network does not reach in 3000 steps.
+//!
 //! With `profile` (or `profile=fy,cy`: only those) in place of STEPS it asks instead whether the
-//! group's motion determines K at all (identifiability): for each intrinsic scaled (fx, fy) or
-//! shifted (cx, cy) away from the truth, the ground-truth depth stays and both poses of 8 test
+//! group's motion determines K at all (identifiability): for each intrinsic scaled (fx, fy:
+//! ×0.75, ×1.33) or shifted (cx, cy: ±5 % of the image) away from the truth, the ground-truth depth stays and both poses of 8 test
 //! pairs are re-optimised (300 Adam steps from the true poses; the lowest loss met is kept) to
 //! the best the wrong K allows. A parameter the motion determines raises this best loss
-//! clearly; one it does not leaves it flat, whatever the network does. `data.camera_shake` adds
-//! rotation to the motion.
+//! clearly (issue 17's criterion: by ≥ 2 % for every move); one it does not leaves it flat,
+//! whatever the network does. `data.motion=rich` and `data.camera_shake` add rotation to the
+//! motion.
 
 use coudepth::config::Mode;
 use coudepth::data::splits::{Group, Split};
@@ -28,9 +33,10 @@ use tch::{Device, Kind, Tensor};
 
 type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
-/// Inverse depth 1×1×H×W of a ground-truth map.
-fn inverse_depth(m: &DepthMap) -> Tensor {
-    Tensor::from_slice(&m.data).view([1, 1, m.height as i64, m.width as i64]).clamp(0.1, 80.0).reciprocal()
+/// Inverse depth 1×1×H×W of a ground-truth map (metres clamped to 0.1–80), in units of
+/// `scale` metres: 1 / (depth · scale) — SfM's depth is defined up to a scale.
+fn inverse_depth(m: &DepthMap, scale: f64) -> Tensor {
+    Tensor::from_slice(&m.data).view([1, 1, m.height as i64, m.width as i64]).clamp(0.1, 80.0).reciprocal() / scale
 }
 
 /// Mean |predicted − true| (fx, fy, cx, cy) in pixels over the test pairs.
@@ -44,8 +50,16 @@ fn main() -> Res<()> {
     let group = Group::parse(args.first().ok_or(usage)?)?;
     let mut cfg = coudepth::Config::tiny();
     cfg.mode = Mode::Sfm;
+    // `depth_scale=S` (training only): the ground-truth depth, and so the translation the pose
+    // network must output, is multiplied by S; the loss does not change (SfM's scale ambiguity),
+    // but the 0.01-scaled translation outputs need S× less range (metric driving is 1 m a frame,
+    // 100 in raw outputs).
+    let mut scale = 1.0;
     for kv in &args[2..] {
-        cfg.set(kv)?;
+        match kv.strip_prefix("depth_scale=") {
+            Some(v) => scale = v.parse()?,
+            None => cfg.set(kv)?,
+        }
     }
     cfg.validate()?;
     tch::manual_seed(cfg.seed as i64);
@@ -61,18 +75,11 @@ fn main() -> Res<()> {
     let mut rng = SeededRng::new(cfg.seed);
     let e = k_error(&learner, &test)?;
     println!("step 0: |K error| fx {:.2} fy {:.2} cx {:.2} cy {:.2} px", e[0], e[1], e[2], e[3]);
-    // The loss with the true depth, pose and intrinsics on the test pairs: the floor.
-    let mut floor = 0.0;
-    for x in &test {
-        let Sample::Video(v) = x else { continue };
-        let (Some(k), Some(p), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
-        let a = tensor::batch(&[&v.t], Device::Cpu)?;
-        let b = tensor::batch(&[&v.t1], Device::Cpu)?;
-        let k = k_tensor(&k, Kind::Float).unsqueeze(0);
-        let (f, r) = (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float));
-        floor += sfm_loss(&a, &b, &inverse_depth(d0), &inverse_depth(d1), &k, &f, &r, &cfg.loss, 0.0, false).total.double_value(&[]);
-    }
-    println!("true depth, pose and K on the test pairs: loss {:.4}", floor / test.len().max(1) as f64);
+    // The loss on the test pairs with the true depth and K: at the true poses (the floor) and
+    // at no motion (what a pose network that learned nothing gives).
+    let truth = test_loss(&cfg, &test, scale, Poses::True)?;
+    let still = test_loss(&cfg, &test, scale, Poses::None)?;
+    println!("true depth and K on the test pairs: loss {truth:.4} at the true poses, {still:.4} at no motion");
     let mut recent = 0.0;
     let bs = cfg.pretrain.batch_size;
     for step in 1..=steps {
@@ -85,8 +92,8 @@ fn main() -> Res<()> {
         let mut inv = (Vec::new(), Vec::new());
         for v in &batch {
             let (Some(d0), Some(d1)) = (&v.depth_t, &v.depth_t1) else { return Err(format!("{}: no depth", v.id).into()) };
-            inv.0.push(inverse_depth(d0));
-            inv.1.push(inverse_depth(d1));
+            inv.0.push(inverse_depth(d0, scale));
+            inv.1.push(inverse_depth(d1, scale));
         }
         let a = tensor::batch(&batch.iter().map(|v| &v.t).collect::<Vec<_>>(), Device::Cpu)?;
         let b = tensor::batch(&batch.iter().map(|v| &v.t1).collect::<Vec<_>>(), Device::Cpu)?;
@@ -115,7 +122,51 @@ fn main() -> Res<()> {
             recent = 0.0;
         }
     }
+    let learned = test_loss(&cfg, &test, scale, Poses::Learned(s))?;
+    println!("test pairs, true depth: loss {learned:.4} at the learned poses and K (true poses {truth:.4}, no motion {still:.4})");
     Ok(())
+}
+
+/// Which poses (and K) [`test_loss`] warps with.
+enum Poses<'a> {
+    /// The ground truth's, with the true K.
+    True,
+    /// Identity both ways, with the true K.
+    None,
+    /// The network's, with its K (the true K when it does not learn K).
+    Learned(&'a coudepth::train::SfmLearner),
+}
+
+/// Mean SfM loss (METHOD.md §2.3) over the test pairs with the ground-truth depth × `scale`.
+fn test_loss(cfg: &coudepth::Config, test: &[Sample], scale: f64, poses: Poses) -> Res<f64> {
+    let (mut sum, mut n) = (0.0, 0);
+    for x in test {
+        let Sample::Video(v) = x else { continue };
+        let (Some(k), Some(p), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
+        let a = tensor::batch(&[&v.t], Device::Cpu)?;
+        let b = tensor::batch(&[&v.t1], Device::Cpu)?;
+        let mut k = k_tensor(&k, Kind::Float).unsqueeze(0);
+        let mut p = p;
+        p.t = p.t.map(|x| x * scale);
+        let (f, r) = match poses {
+            Poses::True => (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float)),
+            Poses::None => {
+                let i = coudepth::geometry::Pose::identity();
+                (pose_tensor(&i, Kind::Float), pose_tensor(&i, Kind::Float))
+            }
+            Poses::Learned(s) => {
+                let (f, r, kp) = tch::no_grad(|| s.poses(&a, &b, false));
+                if cfg.model.learn_intrinsics {
+                    k = kp;
+                }
+                (f, r)
+            }
+        };
+        let l = tch::no_grad(|| sfm_loss(&a, &b, &inverse_depth(d0, scale), &inverse_depth(d1, scale), &k, &f, &r, &cfg.loss, 0.0, false));
+        sum += l.total.double_value(&[]);
+        n += 1;
+    }
+    Ok(sum / n.max(1) as f64)
 }
 
 /// (tx, ty, tz, a0, a1, a2) of a pose, the layout of [`pose_matrix`].
@@ -141,8 +192,8 @@ fn profile(cfg: &coudepth::Config, test: &[Sample], which: &str) -> Res<()> {
     let (w, h) = (first.t.width as f64, first.t.height as f64);
     let a = tensor::batch(&pairs.iter().map(|p| &p.0.t).collect::<Vec<_>>(), Device::Cpu)?;
     let b = tensor::batch(&pairs.iter().map(|p| &p.0.t1).collect::<Vec<_>>(), Device::Cpu)?;
-    let inv0 = Tensor::cat(&pairs.iter().map(|p| inverse_depth(p.1)).collect::<Vec<_>>(), 0);
-    let inv1 = Tensor::cat(&pairs.iter().map(|p| inverse_depth(p.2)).collect::<Vec<_>>(), 0);
+    let inv0 = Tensor::cat(&pairs.iter().map(|p| inverse_depth(p.1, 1.0)).collect::<Vec<_>>(), 0);
+    let inv1 = Tensor::cat(&pairs.iter().map(|p| inverse_depth(p.2, 1.0)).collect::<Vec<_>>(), 0);
     let k_true = Tensor::stack(&pairs.iter().map(|p| k_tensor(&p.4, Kind::Float)).collect::<Vec<_>>(), 0);
     let fwd: Vec<f32> = pairs.iter().flat_map(|p| pose6(&p.3.inverse())).collect();
     let rev: Vec<f32> = pairs.iter().flat_map(|p| pose6(&p.3)).collect();
@@ -177,15 +228,16 @@ fn profile(cfg: &coudepth::Config, test: &[Sample], which: &str) -> Res<()> {
     println!("{n} test pairs; the first one's true K: fx {:.1} fy {:.1} cx {:.1} cy {:.1} px", k0.fx, k0.fy, k0.cx, k0.cy);
     let (t0, b0) = best(&k_true);
     println!("true K: loss {t0:.4} at the true poses, {b0:.4} at the best poses\n");
-    println!("| intrinsic | moved to | loss, true poses | loss, best poses | best − best at true K |");
-    println!("|---|---|---:|---:|---:|");
+    println!("| intrinsic | moved to | loss, true poses | loss, best poses | best − best at true K | determined (≥ 2 %) |");
+    println!("|---|---|---:|---:|---:|---|");
     for (i, name) in ["fx", "fy", "cx", "cy"].iter().enumerate().filter(|(_, n)| which.split(',').any(|w| w == **n)) {
         // Focal lengths are scaled, the principal point is shifted (pixels).
+        // The moves of issue 17's criterion: ×0.75 / ×1.33, ±5 % of the image.
         let moves: Vec<(String, f64)> = if i < 2 {
-            [0.5, 0.75, 1.33, 2.0].iter().map(|f| (format!("×{f}"), *f)).collect()
+            [0.75, 1.33].iter().map(|f| (format!("×{f}"), *f)).collect()
         } else {
             let size = if i == 2 { w } else { h };
-            [-0.15, -0.05, 0.05, 0.15].iter().map(|f| (format!("{:+.0} px", f * size), f * size)).collect()
+            [-0.05, 0.05].iter().map(|f| (format!("{:+.1} px", f * size), f * size)).collect()
         };
         let (row, col) = [(0, 0), (1, 1), (0, 2), (1, 2)][i];
         for (label, m) in moves {
@@ -194,7 +246,13 @@ fn profile(cfg: &coudepth::Config, test: &[Sample], which: &str) -> Res<()> {
             let moved = if i < 2 { &entry * m } else { &entry + m };
             let _ = k.select(1, row).select(1, col).copy_(&moved);
             let (t, bst) = best(&k);
-            println!("| {name} | {label} | {t:.4} | {bst:.4} | {:+.4} |", bst - b0);
+            let rise = (bst - b0) / b0;
+            println!(
+                "| {name} | {label} | {t:.4} | {bst:.4} | {:+.4} ({:+.1} %) | {} |",
+                bst - b0,
+                100.0 * rise,
+                if rise >= 0.02 { "yes" } else { "no" }
+            );
         }
     }
     Ok(())
