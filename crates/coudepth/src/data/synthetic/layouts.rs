@@ -101,10 +101,15 @@ pub struct Layout {
     pub room: Option<[f64; 3]>,
 }
 
+/// The widest car body `car` draws (metres).
+const CAR_MAX_WIDTH: f64 = 1.9;
+/// A person's body radius (metres).
+const PERSON_RADIUS: f64 = 0.22;
+
 fn car(x: f64, z: f64, yaw: f64, vel: [f64; 3], out: &mut Vec<Object>, rng: &mut SeededRng) {
     let body = random_colour(rng);
     let len = rng.range(3.8, 4.8);
-    let wid = rng.range(1.6, 1.9);
+    let wid = rng.range(1.6, CAR_MAX_WIDTH);
     let m_body = mat(rng.next_u64(), Pattern::Noise(0.6), body, jitter(rng, body, 0.3), 0.15);
     let m_cabin = mat(rng.next_u64(), Pattern::Stripes(0.4), [0.1, 0.12, 0.15], jitter(rng, body, 0.2), 0.2);
     let (s, c) = yaw.sin_cos();
@@ -128,7 +133,7 @@ fn person(x: f64, z: f64, vel: [f64; 3], out: &mut Vec<Object>, rng: &mut Seeded
     let m = mat(rng.next_u64(), Pattern::Stripes(0.12), shirt, jitter(rng, shirt, 0.5), 0.2);
     let skin = mat(rng.next_u64(), Pattern::Noise(0.05), [0.8, 0.6, 0.45], [0.6, 0.42, 0.3], 0.1);
     let h = rng.range(1.5, 1.85);
-    out.push(Object { shape: Shape::Cylinder { base: [x, 0.0, z], r: 0.22, height: h - 0.25 }, material: m, velocity: vel });
+    out.push(Object { shape: Shape::Cylinder { base: [x, 0.0, z], r: PERSON_RADIUS, height: h - 0.25 }, material: m, velocity: vel });
     out.push(Object { shape: Shape::Sphere { c: [x, h - 0.12, z], r: 0.13 }, material: skin, velocity: vel });
 }
 
@@ -155,16 +160,18 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
     let mut road_half = 0.0;
     let mut clear = [0.0, 0.0];
     let mut room = None;
-    // Half the widest car body (`car`: 1.6–1.9 m) plus the ego car's margin.
-    let car_clear = 0.95 + 1.0;
+    // How far the camera keeps from a car's centre line and a person's: half the widest body
+    // plus the ego car's margin (1 m from cars, 0.5 m from people).
+    let car_clear = CAR_MAX_WIDTH / 2.0 + 1.0;
+    let person_clear = PERSON_RADIUS + 0.5;
     let z0 = -30.0;
     let z1 = length + 120.0;
     match kind {
         SceneKind::City => {
             let road = rng.range(5.5, 7.5);
             road_half = road;
-            // Parked cars at ±(road − 1.2), traffic at −0.4·road ± 0.3.
-            clear = [-0.4 * road + 0.3 + car_clear, road - 1.2 - car_clear];
+            let (parked, traffic) = (road - 1.2, -road * 0.4);
+            clear = [traffic + 0.3 + car_clear, parked - car_clear];
             unbounded.push(ground(rng, road, [0.55, 0.53, 0.5]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -188,7 +195,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 let mut z = z0;
                 while z < z1 {
                     z += rng.range(6.0, 14.0);
-                    car(side * (road - 1.2), z, 0.0, [0.0; 3], &mut objects, rng);
+                    car(side * parked, z, 0.0, [0.0; 3], &mut objects, rng);
                 }
                 let mut z = z0;
                 while z < z1 {
@@ -210,14 +217,14 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 let dir = if rng.chance(0.5) { 1.0 } else { -1.0 };
                 let speed = rng.range(4.0, 10.0);
                 // Traffic keeps to the left lane; the ego lane (+x) stays clear.
-                car(-road * 0.4 + rng.range(-0.3, 0.3), z, 0.0, [0.0, 0.0, dir * speed], &mut objects, rng);
+                car(traffic + rng.range(-0.3, 0.3), z, 0.0, [0.0, 0.0, dir * speed], &mut objects, rng);
             }
         }
         SceneKind::Residential => {
             let road = rng.range(3.5, 4.5);
             road_half = road;
-            // Parked cars at ±(road − 1.1), traffic at −0.5·road.
-            clear = [-0.5 * road + car_clear, road - 1.1 - car_clear];
+            let (parked, traffic) = (road - 1.1, -road * 0.5);
+            clear = [traffic + car_clear, parked - car_clear];
             unbounded.push(ground(rng, road, [0.25, 0.45, 0.2]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -245,20 +252,21 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 let mut z = z0;
                 while z < z1 {
                     z += rng.range(10.0, 30.0);
-                    car(side * (road - 1.1), z, 0.0, [0.0; 3], &mut objects, rng);
+                    car(side * parked, z, 0.0, [0.0; 3], &mut objects, rng);
                 }
             }
             let mut z = z0;
             while z < z1 {
                 z += rng.range(40.0, 80.0);
-                car(-road * 0.5, z, 0.0, [0.0, 0.0, -rng.range(4.0, 8.0)], &mut objects, rng);
+                car(traffic, z, 0.0, [0.0, 0.0, -rng.range(4.0, 8.0)], &mut objects, rng);
             }
         }
         SceneKind::Highway => {
             let road = rng.range(8.0, 11.0);
             road_half = road;
-            // Traffic in lanes 0..2 (x up to 1), the ego lane and the kerb beyond.
-            clear = [1.0 + car_clear, road - 1.2];
+            // Traffic in lanes 0..2; the ego lane (3) and the kerb beyond are clear.
+            let lane_x = |lane: f64| -road + 2.0 + lane * (road - 1.0) / 2.0;
+            clear = [lane_x(2.0) + car_clear, road - 1.2];
             unbounded.push(ground(rng, road, [0.45, 0.42, 0.25]));
             for side in [-1.0, 1.0] {
                 let m = mat(rng.next_u64(), Pattern::Stripes(2.0), [0.55, 0.55, 0.55], [0.75, 0.75, 0.75], 0.2);
@@ -288,7 +296,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 z += rng.range(20.0, 45.0);
                 // Lane 3 (the rightmost) is the ego lane: traffic uses lanes 0..2.
                 let lane = rng.below(3) as f64;
-                let x = -road + 2.0 + lane * (road - 1.0) / 2.0;
+                let x = lane_x(lane);
                 let speed = if x > 0.0 { rng.range(18.0, 30.0) } else { -rng.range(18.0, 30.0) };
                 car(x, z, 0.0, [0.0, 0.0, speed], &mut objects, rng);
             }
@@ -296,8 +304,9 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
         SceneKind::Campus => {
             let road = rng.range(2.0, 3.0);
             road_half = road;
-            // People walk at |x| ≥ 1.2 (radius 0.22).
-            clear = [-(1.2 - 0.22 - 0.5), 1.2 - 0.22 - 0.5];
+            // People walk at |x| ≥ `walk`.
+            let walk = 1.2;
+            clear = [-(walk - person_clear), walk - person_clear];
             unbounded.push(ground(rng, road, [0.2, 0.5, 0.18]));
             for side in [-1.0, 1.0] {
                 let mut z = z0;
@@ -322,7 +331,7 @@ pub fn layout(kind: SceneKind, rng: &mut SeededRng, length: f64) -> Layout {
                 while z < z1 {
                     z += rng.range(6.0, 16.0);
                     let vz = rng.range(-1.5, 1.5);
-                    person(side * rng.range(1.2, road + 4.0), z, [rng.range(-0.2, 0.2), 0.0, vz], &mut objects, rng);
+                    person(side * rng.range(walk, road + 4.0), z, [rng.range(-0.2, 0.2), 0.0, vz], &mut objects, rng);
                 }
                 let mut z = z0;
                 while z < z1 {

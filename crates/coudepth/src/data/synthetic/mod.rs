@@ -203,23 +203,29 @@ impl Sequence {
                 // Speed varies smoothly (stop-and-go in the city); lateral sway within the lane.
                 let s = self.rig.speed;
                 let z = s * t + 0.15 * s / 0.4 * (0.4 * t + p[0]).sin() - 0.15 * s / 0.4 * p[0].sin();
-                let (mut x, mut dxdz) = (lane + 0.25 * (0.3 * t + p[1]).sin(), 0.25 * 0.3 * (0.3 * t + p[1]).cos() / s.max(0.1));
-                let (mut pitch, mut roll) = (0.012 * (1.3 * t + p[3]).sin(), 0.0);
-                let mut y = self.rig.height + 0.02 * (2.1 * t + p[4]).sin();
-                if rich {
+                let (x, dxdz, y, pitch, roll) = if rich {
                     // Lane changes: a lateral swing of amplitude `a` (metres) at 0.6 rad/s across
                     // the band no car or pedestrian enters (`Layout::clear`); the heading follows
-                    // the path (dx/dz ≤ a·0.6/s ≤ 0.3 rad).
+                    // the path (dx/dz ≤ a·0.6/s ≤ 0.3 rad). Pitching ground: two bumps, the body
+                    // heaving with the slower one; body roll with the lane change.
                     let [lo, hi] = self.layout.clear;
                     let a = 1.75f64.min(0.5 * (hi - lo).max(0.0)).min(0.5 * s);
-                    x = 0.5 * (lo + hi) + a * (0.6 * t + p[1]).sin();
-                    dxdz = a * 0.6 * (0.6 * t + p[1]).cos() / s.max(0.1);
-                    // Pitching ground: two bumps; the body heaves with the slower one.
-                    pitch = 0.02 * (1.7 * t + p[3]).sin() + 0.01 * (3.1 * t + p[5]).sin();
-                    y = self.rig.height + 0.04 * (1.7 * t + p[3] + 0.5).sin();
-                    // Body roll with the lane change.
-                    roll = 0.012 * (0.6 * t + p[1] + 0.3).sin();
-                }
+                    (
+                        0.5 * (lo + hi) + a * (0.6 * t + p[1]).sin(),
+                        a * 0.6 * (0.6 * t + p[1]).cos() / s.max(0.1),
+                        self.rig.height + 0.04 * (1.7 * t + p[3] + 0.5).sin(),
+                        0.02 * (1.7 * t + p[3]).sin() + 0.01 * (3.1 * t + p[5]).sin(),
+                        0.012 * (0.6 * t + p[1] + 0.3).sin(),
+                    )
+                } else {
+                    (
+                        lane + 0.25 * (0.3 * t + p[1]).sin(),
+                        0.25 * 0.3 * (0.3 * t + p[1]).cos() / s.max(0.1),
+                        self.rig.height + 0.02 * (2.1 * t + p[4]).sin(),
+                        0.012 * (1.3 * t + p[3]).sin(),
+                        0.0,
+                    )
+                };
                 let yaw = dxdz.atan() + 0.03 * (0.7 * t + p[2]).sin();
                 let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
                 Pose::looking([x, y, z], fwd, rolled_down(yaw, roll))
@@ -244,14 +250,13 @@ impl Sequence {
                 };
                 let mut yaw = yaw0 + 0.45 * (0.35 * t + p[2]).sin();
                 let mut pitch = -0.28 + 0.1 * (0.5 * t + p[3]).sin();
-                let mut roll = 0.03 * (0.8 * t + p[5]).sin();
                 if rich {
                     // A hand-held camera: a faster pan and tilt on top of the slow look-around,
-                    // and roll.
+                    // and more roll.
                     yaw += 0.1 * (1.2 * t + p[6]).sin();
                     pitch += 0.06 * (1.1 * t + p[7]).sin();
-                    roll = 0.08 * (0.8 * t + p[5]).sin();
                 }
+                let roll = if rich { 0.08 } else { 0.03 } * (0.8 * t + p[5]).sin();
                 let fwd = [yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()];
                 let y = self.rig.height + 0.05 * (0.9 * t + p[4]).sin();
                 Pose::looking([x, y, z], fwd, rolled_down(yaw, roll))
@@ -471,19 +476,21 @@ mod tests {
         }
     }
 
-    /// Rotation angles (radians) between consecutive frames of `seq`, sorted.
-    fn frame_to_frame_rotations(seq: &Sequence) -> Vec<f64> {
-        let mut r: Vec<f64> = (0..seq.frames - 1).map(|i| seq.t_from_t1(i).rotation_angle()).collect();
+    /// `f(i)` for every pair of consecutive frames (i, i + 1) of `seq`, sorted.
+    fn sorted_per_frame(seq: &Sequence, f: impl Fn(usize) -> f64) -> Vec<f64> {
+        let mut r: Vec<f64> = (0..seq.frames - 1).map(f).collect();
         r.sort_by(f64::total_cmp);
         r
     }
 
+    /// Rotation angles (radians) between consecutive frames of `seq`, sorted.
+    fn frame_to_frame_rotations(seq: &Sequence) -> Vec<f64> {
+        sorted_per_frame(seq, |i| seq.t_from_t1(i).rotation_angle())
+    }
+
     /// |change| of `angle` (radians) between consecutive frames of `seq`, sorted.
     fn per_frame_change(seq: &Sequence, angle: fn(&Pose) -> f64) -> Vec<f64> {
-        let mut r: Vec<f64> =
-            (0..seq.frames - 1).map(|i| (angle(&seq.world_from_left(i + 1)) - angle(&seq.world_from_left(i))).abs()).collect();
-        r.sort_by(f64::total_cmp);
-        r
+        sorted_per_frame(seq, |i| (angle(&seq.world_from_left(i + 1)) - angle(&seq.world_from_left(i))).abs())
     }
 
     /// Elevation of a camera's optical axis above the horizon (world y is up), radians.
