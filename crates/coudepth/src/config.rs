@@ -240,6 +240,12 @@ pub struct ModelConfig {
     /// read as `pair`.
     #[serde(default = "default_intrinsics_model")]
     pub intrinsics_model: IntrinsicsModel,
+    /// SfM, learned intrinsics: the focal lengths `[fx/W, fy/H]` they start at (a prior from
+    /// the lens and the resize, e.g. a datasheet's field of view); unset = Gordon et al.'s
+    /// softplus(0) = ln 2 for both (METHOD.md §1.2). Applied as a bias inside the softplus, so
+    /// the mapping's range and gradient are otherwise the same.
+    #[serde(default)]
+    pub focal_init: Option<[f64; 2]>,
 }
 
 fn default_intrinsics_model() -> IntrinsicsModel {
@@ -316,6 +322,11 @@ pub struct LossConfig {
     /// weight 1 and no geometry term (an ablation).
     #[serde(default = "yes")]
     pub sfm_geometry: bool,
+    /// SfM pre-training: steps over which the geometry term and its self-discovered weight ramp
+    /// linearly from 0 to full (0 = full from the first step, METHOD.md). Online learning always
+    /// uses the full term.
+    #[serde(default)]
+    pub sfm_geometry_warmup: u64,
     /// Stereo: monodepth2's multi-scale loss (disparities at full, 1/2, 1/4 and 1/8 resolution,
     /// each upsampled for its photometric term, smoothness weighed 1/2^s; ResNet decoder only).
     /// Default off: the paper's loss is single-scale.
@@ -545,6 +556,7 @@ impl Config {
                 learn_intrinsics: true,
                 intrinsics_scale: 1.0,
                 intrinsics_model: IntrinsicsModel::Pair,
+                focal_init: None,
             },
             loss: LossConfig {
                 l1_weight: 0.15,
@@ -556,6 +568,7 @@ impl Config {
                 sfm_smooth_on_depth: false,
                 sfm_auto_mask: true,
                 sfm_geometry: true,
+                sfm_geometry_warmup: 0,
                 multi_scale: false,
                 stereo_occlusion_mask: false,
             },
@@ -653,8 +666,16 @@ impl Config {
         let preset = value.get("preset").and_then(|v| v.as_str()).unwrap_or("tiny");
         let base = Config::preset(preset)?;
         let mut tree = toml::Value::try_from(&base).map_err(|e| Error::config("preset", e.to_string()))?;
-        merge(&mut tree, &value, "")?;
-        tree.try_into().map_err(|e: toml::de::Error| Error::config(path.display().to_string(), e.to_string()))
+        let mut added = Vec::new();
+        merge(&mut tree, &value, "", &mut added)?;
+        tree.try_into().map_err(|e: toml::de::Error| {
+            let msg = e.to_string();
+            // A key merge added (absent from the preset) that no field takes: name it by path.
+            match added.iter().find(|k| msg.contains(&format!("unknown field `{}`", k.rsplit('.').next().unwrap_or(k)))) {
+                Some(k) => Error::config(k, format!("unknown key in {}", path.display())),
+                None => Error::config(path.display().to_string(), msg),
+            }
+        })
     }
 
     /// Applies a dotted override `a.b.c=value` (value parsed as TOML; bare words as strings).
@@ -673,11 +694,20 @@ impl Config {
         // A value of another TOML type than the current one is refused unless the field takes
         // several (`online.tracker_init`: a name or `[mu, var]`), which deserialising tells.
         let mut other_type = None;
+        let mut unknown_leaf = None;
         for (i, p) in parts.iter().enumerate() {
             let table = node.as_table_mut().ok_or_else(|| Error::config(key, "is not a table"))?;
             if !table.contains_key(*p) {
                 let known: Vec<String> = table.keys().cloned().collect();
-                return Err(Error::config(key, format!("unknown key '{p}' (known here: {})", known.join(", "))));
+                let unknown = Error::config(key, format!("unknown key '{p}' (known here: {})", known.join(", ")));
+                // An optional field left unset is absent from the tree: a leaf may be added,
+                // and deserialising (unknown fields denied) tells whether the field exists.
+                if i + 1 == parts.len() && !value.is_table() {
+                    table.insert((*p).to_string(), value.clone());
+                    unknown_leaf = Some(unknown);
+                    break;
+                }
+                return Err(unknown);
             }
             let Some(child) = table.get_mut(*p) else {
                 break;
@@ -696,7 +726,10 @@ impl Config {
             }
             node = child;
         }
-        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| Error::config(key, other_type.unwrap_or_else(|| e.to_string())))?;
+        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| match unknown_leaf {
+            Some(unknown) if e.to_string().contains("unknown field") => unknown,
+            _ => Error::config(key, other_type.unwrap_or_else(|| e.to_string())),
+        })?;
         cfg.validate()?;
         *self = cfg;
         Ok(())
@@ -735,6 +768,11 @@ impl Config {
         }
         if !(self.model.intrinsics_scale > 0.0 && self.model.intrinsics_scale.is_finite()) {
             return Err(Error::config("model.intrinsics_scale", "must be a positive number"));
+        }
+        if let Some(f) = self.model.focal_init
+            && !f.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= 10.0)
+        {
+            return Err(Error::config("model.focal_init", "needs two focal lengths [fx/W, fy/H], each positive and at most 10"));
         }
         if self.pretrain.batch_size == 0 {
             return Err(Error::config("pretrain.batch_size", "must be at least 1"));
@@ -851,7 +889,9 @@ impl Config {
     }
 }
 
-fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str) -> Result<()> {
+/// Writes `over` into `base` key by key. A leaf key the base lacks (an optional field left unset,
+/// or a typo) is added and its dotted path pushed to `added`, for deserialising to decide.
+fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str, added: &mut Vec<String>) -> Result<()> {
     let (Some(b), Some(o)) = (base.as_table_mut(), over.as_table()) else {
         *base = over.clone();
         return Ok(());
@@ -859,11 +899,17 @@ fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str) -> Result<()>
     for (k, v) in o {
         let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
         match b.get_mut(k) {
+            // An optional field left unset is absent from the preset's tree; whether the
+            // field exists is checked where the merged tree is deserialised.
+            None if !v.is_table() => {
+                b.insert(k.clone(), v.clone());
+                added.push(key);
+            }
             None => {
                 let known: Vec<String> = b.keys().cloned().collect();
                 return Err(Error::config(&key, format!("unknown key (known here: {})", known.join(", "))));
             }
-            Some(slot) if slot.is_table() => merge(slot, v, &key)?,
+            Some(slot) if slot.is_table() => merge(slot, v, &key, added)?,
             Some(slot) => {
                 *slot = match (&*slot, v) {
                     (toml::Value::Float(_), toml::Value::Integer(n)) => toml::Value::Float(*n as f64),
@@ -1009,5 +1055,29 @@ mod tests {
         assert!(e.contains("pretrain.epochz"), "{e}");
         std::fs::write(&p, "preset = \"tiny\"\n[pretrain]\nepochs = 3\n").unwrap();
         assert_eq!(Config::load(&p).unwrap().pretrain.epochs, 3);
+    }
+
+    #[test]
+    fn optional_fields_left_unset_by_the_preset_can_be_set_in_files_and_with_set() {
+        // Unset options are absent from the preset's tree, so they are added, not replaced.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "preset = \"tiny\"\n[model]\nfocal_init = [0.87, 1.3]\nstereo_init_disp = 0.05\n").unwrap();
+        let c = Config::load(&p).unwrap();
+        assert_eq!((c.model.focal_init, c.model.stereo_init_disp), (Some([0.87, 1.3]), Some(0.05)));
+        let mut c = Config::tiny();
+        c.set("model.focal_init=[0.6, 1.9]").unwrap();
+        assert_eq!(c.model.focal_init, Some([0.6, 1.9]));
+        // A run folder's saved config reads back with the option.
+        std::fs::write(&p, toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(Config::load(&p).unwrap(), c);
+        // A typo is still refused by its path, in a file and with --set; a bad value by its key.
+        std::fs::write(&p, "preset = \"tiny\"\n[model]\nfocal_inti = [1.0, 1.0]\n").unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("model.focal_inti") && e.contains("unknown key"), "{e}");
+        let e = Config::tiny().set("model.focal_inti=[1.0, 1.0]").unwrap_err().to_string();
+        assert!(e.contains("model.focal_inti") && e.contains("unknown key"), "{e}");
+        let e = Config::tiny().set("model.focal_init=[0.0, 1.0]").unwrap_err().to_string();
+        assert!(e.contains("model.focal_init"), "{e}");
     }
 }
