@@ -104,7 +104,7 @@ fn main() -> Res<()> {
             let ks: Option<Vec<Tensor>> = batch.iter().map(|v| v.k.map(|k| k_tensor(&k, Kind::Float))).collect();
             Tensor::stack(&ks.ok_or("no intrinsics in the data")?, 0)
         };
-        let l = sfm_loss(&a, &b, &Tensor::cat(&inv.0, 0), &Tensor::cat(&inv.1, 0), &k, &t1_from_t, &t_from_t1, &cfg.loss, 0.0, false);
+        let l = sfm_loss(&a, &b, &Tensor::cat(&inv.0, 0), &Tensor::cat(&inv.1, 0), &k, &t1_from_t, &t_from_t1, &cfg.loss, 0.0, false, 1.0);
         opt.zero_grad();
         l.total.backward();
         opt.step();
@@ -162,7 +162,8 @@ fn test_loss(cfg: &coudepth::Config, test: &[Sample], scale: f64, poses: Poses) 
                 (f, r)
             }
         };
-        let l = tch::no_grad(|| sfm_loss(&a, &b, &inverse_depth(d0, scale), &inverse_depth(d1, scale), &k, &f, &r, &cfg.loss, 0.0, false));
+        let l =
+            tch::no_grad(|| sfm_loss(&a, &b, &inverse_depth(d0, scale), &inverse_depth(d1, scale), &k, &f, &r, &cfg.loss, 0.0, false, 1.0));
         sum += l.total.double_value(&[]);
         n += 1;
     }
@@ -200,7 +201,7 @@ fn profile(cfg: &coudepth::Config, test: &[Sample], which: &str) -> Res<()> {
     let n = pairs.len() as i64;
     let (fwd, rev) = (Tensor::from_slice(&fwd).view([n, 6]), Tensor::from_slice(&rev).view([n, 6]));
     let loss = |k: &Tensor, f: &Tensor, r: &Tensor| {
-        sfm_loss(&a, &b, &inv0, &inv1, k, &pose_matrix(f), &pose_matrix(r), &cfg.loss, 0.0, false).total
+        sfm_loss(&a, &b, &inv0, &inv1, k, &pose_matrix(f), &pose_matrix(r), &cfg.loss, 0.0, false, 1.0).total
     };
     // Both poses re-optimised from the truth under intrinsics `k`: (loss at the true poses, best loss).
     let best = |k: &Tensor| -> (f64, f64) {

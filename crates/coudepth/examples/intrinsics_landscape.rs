@@ -67,7 +67,7 @@ fn main() -> Res<()> {
                 let mut last = 0.0;
                 for _ in 0..150 {
                     opt.zero_grad();
-                    let l = sfm_loss(&a, &b, &disp_t, &disp_t1, &k, &pose_matrix(&pf), &pose_matrix(&pr), &cfg.loss, 0.0, false);
+                    let l = sfm_loss(&a, &b, &disp_t, &disp_t1, &k, &pose_matrix(&pf), &pose_matrix(&pr), &cfg.loss, 0.0, false, 1.0);
                     last = l.photo.double_value(&[]);
                     l.photo.backward();
                     opt.step();

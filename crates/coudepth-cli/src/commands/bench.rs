@@ -408,6 +408,7 @@ fn profile(a: &Args) -> Result<()> {
                                 c,
                                 beta,
                                 c.sfm_smooth_on_depth,
+                                1.0,
                             );
                             v.push(lap.next());
                             loss.total

@@ -19,7 +19,10 @@ pub struct Direction {
 /// One direction: reconstruct `target` (N×3×H×W normalised) from `reference` with the target's
 /// depth `depth_tgt` and the reference's `depth_ref` (N×1×H×W), intrinsics `k` (N×3×3 or 3×3,
 /// pixels) and `ref_from_target` (N×3×4). `min_mask` = the least number of masked values (over
-/// 3 channels) below which both terms are 0.
+/// 3 channels) below which both terms are 0. `geometry_scale` ∈ [0, 1] multiplies depth_diff in
+/// both the geometry term and the self-discovered weight (1 = METHOD.md; the pre-training
+/// warm-up ramps it, `loss.sfm_geometry_warmup`).
+#[allow(clippy::too_many_arguments)]
 pub fn direction(
     target: &Tensor,
     reference: &Tensor,
@@ -29,6 +32,7 @@ pub fn direction(
     ref_from_target: &Tensor,
     cfg: &LossConfig,
     min_mask: f64,
+    geometry_scale: f64,
 ) -> Direction {
     let s = target.size();
     let (h, w) = (s[2], s[3]);
@@ -45,7 +49,11 @@ pub fn direction(
         valid
     };
     let auto = auto.to_kind(Kind::Float).detach();
-    let depth_diff = if cfg.sfm_geometry { ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0) } else { z.zeros_like() };
+    let depth_diff = if cfg.sfm_geometry {
+        ((&sampled_depth - &z).abs() / (&sampled_depth + &z)).clamp(0.0, 1.0) * geometry_scale
+    } else {
+        z.zeros_like()
+    };
     let weight = 1.0 - &depth_diff;
     let photo_map = (&diff * cfg.l1_weight + ssim_term(target, &recon) * cfg.ssim_weight) * &weight;
     let mask3 = auto.expand_as(&photo_map);
@@ -76,7 +84,8 @@ pub struct SfmLoss {
 
 /// Both directions summed. `t`, `t1`: N×3×H×W normalised frames; `disp_t`, `disp_t1`: N×1×H×W
 /// SfM disparities (depth = 1/disp); `k`: N×3×3 intrinsics; `t1_from_t` and `t_from_t1`:
-/// N×3×4 poses; `smooth_weight` = β_s; `smooth_on_depth` = the authors' variant.
+/// N×3×4 poses; `smooth_weight` = β_s; `smooth_on_depth` = the authors' variant;
+/// `geometry_scale` as in [`direction`] (1 = METHOD.md).
 #[allow(clippy::too_many_arguments)]
 pub fn sfm_loss(
     t: &Tensor,
@@ -89,13 +98,14 @@ pub fn sfm_loss(
     cfg: &LossConfig,
     smooth_weight: f64,
     smooth_on_depth: bool,
+    geometry_scale: f64,
 ) -> SfmLoss {
     let s = t.size();
     // 1e4 of the 3-channel count at 256×320, scaled with the image area.
     let min_mask = 1e4 * (s[2] * s[3]) as f64 / (256.0 * 320.0);
     let (d_t, d_t1) = (disp_t.reciprocal(), disp_t1.reciprocal());
-    let f = direction(t, t1, &d_t, &d_t1, k, t1_from_t, cfg, min_mask);
-    let r = direction(t1, t, &d_t1, &d_t, k, t_from_t1, cfg, min_mask);
+    let f = direction(t, t1, &d_t, &d_t1, k, t1_from_t, cfg, min_mask, geometry_scale);
+    let r = direction(t1, t, &d_t1, &d_t, k, t_from_t1, cfg, min_mask, geometry_scale);
     let smooth = if smooth_on_depth {
         edge_aware_smoothness(&d_t, &d_t) + edge_aware_smoothness(&d_t1, &d_t1)
     } else {
@@ -135,7 +145,7 @@ mod tests {
         let (img, depth, k, _) = setup();
         let cfg = Config::tiny().loss;
         let id = pose_tensor(&Pose::identity(), Kind::Double);
-        let d = direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0);
+        let d = direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0, 1.0);
         // Nothing moves: the reconstruction is exact, depth_diff 0. The auto-mask drops every
         // pixel (no better than no motion), so both terms are 0.
         assert!(d.photo.double_value(&[]).abs() < 1e-12);
@@ -191,20 +201,28 @@ mod tests {
         let mut cfg = Config::tiny().loss;
         let id = pose_tensor(&Pose::identity(), Kind::Double);
         // No motion: the auto-mask drops every pixel; without it every pixel projects inside.
-        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0).mask_fraction, 0.0);
+        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0, 1.0).mask_fraction, 0.0);
         cfg.sfm_auto_mask = false;
-        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0).mask_fraction, 1.0);
+        assert_eq!(direction(&img, &img, &depth, &depth, &k, &id, &cfg, 0.0, 1.0).mask_fraction, 1.0);
         // A reference depth three times too far: depth_diff ≈ 0.5 everywhere, so the geometry
         // term is large and the self-discovered weight halves the photometric term. Switched
         // off, the geometry term is exactly 0 and the photometric term is unweighted (larger).
         let p = pose_tensor(&Pose::translation([0.05, 0.0, 0.0]), Kind::Double);
         let reference = img.roll([1], [3]);
         let far = &depth * 3.0;
-        let on = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0);
+        let on = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0, 1.0);
         assert!(on.geom.double_value(&[]) > 0.4);
+        // The warm-up's scale s multiplies depth_diff: the geometry term is s times the full one,
+        // the weight 1 − s·depth_diff; at s = 0 both are as if switched off.
+        let quarter = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0, 0.25);
+        let g = quarter.geom.double_value(&[]) / on.geom.double_value(&[]);
+        assert!((g - 0.25).abs() < 1e-9, "geometry term at scale 0.25: {g} of the full one");
+        let none = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0, 0.0);
         cfg.sfm_geometry = false;
-        let off = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0);
+        let off = direction(&img, &reference, &depth, &far, &k, &p, &cfg, 0.0, 1.0);
         assert_eq!(off.geom.double_value(&[]), 0.0);
+        assert_eq!(none.geom.double_value(&[]), 0.0);
+        assert!((none.photo.double_value(&[]) - off.photo.double_value(&[])).abs() < 1e-12);
         let ratio = on.photo.double_value(&[]) / off.photo.double_value(&[]);
         assert!((0.4..0.6).contains(&ratio), "weighted / unweighted photometric term {ratio}");
     }
@@ -215,9 +233,9 @@ mod tests {
         let cfg = Config::tiny().loss;
         let p = pose_tensor(&Pose::translation([0.1, 0.0, 0.0]), Kind::Double);
         let reference = img.roll([2], [3]);
-        let big = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 1e9);
+        let big = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 1e9, 1.0);
         assert_eq!(big.photo.double_value(&[]), 0.0);
-        let small = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 0.0);
+        let small = direction(&img, &reference, &depth, &depth, &k, &p, &cfg, 0.0, 1.0);
         assert!(small.photo.double_value(&[]) > 0.0);
     }
 }
@@ -273,7 +291,7 @@ mod world_tests {
             let k = k_tensor(&k, Kind::Float).unsqueeze(0);
             let id = pose_tensor(&crate::geometry::Pose::identity(), Kind::Float);
             let f = |a: &Tensor, b: &Tensor, pf: &Tensor, pr: &Tensor| {
-                sfm_loss(&t, &t1, &a.reciprocal(), &b.reciprocal(), &k, pf, pr, &cfg, 0.0, false).photo.double_value(&[])
+                sfm_loss(&t, &t1, &a.reciprocal(), &b.reciprocal(), &k, pf, pr, &cfg, 0.0, false, 1.0).photo.double_value(&[])
             };
             let gt = f(&dt, &dt1, &p_f, &p_r);
             let median = dt.median().double_value(&[]);
@@ -295,7 +313,7 @@ mod world_tests {
             let GtPair { t, t1, dt, dt1, p_f, p_r, k: k0 } = gt_pair(name, w, h);
             let f = |k: &crate::geometry::Intrinsics| {
                 let kt = k_tensor(k, Kind::Float).unsqueeze(0);
-                let l = sfm_loss(&t, &t1, &dt.reciprocal(), &dt1.reciprocal(), &kt, &p_f, &p_r, &cfg, 0.0, false);
+                let l = sfm_loss(&t, &t1, &dt.reciprocal(), &dt1.reciprocal(), &kt, &p_f, &p_r, &cfg, 0.0, false, 1.0);
                 (l.photo.double_value(&[]), l.mask_fraction)
             };
             let gt = f(&k0);

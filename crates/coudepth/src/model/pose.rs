@@ -18,6 +18,9 @@ pub struct PoseNet {
     /// `model.intrinsics_model = "camera"`: the four raw intrinsics numbers (4, divided by
     /// [`CAMERA_K_GAIN`]) shared by every pair, in place of the head's last four outputs.
     camera: Option<Tensor>,
+    /// `model.focal_init`: biases added to the raw fx, fy outputs inside the softplus
+    /// (softplus⁻¹ of the prior's fx/W, fy/H); zero = Gordon et al.'s start at ln 2.
+    focal_bias: [f64; 2],
 }
 
 /// Gain of the shared camera intrinsics: raw = gain × parameter. Adam moves a parameter by
@@ -48,6 +51,7 @@ impl PoseNet {
             c4: c("pose_2", head, 10, 1),
             intrinsics_scale: 1.0,
             camera: None,
+            focal_bias: [0.0, 0.0],
             encoder,
         }
     }
@@ -57,6 +61,16 @@ impl PoseNet {
     /// principal point at the image centre).
     pub fn with_camera_intrinsics(mut self, p: &nn::Path) -> Self {
         self.camera = Some(p.zeros("camera_k", &[4]));
+        self
+    }
+
+    /// The same network with its learned focal lengths starting at `[fx/W, fy/H]`
+    /// (`model.focal_init`, both positive): fx = softplus(o + softplus⁻¹(fx/W))·W, and fy alike,
+    /// so a raw output of 0 gives the prior.
+    pub fn with_focal_init(mut self, focal: [f64; 2]) -> Self {
+        // softplus⁻¹(y) = ln(eʸ − 1) = y + ln(1 − e⁻ʸ), the second form stable for large y.
+        let inv = |y: f64| y + (-(-y).exp()).ln_1p();
+        self.focal_bias = [inv(focal[0]), inv(focal[1])];
         self
     }
 
@@ -78,8 +92,8 @@ impl PoseNet {
             Some(c) => (c * CAMERA_K_GAIN).to_kind(Kind::Float).unsqueeze(0).expand([s[0], 4], false),
             None => out.narrow(1, 6, 4),
         } * self.intrinsics_scale;
-        let fx = o.select(1, 0).softplus() * w;
-        let fy = o.select(1, 1).softplus() * h;
+        let fx = (o.select(1, 0) + self.focal_bias[0]).softplus() * w;
+        let fy = (o.select(1, 1) + self.focal_bias[1]).softplus() * h;
         // Continuous principal point (o + 0.5)·W, converted to the integer-pixel-centre convention.
         let cx = (o.select(1, 2) + 0.5) * w - 0.5;
         let cy = (o.select(1, 3) + 0.5) * h - 0.5;
@@ -197,6 +211,32 @@ mod tests {
         let g = Tensor::run_backward(&[net.forward_t(&a, &b, true).k.select(1, 0).select(1, 2).sum(Kind::Float)], &[p], false, false);
         assert!((g[0].double_value(&[2]) - 3.0 * CAMERA_K_GAIN * 96.0).abs() < 1e-2, "{}", g[0]);
         assert_eq!(g[0].double_value(&[0]), 0.0);
+    }
+
+    #[test]
+    fn focal_init_starts_the_focal_lengths_at_the_prior() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false)
+            .with_camera_intrinsics(&vs.root())
+            .with_focal_init([0.58, 1.92]);
+        let a = Tensor::randn([2, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let k = net.forward_t(&a, &a, true).k;
+        // Raw outputs 0: fx = 0.58·96 = 55.68 px, fy = 1.92·64 = 122.88 px; the principal point
+        // stays at the centre (47.5, 31.5).
+        let got = [k.double_value(&[1, 0, 0]), k.double_value(&[1, 1, 1]), k.double_value(&[1, 0, 2]), k.double_value(&[1, 1, 2])];
+        for (g, w) in got.iter().zip([55.68, 122.88, 47.5, 31.5]) {
+            assert!((g - w).abs() < 1e-3, "{got:?}");
+        }
+        // The mapping's slope at the prior is the softplus's, sigmoid(softplus⁻¹(y)) = 1 − e^−y:
+        // d(fy of one pair)/d(parameter 1) = gain·H·(1 − e^−1.92) = 10·64·0.853393.
+        let p = net.camera.as_ref().unwrap();
+        let g = Tensor::run_backward(&[k.get(0).get(1).get(1)], &[p], false, false);
+        let want = CAMERA_K_GAIN * 64.0 * (1.0 - (-1.92f64).exp());
+        assert!((g[0].double_value(&[1]) - want).abs() < 1e-2 * want, "{} vs {want}", g[0]);
+        // Gordon et al.'s start when no prior is given (checked above) is the prior ln 2.
+        let plain = PoseNet::new(&(vs.root() / "plain"), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false)
+            .with_focal_init([2f64.ln(), 2f64.ln()]);
+        assert!(plain.focal_bias.iter().all(|b| b.abs() < 1e-12), "{:?}", plain.focal_bias);
     }
 
     #[test]

@@ -98,6 +98,9 @@ pub struct SfmLearner {
     pub loss_cfg: LossConfig,
     /// Device.
     pub device: Device,
+    /// Scale of the geometry-consistency term and its weight (1 = METHOD.md; pre-training's
+    /// `loss.sfm_geometry_warmup` ramps it from 0).
+    pub geometry_scale: f64,
 }
 
 /// The networks' view of one batch of video pairs.
@@ -118,10 +121,13 @@ impl SfmLearner {
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
         pose.intrinsics_scale = m.intrinsics_scale;
+        if let Some(f) = m.focal_init {
+            pose = pose.with_focal_init(f);
+        }
         if m.learn_intrinsics && m.intrinsics_model == crate::config::IntrinsicsModel::Camera {
             pose = pose.with_camera_intrinsics(&(vs.root() / "pose"));
         }
-        Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device })
+        Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device, geometry_scale: 1.0 })
     }
 
     /// SfM disparity (depth = 1/disp, scale-ambiguous) N×1×H×W of normalised N×3×H×W frames.
@@ -162,6 +168,7 @@ impl SfmLearner {
             &self.loss_cfg,
             smooth_weight,
             self.loss_cfg.sfm_smooth_on_depth,
+            self.geometry_scale,
         );
         Ok(SfmForward { loss, k })
     }
@@ -254,6 +261,14 @@ impl Learner {
         match self {
             Learner::Stereo(l) => l.device,
             Learner::Sfm(l) => l.device,
+        }
+    }
+
+    /// Sets the SfM geometry term's scale (see [`SfmLearner::geometry_scale`]); no effect on
+    /// stereo.
+    pub fn set_geometry_scale(&mut self, scale: f64) {
+        if let Learner::Sfm(l) = self {
+            l.geometry_scale = scale;
         }
     }
 

@@ -247,6 +247,8 @@ pub fn pretrain(
             }
             let batch: Vec<&Sample> = owned.iter().collect();
             opt.zero_grad();
+            let warmup = cfg.loss.sfm_geometry_warmup;
+            learner.set_geometry_scale(if warmup == 0 { 1.0 } else { (state.step as f64 / warmup as f64).min(1.0) });
             let (loss, terms) = learner.loss(&batch, cfg.loss.sfm_smooth_pretrain)?;
             let lv = loss.double_value(&[]);
             if !lv.is_finite() {
@@ -287,6 +289,8 @@ pub fn pretrain(
         state.finished = true;
         checkpoint::save(&ck, learner.vs(), &opt, &state)?;
     }
+    // The warm-up is pre-training's: whatever uses the returned learner gets the full term.
+    learner.set_geometry_scale(1.0);
     Ok((learner, state))
 }
 
