@@ -320,6 +320,37 @@ mod tests {
     }
 
     #[test]
+    fn the_geometry_warmup_ramps_the_logged_geometry_term_from_zero() {
+        // SfM, 4 steps: without a warm-up the first step's geometry term is that of a random
+        // network (> 0); with `sfm_geometry_warmup = 4` step s (0-based) is scaled by s/4, so the
+        // first is exactly 0 and the second a quarter of what the network's depth_diff gives.
+        let run = |warmup: u64| {
+            let mut cfg = Config::tiny();
+            cfg.mode = Mode::Sfm;
+            cfg.data.frames_per_sequence = 5;
+            cfg.data.pretrain_sequences = 1;
+            cfg.data.frame_gap = 1;
+            cfg.pretrain.epochs = 1;
+            cfg.pretrain.batch_size = 8;
+            cfg.loss.sfm_geometry_warmup = warmup;
+            let d = tempfile::tempdir().unwrap();
+            let (learner, _) = pretrain(&cfg, d.path(), None, &mut |_| {}).unwrap();
+            let Learner::Sfm(l) = learner else { panic!("an SfM learner") };
+            // The returned learner is back at the full term for whatever uses it next.
+            assert_eq!(l.geometry_scale, 1.0);
+            let text = std::fs::read_to_string(d.path().join("pretrain.csv")).unwrap();
+            let mut lines = text.lines();
+            let col = lines.next().unwrap().split(',').position(|c| c == "geometry").unwrap();
+            lines.map(|r| r.split(',').nth(col).unwrap().parse::<f64>().unwrap()).collect::<Vec<f64>>()
+        };
+        let full = run(0);
+        let ramped = run(4);
+        assert!(full.len() >= 2 && full[0] > 0.0, "{full:?}");
+        assert_eq!(ramped[0], 0.0, "{ramped:?}");
+        assert!(ramped[1] > 0.0 && ramped[1] < full[1], "{ramped:?} vs {full:?}");
+    }
+
+    #[test]
     fn pretraining_on_the_other_group_only_takes_one_pass_over_it() {
         // Stereo, 5 frames a sequence, 1 sequence a domain: outdoor (online) and indoor (other)
         // each have 2 pre-training domains × 4 frames = 8 samples. Batch 2, one epoch: both
