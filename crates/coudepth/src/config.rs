@@ -6,8 +6,8 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy, Precision,
-    PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy,
+    Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -137,6 +137,11 @@ pub struct DataConfig {
     /// the field read as `steady`.
     #[serde(default = "default_motion")]
     pub motion: Motion,
+    /// Synthetic world, SfM: indoor pairs as filmed (`video`, the default) or weakly
+    /// `rectified` (the pair's rotation removed, as in the rectified NYU v2 of Bian et al.
+    /// 2020); configs written without the field read as `video`.
+    #[serde(default = "default_indoor_pairs")]
+    pub indoor_pairs: IndoorPairs,
     /// The group trained online (`outdoor`, `indoor` or `weather`).
     pub online_group: Group,
     /// The other pre-training group (NDP is measured on it).
@@ -383,6 +388,10 @@ fn default_stereo_input() -> StereoInput {
     StereoInput::Concat
 }
 
+fn default_indoor_pairs() -> IndoorPairs {
+    IndoorPairs::Video
+}
+
 fn default_motion() -> Motion {
     Motion::Steady
 }
@@ -527,6 +536,7 @@ impl Config {
                 camera_shake: 0.0,
                 texture: Texture::Rich,
                 motion: Motion::Steady,
+                indoor_pairs: IndoorPairs::Video,
                 online_group: Group::Outdoor,
                 other_group: Group::Indoor,
                 pretrain_groups: PretrainGroups::Both,

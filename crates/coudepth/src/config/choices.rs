@@ -379,6 +379,19 @@ choice!(
 );
 
 choice!(
+    /// How the synthetic world pairs indoor SfM frames (`data.indoor_pairs`).
+    IndoorPairs, "indoor SfM pairs" {
+        /// Frames t and t + gap as the camera took them (the default).
+        Video = "video",
+        /// Weakly rectified as Bian et al. 2020 rectify NYU v2 (the paper's indoor data): the
+        /// second frame is rendered from its own position with the first frame's orientation,
+        /// so the pair differs by a translation only. Rotation-dominated hand-held pairs carry
+        /// little parallax, which is why that paper removes the rotation.
+        Rectified = "rectified",
+    }
+);
+
+choice!(
     /// Where learned SfM intrinsics come from (`model.intrinsics_model`, with
     /// `model.learn_intrinsics = true`).
     IntrinsicsModel, "learned intrinsics model" {

@@ -180,20 +180,29 @@ pub struct World {
     shake: f64,
     texture: Texture,
     motion: Motion,
+    /// `data.indoor_pairs = "rectified"`: indoor sequences pair their frames rectified.
+    rectify_indoor: bool,
 }
 
 impl World {
     /// An empty cache for the world of `data`: every sequence gets its camera motion
-    /// (`data.motion`), shake (`data.camera_shake`, radians) and surface texture (`data.texture`).
+    /// (`data.motion`), shake (`data.camera_shake`, radians), surface texture (`data.texture`)
+    /// and, indoors, its pairing (`data.indoor_pairs`).
     pub fn new(data: &DataConfig) -> Self {
-        World { cache: HashMap::new(), shake: data.camera_shake, texture: data.texture, motion: data.motion }
+        let rectify_indoor = data.indoor_pairs == crate::config::IndoorPairs::Rectified;
+        World { cache: HashMap::new(), shake: data.camera_shake, texture: data.texture, motion: data.motion, rectify_indoor }
     }
     /// The sequence a frame belongs to.
     pub fn sequence(&mut self, f: &FrameRef) -> &Sequence {
         let (shake, texture, motion) = (self.shake, self.texture, self.motion);
-        self.cache
-            .entry((f.domain, f.seed, f.frames))
-            .or_insert_with(|| Sequence::new(f.domain, f.seed, f.frames).with_motion(motion).with_shake(shake).with_texture(texture))
+        let rectified = self.rectify_indoor && f.domain.kind.indoor();
+        self.cache.entry((f.domain, f.seed, f.frames)).or_insert_with(|| {
+            Sequence::new(f.domain, f.seed, f.frames)
+                .with_motion(motion)
+                .with_shake(shake)
+                .with_texture(texture)
+                .with_rectified_pairs(rectified)
+        })
     }
 }
 
@@ -232,6 +241,21 @@ mod tests {
             let (p, o, t) = (seeds(Split::Pretrain), seeds(Split::Online), seeds(Split::Test));
             assert!(p.is_disjoint(&o) && p.is_disjoint(&t) && o.is_disjoint(&t));
             assert!(!p.is_empty() && !o.is_empty() && !t.is_empty());
+        }
+    }
+
+    #[test]
+    fn rectified_indoor_pairs_are_rectified_indoors_only() {
+        // data.indoor_pairs = "rectified": the world's indoor sequences pair without rotation,
+        // the outdoor ones as filmed.
+        let mut c = Config::tiny();
+        c.data.indoor_pairs = crate::config::IndoorPairs::Rectified;
+        let mut world = World::new(&c.data);
+        for (g, rectified) in [(Group::Indoor, true), (Group::Outdoor, false)] {
+            let f = &frames(&c.data, 0, g, Split::Pretrain)[3];
+            let v = world.sequence(f).video_pair(f.frame, f.frame + f.gap, 96, 64);
+            let angle = v.t_from_t1.unwrap().rotation_angle();
+            assert_eq!(angle < 1e-9, rectified, "{g:?}: pair rotation {angle} rad");
         }
     }
 

@@ -125,6 +125,7 @@ pub struct Sequence {
     shake: f64,
     texture: Texture,
     motion: Motion,
+    rectified: bool,
 }
 
 /// The image's downward direction (world, y up) of a camera with heading `yaw` rolled by `roll`
@@ -145,7 +146,7 @@ impl Sequence {
         for p in phases.iter_mut() {
             *p = rng.range(0.0, std::f64::consts::TAU);
         }
-        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0, texture: Texture::Rich, motion: Motion::Steady }
+        Sequence { domain, seed, frames, rig, layout, phases, shake: 0.0, texture: Texture::Rich, motion: Motion::Steady, rectified: false }
     }
 
     /// The same scene with the camera moving as `motion` says (default [`Motion::Steady`]); the
@@ -167,6 +168,14 @@ impl Sequence {
     /// [`Texture::Rich`]); geometry, poses and depth do not change.
     pub fn with_texture(mut self, texture: Texture) -> Self {
         self.texture = texture;
+        self
+    }
+
+    /// The same scene with its video pairs weakly rectified when `on` (`data.indoor_pairs =
+    /// "rectified"`): [`Sequence::video_pair`] renders the second frame with the first frame's
+    /// orientation, so the pair differs by a translation only.
+    pub fn with_rectified_pairs(mut self, on: bool) -> Self {
+        self.rectified = on;
         self
     }
 
@@ -316,16 +325,29 @@ impl Sequence {
     }
 
     /// The monocular pair (i, j) of the left camera; `t_from_t1` maps frame j's points into frame i.
+    /// With rectified pairs ([`Sequence::with_rectified_pairs`]) frame j is seen from its own
+    /// camera centre with frame i's orientation (scene time, objects and noise of frame j), and
+    /// `t_from_t1` is a pure translation.
     pub fn video_pair(&self, i: usize, j: usize, width: u32, height: u32) -> VideoSample {
         let a = self.render(i, 0, width, height);
-        let b = self.render(j, 0, width, height);
+        let world_from_t = self.world_from_left(i);
+        let mut world_from_t1 = self.world_from_left(j);
+        let b = if self.rectified {
+            // world_from_camera = [R | c]: keep frame j's centre c, take frame i's R.
+            world_from_t1 = Pose { r: world_from_t.r, t: world_from_t1.t };
+            let k = self.rig.intrinsics(width, height);
+            let indoor = self.domain.kind.indoor();
+            render::render(&self.layout, self.domain.look, indoor, self.time(j), &world_from_t1, &k, self.noise_seed(j, 0), self.texture)
+        } else {
+            self.render(j, 0, width, height)
+        };
         VideoSample {
             t: a.rgb,
             t1: b.rgb,
             depth_t: Some(a.depth),
             depth_t1: Some(b.depth),
             k: Some(self.rig.intrinsics(width, height)),
-            t_from_t1: Some(self.world_from_left(i).inverse().compose(&self.world_from_left(j))),
+            t_from_t1: Some(world_from_t.inverse().compose(&world_from_t1)),
             domain: self.domain.name(),
             id: format!("{}/{}/{}", self.domain.name(), self.seed, i),
         }
@@ -575,20 +597,37 @@ mod tests {
         // objects and smooth grass make their no-motion error small (ratio ~0.5–0.8 there).
         // The later passes shake the camera (data.camera_shake) or move it with the rich motion
         // (data.motion): the rendered pair and its ground-truth pose must still agree.
+        // The last passes rectify the pair (data.indoor_pairs): frame t+1 rendered with frame
+        // t's orientation, so its pose must be a pure translation by the camera centres' offset.
         let (steady, rich) = (Motion::Steady, Motion::Rich);
-        for (name, shake, motion) in [
-            ("rooms", 0.0, steady),
-            ("office", 0.0, steady),
-            ("residential", 0.0, steady),
-            ("city", 0.0, steady),
-            ("rooms", 0.1, steady),
-            ("city", 0.1, steady),
-            ("rooms", 0.0, rich),
-            ("residential", 0.0, rich),
-            ("city", 0.0, rich),
+        for (name, shake, motion, rectified) in [
+            ("rooms", 0.0, steady, false),
+            ("office", 0.0, steady, false),
+            ("residential", 0.0, steady, false),
+            ("city", 0.0, steady, false),
+            ("rooms", 0.1, steady, false),
+            ("city", 0.1, steady, false),
+            ("rooms", 0.0, rich, false),
+            ("residential", 0.0, rich, false),
+            ("city", 0.0, rich, false),
+            ("rooms", 0.0, steady, true),
+            ("office", 0.0, rich, true),
         ] {
-            let seq = Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_shake(shake).with_motion(motion);
+            let seq =
+                Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_shake(shake).with_motion(motion).with_rectified_pairs(rectified);
             let s = seq.video(5, 128, 96);
+            if rectified {
+                let p = s.t_from_t1.unwrap();
+                assert!(p.rotation_angle() < 1e-9, "{name}: rectified pair rotates by {}", p.rotation_angle());
+                // t_from_t1's translation = R_tᵀ·(c_t1 − c_t), the centres' offset in frame t.
+                let (a, b) = (seq.world_from_left(5), seq.world_from_left(6));
+                let want = a.inverse().rotate(crate::geometry::pose::sub(b.t, a.t));
+                for (g, w) in p.t.iter().zip(want) {
+                    assert!((g - w).abs() < 1e-9, "{name}: translation {:?} vs {want:?}", p.t);
+                }
+                let unrectified = Sequence::new(Domain::parse(name).unwrap(), 3, 12).with_motion(motion).video(5, 128, 96);
+                assert!(unrectified.t_from_t1.unwrap().rotation_angle() > 0.01, "{name}: the walk itself rotates");
+            }
             let (w, h) = (128i64, 96i64);
             let z = Tensor::from_slice(&s.depth_t.as_ref().unwrap().data).view([1, 1, h, w]).to_kind(Kind::Double);
             let valid = z.gt(0.0);
