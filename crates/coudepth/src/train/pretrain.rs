@@ -298,16 +298,22 @@ pub fn pretrain(
 mod tests {
     use super::*;
 
+    /// One epoch of batch 8 over 5-frame sequences, one a domain: a few steps in `mode`.
+    fn few_steps(mode: Mode) -> Config {
+        let mut cfg = Config::tiny();
+        cfg.mode = mode;
+        cfg.data.frames_per_sequence = 5;
+        cfg.data.pretrain_sequences = 1;
+        cfg.data.frame_gap = 1;
+        cfg.pretrain.epochs = 1;
+        cfg.pretrain.batch_size = 8;
+        cfg
+    }
+
     #[test]
     fn the_csv_header_names_every_logged_column_of_both_modes() {
         for mode in [Mode::Stereo, Mode::Sfm] {
-            let mut cfg = Config::tiny();
-            cfg.mode = mode;
-            cfg.data.frames_per_sequence = 5;
-            cfg.data.pretrain_sequences = 1;
-            cfg.data.frame_gap = 1;
-            cfg.pretrain.epochs = 1;
-            cfg.pretrain.batch_size = 8;
+            let cfg = few_steps(mode);
             let d = tempfile::tempdir().unwrap();
             pretrain(&cfg, d.path(), None, &mut |_| {}).unwrap();
             let text = std::fs::read_to_string(d.path().join("pretrain.csv")).unwrap();
@@ -321,17 +327,11 @@ mod tests {
 
     #[test]
     fn the_geometry_warmup_ramps_the_logged_geometry_term_from_zero() {
-        // SfM, 4 steps: without a warm-up the first step's geometry term is that of a random
+        // SfM, a few steps: without a warm-up the first step's geometry term is that of a random
         // network (> 0); with `sfm_geometry_warmup = 4` step s (0-based) is scaled by s/4, so the
         // first is exactly 0 and the second a quarter of what the network's depth_diff gives.
         let run = |warmup: u64| {
-            let mut cfg = Config::tiny();
-            cfg.mode = Mode::Sfm;
-            cfg.data.frames_per_sequence = 5;
-            cfg.data.pretrain_sequences = 1;
-            cfg.data.frame_gap = 1;
-            cfg.pretrain.epochs = 1;
-            cfg.pretrain.batch_size = 8;
+            let mut cfg = few_steps(Mode::Sfm);
             cfg.loss.sfm_geometry_warmup = warmup;
             let d = tempfile::tempdir().unwrap();
             let (learner, _) = pretrain(&cfg, d.path(), None, &mut |_| {}).unwrap();
