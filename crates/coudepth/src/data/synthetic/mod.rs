@@ -284,14 +284,20 @@ impl Sequence {
 
     /// Renders camera `cam` (0 = left, 1 = right) at frame `i` and resolution `width` × `height`.
     pub fn render(&self, i: usize, cam: u8, width: u32, height: u32) -> View {
-        let k = self.rig.intrinsics(width, height);
         let pose = if cam == 0 { self.world_from_left(i) } else { self.world_from_right(i) };
+        self.render_from(i, cam, &pose, width, height)
+    }
+
+    /// Renders frame `i`'s scene (its time, moving objects and camera `cam`'s noise) seen from
+    /// `world_from_camera`.
+    fn render_from(&self, i: usize, cam: u8, world_from_camera: &Pose, width: u32, height: u32) -> View {
+        let k = self.rig.intrinsics(width, height);
         render::render(
             &self.layout,
             self.domain.look,
             self.domain.kind.indoor(),
             self.time(i),
-            &pose,
+            world_from_camera,
             &k,
             self.noise_seed(i, cam as u64),
             self.texture,
@@ -332,15 +338,11 @@ impl Sequence {
         let a = self.render(i, 0, width, height);
         let world_from_t = self.world_from_left(i);
         let mut world_from_t1 = self.world_from_left(j);
-        let b = if self.rectified {
+        if self.rectified {
             // world_from_camera = [R | c]: keep frame j's centre c, take frame i's R.
             world_from_t1 = Pose { r: world_from_t.r, t: world_from_t1.t };
-            let k = self.rig.intrinsics(width, height);
-            let indoor = self.domain.kind.indoor();
-            render::render(&self.layout, self.domain.look, indoor, self.time(j), &world_from_t1, &k, self.noise_seed(j, 0), self.texture)
-        } else {
-            self.render(j, 0, width, height)
-        };
+        }
+        let b = self.render_from(j, 0, &world_from_t1, width, height);
         VideoSample {
             t: a.rgb,
             t1: b.rgb,
