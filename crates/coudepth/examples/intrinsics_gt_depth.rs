@@ -12,6 +12,9 @@
 //! the loss is the same): metric outdoor translations of ~1 m a frame are 100 in the pose
 //! head's 0.01-scaled outputs, which that tiny network does not reach in 3000 steps.
 //!
+//! With `landscape` in place of STEPS it prints the loss at the true poses and K for the true
+//! depth, a constant depth and halfway between: whether the loss prefers the true depth at all.
+//!
 //! With `profile` (or `profile=fy,cy`: only those) in place of STEPS it asks instead whether the
 //! group's motion determines K at all (identifiability): for each intrinsic scaled (fx, fy:
 //! ×0.75, ×1.33) or shifted (cx, cy: ±5 % of the image) away from the truth, the ground-truth depth stays and both poses of 8 test
@@ -64,6 +67,9 @@ fn main() -> Res<()> {
     cfg.validate()?;
     tch::manual_seed(cfg.seed as i64);
     let test: Vec<Sample> = groups::split_samples(&cfg, group, Split::Test)?.into_iter().step_by(2).collect();
+    if args.get(1).map(String::as_str) == Some("landscape") {
+        return landscape(&cfg, &test);
+    }
     if let Some(which) = args.get(1).and_then(|a| a.strip_prefix("profile")) {
         return profile(&cfg, &test, which.strip_prefix('=').unwrap_or("fx,fy,cx,cy"));
     }
@@ -168,6 +174,41 @@ fn test_loss(cfg: &coudepth::Config, test: &[Sample], scale: f64, poses: Poses) 
         n += 1;
     }
     Ok(sum / n.max(1) as f64)
+}
+
+/// Does the SfM loss prefer the true depth at all? With the true poses and K of every test
+/// pair, the mean loss (METHOD.md §2.3, no smoothness) at the true depth, at a constant depth
+/// (each frame's median), and at the two blended (inverse depth halfway). A loss that is as low
+/// at the constant as at the truth gives a depth network nothing to learn from, whatever the
+/// pose network does.
+fn landscape(cfg: &coudepth::Config, test: &[Sample]) -> Res<()> {
+    let mut sums = [0.0f64; 3];
+    let mut n = 0;
+    for x in test {
+        let Sample::Video(v) = x else { continue };
+        let (Some(k), Some(p), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
+        let a = tensor::batch(&[&v.t], Device::Cpu)?;
+        let b = tensor::batch(&[&v.t1], Device::Cpu)?;
+        let k = k_tensor(&k, Kind::Float).unsqueeze(0);
+        let (f, r) = (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float));
+        let (i0, i1) = (inverse_depth(d0, 1.0), inverse_depth(d1, 1.0));
+        let flat = |t: &Tensor| t.ones_like() * t.median();
+        let cases = [(i0.shallow_clone(), i1.shallow_clone()), (flat(&i0), flat(&i1)), ((&i0 + flat(&i0)) / 2.0, (&i1 + flat(&i1)) / 2.0)];
+        for (sum, (c0, c1)) in sums.iter_mut().zip(cases.iter()) {
+            let l = tch::no_grad(|| sfm_loss(&a, &b, c0, c1, &k, &f, &r, &cfg.loss, 0.0, false, 1.0));
+            *sum += l.total.double_value(&[]);
+        }
+        n += 1;
+    }
+    let m = |s: f64| s / n.max(1) as f64;
+    println!(
+        "{n} test pairs, true poses and K: loss {:.4} at the true depth, {:.4} halfway, {:.4} at a constant depth (no motion: {:.4})",
+        m(sums[0]),
+        m(sums[2]),
+        m(sums[1]),
+        test_loss(cfg, test, 1.0, Poses::None)?
+    );
+    Ok(())
 }
 
 /// (tx, ty, tz, a0, a1, a2) of a pose, the layout of [`pose_matrix`].

@@ -235,6 +235,12 @@ pub struct ModelConfig {
     pub pose_head_channels: i64,
     /// SfM: learn the intrinsics (Gordon et al.); false = use the dataset's.
     pub learn_intrinsics: bool,
+    /// SfM: learn the camera motion with the pose network (the paper; default); false = warp
+    /// with the data's own `t_from_t1` (the synthetic world's exact poses, or a robot's
+    /// odometry), which makes the depth metric. For telling a depth network that cannot learn
+    /// from a pose network that cannot (issue 17); the pose network still runs for learned K.
+    #[serde(default = "yes")]
+    pub learn_pose: bool,
     /// SfM: multiplier of the four raw intrinsics outputs before their mappings (1 = Gordon et
     /// al. and METHOD.md). Smaller values slow the intrinsics' learning relative to the pose,
     /// as the 0.01 on the pose outputs does.
@@ -564,6 +570,7 @@ impl Config {
                 imagenet_weights: None,
                 pose_head_channels: 256,
                 learn_intrinsics: true,
+                learn_pose: true,
                 intrinsics_scale: 1.0,
                 intrinsics_model: IntrinsicsModel::Pair,
                 focal_init: None,

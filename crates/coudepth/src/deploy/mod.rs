@@ -207,6 +207,9 @@ impl Run {
         if cfg.mode == Mode::Sfm && !cfg.model.learn_intrinsics && source.calibration().is_none() {
             return Err(Error::config("model.learn_intrinsics", "false, but the stream has no intrinsics (pass an intrinsics file)"));
         }
+        if cfg.mode == Mode::Sfm && !cfg.model.learn_pose {
+            return Err(Error::config("model.learn_pose", "false, but a deployed stream carries no poses: learn the pose online"));
+        }
         let c = counters_of(&session.state, &session.run_dir().join("checkpoint"))?;
         if let Some(d) = &outputs.dir {
             for (on, sub) in [(outputs.png16, "depth"), (outputs.color, "color")] {

@@ -7,7 +7,7 @@ use crate::config::{Config, LossConfig, Mode};
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
-use crate::geometry::warp::k_tensor;
+use crate::geometry::warp::{k_tensor, pose_tensor};
 use crate::loss::sfm::sfm_loss;
 use crate::loss::stereo::{StereoLoss, stereo_loss_multiscale};
 use crate::model::pose::PoseNet;
@@ -94,6 +94,8 @@ pub struct SfmLearner {
     pub pose: PoseNet,
     /// Learn intrinsics (else the sample's are used).
     pub learn_intrinsics: bool,
+    /// Learn the pose (else the sample's ground-truth `t_from_t1` is used).
+    pub learn_pose: bool,
     /// Loss weights.
     pub loss_cfg: LossConfig,
     /// Device.
@@ -127,7 +129,16 @@ impl SfmLearner {
         if m.learn_intrinsics && m.intrinsics_model == crate::config::IntrinsicsModel::Camera {
             pose = pose.with_camera_intrinsics(&(vs.root() / "pose"));
         }
-        Ok(SfmLearner { vs, depth, pose, learn_intrinsics: m.learn_intrinsics, loss_cfg: cfg.loss.clone(), device, geometry_scale: 1.0 })
+        Ok(SfmLearner {
+            vs,
+            depth,
+            pose,
+            learn_intrinsics: m.learn_intrinsics,
+            learn_pose: m.learn_pose,
+            loss_cfg: cfg.loss.clone(),
+            device,
+            geometry_scale: 1.0,
+        })
     }
 
     /// SfM disparity (depth = 1/disp, scale-ambiguous) N×1×H×W of normalised N×3×H×W frames.
@@ -145,11 +156,24 @@ impl SfmLearner {
     }
 
     /// The SfM loss of a batch. `k_known` (N×3×3) replaces the learned intrinsics when
-    /// `learn_intrinsics` is off; `smooth_weight` is β_s.
-    pub fn forward(&self, t: &Tensor, t1: &Tensor, k_known: Option<&Tensor>, smooth_weight: f64) -> Result<SfmForward> {
+    /// `learn_intrinsics` is off; `pose_known` (`t1_from_t`, `t_from_t1`, each N×3×4, metres)
+    /// replaces the predicted poses when `learn_pose` is off; `smooth_weight` is β_s.
+    pub fn forward(
+        &self,
+        t: &Tensor,
+        t1: &Tensor,
+        k_known: Option<&Tensor>,
+        pose_known: Option<(&Tensor, &Tensor)>,
+        smooth_weight: f64,
+    ) -> Result<SfmForward> {
         let disp_t = self.disparity(t, true);
         let disp_t1 = self.disparity(t1, true);
-        let (t1_from_t, t_from_t1, k_pred) = self.poses(t, t1, true);
+        let (mut t1_from_t, mut t_from_t1, k_pred) = self.poses(t, t1, true);
+        if !self.learn_pose {
+            let (a, b) = pose_known.ok_or_else(|| Error::config("model.learn_pose", "false, but the data carries no poses"))?;
+            t1_from_t = a.shallow_clone();
+            t_from_t1 = b.shallow_clone();
+        }
         let k = if self.learn_intrinsics {
             k_pred
         } else {
@@ -291,8 +315,21 @@ impl Learner {
                     .map(|s| if let Sample::Video(v) = s { v.k.as_ref().map(|k| k_tensor(k, Kind::Float)) } else { None })
                     .collect();
                 let k_known = ks.map(|v| Tensor::stack(&v, 0).to_device(l.device));
+                // The data's poses (t1_from_t, t_from_t1), N×3×4 each, when every pair has one.
+                let ps: Option<Vec<(Tensor, Tensor)>> = batch
+                    .iter()
+                    .map(|s| match s {
+                        Sample::Video(v) => v.t_from_t1.map(|p| (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float))),
+                        _ => None,
+                    })
+                    .collect();
+                let pose_known = ps.map(|v| {
+                    let (f, r): (Vec<Tensor>, Vec<Tensor>) = v.into_iter().unzip();
+                    (Tensor::cat(&f, 0).to_device(l.device), Tensor::cat(&r, 0).to_device(l.device))
+                });
                 let ta = tensor::batch(&a, l.device)?;
-                let f = l.forward(&ta, &tensor::batch(&b, l.device)?, k_known.as_ref(), sfm_smooth)?;
+                let f =
+                    l.forward(&ta, &tensor::batch(&b, l.device)?, k_known.as_ref(), pose_known.as_ref().map(|(f, r)| (f, r)), sfm_smooth)?;
                 // The intrinsics in use (batch mean) as fractions of the image size.
                 let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);
                 // One read (a device sync on GPUs) for all nine entries.
@@ -393,6 +430,35 @@ mod tests {
         assert!(with_grad > 10);
         let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
         assert!(l.loss(&[&stereo], 0.001).is_err());
+    }
+
+    /// `model.learn_pose = false` warps with the data's poses: the pose network then gets no
+    /// gradient (with known K it takes no part in the loss), the depth network does, the loss
+    /// differs from the one with the predicted poses, and a pair without a pose is refused
+    /// naming the key.
+    #[test]
+    fn known_poses_replace_the_pose_network() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("rooms").unwrap(), 1, 4);
+        let s = Sample::Video(seq.video(1, 96, 64));
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        cfg.model.learn_intrinsics = false;
+        tch::manual_seed(0);
+        let learned = Learner::new(&cfg, Device::Cpu).unwrap();
+        let (l_learned, _) = learned.loss(&[&s], 0.001).unwrap();
+        cfg.model.learn_pose = false;
+        tch::manual_seed(0);
+        let known = Learner::new(&cfg, Device::Cpu).unwrap();
+        let (l_known, _) = known.loss(&[&s], 0.001).unwrap();
+        assert!((l_known.double_value(&[]) - l_learned.double_value(&[])).abs() > 1e-4);
+        l_known.backward();
+        let grads = |prefix: &str| known.vs().variables().into_iter().filter(|(n, t)| n.starts_with(prefix) && t.grad().defined()).count();
+        assert_eq!(grads("pose."), 0);
+        assert!(grads("depth.") > 10);
+        let Sample::Video(mut v) = s else { unreachable!() };
+        v.t_from_t1 = None;
+        let e = known.loss(&[&Sample::Video(v)], 0.001).err().unwrap().to_string();
+        assert!(e.contains("model.learn_pose"), "{e}");
     }
 
     /// The multi-scale stereo loss trains the decoder's scale 1–3 heads (their gradients are
