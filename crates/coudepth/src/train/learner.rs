@@ -315,14 +315,19 @@ impl Learner {
                     .map(|s| if let Sample::Video(v) = s { v.k.as_ref().map(|k| k_tensor(k, Kind::Float)) } else { None })
                     .collect();
                 let k_known = ks.map(|v| Tensor::stack(&v, 0).to_device(l.device));
-                // The data's poses (t1_from_t, t_from_t1), N×3×4 each, when every pair has one.
-                let ps: Option<Vec<(Tensor, Tensor)>> = batch
-                    .iter()
-                    .map(|s| match s {
-                        Sample::Video(v) => v.t_from_t1.map(|p| (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float))),
-                        _ => None,
-                    })
-                    .collect();
+                // The data's poses (t1_from_t, t_from_t1), N×3×4 each, when every pair has one
+                // (built only for `model.learn_pose = false`).
+                let ps: Option<Vec<(Tensor, Tensor)>> = if l.learn_pose {
+                    None
+                } else {
+                    batch
+                        .iter()
+                        .map(|s| match s {
+                            Sample::Video(v) => v.t_from_t1.map(|p| (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float))),
+                            _ => None,
+                        })
+                        .collect()
+                };
                 let pose_known = ps.map(|v| {
                     let (f, r): (Vec<Tensor>, Vec<Tensor>) = v.into_iter().unzip();
                     (Tensor::cat(&f, 0).to_device(l.device), Tensor::cat(&r, 0).to_device(l.device))
