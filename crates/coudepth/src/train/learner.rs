@@ -448,12 +448,11 @@ mod tests {
         let mut cfg = Config::tiny();
         cfg.mode = Mode::Sfm;
         cfg.model.learn_intrinsics = false;
-        tch::manual_seed(0);
         let learned = Learner::new(&cfg, Device::Cpu).unwrap();
         let (l_learned, _) = learned.loss(&[&s], 0.001).unwrap();
         cfg.model.learn_pose = false;
-        tch::manual_seed(0);
-        let known = Learner::new(&cfg, Device::Cpu).unwrap();
+        let mut known = Learner::new(&cfg, Device::Cpu).unwrap();
+        known.vs_mut().copy(learned.vs()).unwrap();
         let (l_known, _) = known.loss(&[&s], 0.001).unwrap();
         assert!((l_known.double_value(&[]) - l_learned.double_value(&[])).abs() > 1e-4);
         l_known.backward();
@@ -544,6 +543,23 @@ mod tests {
         assert!(e.contains("model.stereo_init_disp"), "{e}");
     }
 
+    /// The learner `tch::manual_seed(seed)` initialises when no other thread draws from
+    /// libtorch's global generator meanwhile. Tests run in parallel and build learners of their
+    /// own, so a draw can interleave: build twice from the seed until both agree.
+    fn seeded_learner(cfg: &Config, seed: i64) -> Learner {
+        for _ in 0..50 {
+            tch::manual_seed(seed);
+            let a = Learner::new(cfg, Device::Cpu).unwrap();
+            tch::manual_seed(seed);
+            let b = Learner::new(cfg, Device::Cpu).unwrap();
+            let bv = b.vs().variables();
+            if a.vs().variables().iter().all(|(n, t)| t.equal(&bv[n])) {
+                return a;
+            }
+        }
+        panic!("libtorch's generator was drawn from by another thread in each of 50 tries");
+    }
+
     /// bf16 convolutions (fp32 master weights) give the fp32 loss and gradients to bf16 precision,
     /// for the stereo network and the SfM networks.
     #[test]
@@ -560,8 +576,7 @@ mod tests {
                 Mode::Stereo => Sample::Stereo(seq.stereo(1, 96, 64)),
                 Mode::Sfm => Sample::Video(seq.video(1, 96, 64)),
             };
-            tch::manual_seed(5);
-            let a = Learner::new(&cfg, Device::Cpu).unwrap();
+            let a = seeded_learner(&cfg, 5);
             cfg.model.precision = crate::config::Precision::Bf16Forced;
             let mut b = Learner::new(&cfg, Device::Cpu).unwrap();
             b.vs_mut().copy(a.vs()).unwrap();
