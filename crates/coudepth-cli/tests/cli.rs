@@ -347,6 +347,24 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
     assert_eq!(table(&md), table(&md2));
 }
 
+/// `online.weight_jitter` gives FT a seed: it runs with every seed, its runs start from
+/// different weights and end apart, and the forgetting section measures against their mean.
+#[test]
+fn a_jittered_experiment_runs_ft_with_every_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = small_stereo_spec(dir.path(), "seeds = [0, 1]");
+    let out = dir.path().join("run");
+    let md = ok(&["run", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "2", "--set", "online.weight_jitter=1e-3"]);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let cells = v["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 4, "FT and Prop. with both seeds");
+    let ft: Vec<f64> = cells.iter().filter(|c| c["method"] == "ft").map(|c| c["ndp"]["mean"]["abs_rel"].as_f64().unwrap()).collect();
+    assert_eq!(ft.len(), 2);
+    assert_ne!(ft[0], ft[1], "two FT seeds ended at the same NDP AbsRel");
+    assert!(md.contains("FT's mean NDP AbsRel over its 2 runs"), "{md}");
+    assert!(md.contains("`online.weight_jitter`"), "{md}");
+}
+
 #[test]
 fn an_experiment_with_both_networks_reports_a_row_per_method_and_network() {
     let dir = tempfile::tempdir().unwrap();

@@ -472,6 +472,14 @@ pub struct OnlineConfig {
     pub jpeg_quality: u8,
     /// Also checkpoint every this many steps (0 = at domain changes and the end only).
     pub checkpoint_every: usize,
+    /// Relative jitter ε of the pre-trained weights at a fresh online start: every trainable
+    /// parameter θ becomes θ·(1 + ε·z), z ~ N(0, 1) from a generator of `seed` (0 = off, the
+    /// paper's protocol). It gives FT and Reg. a seed: they draw nothing at random online, yet
+    /// their end state is chaotic (a penalty of γ = 1e-8 moved the demo's SfM FT NDP AbsRel from
+    /// 0.439 to 0.451), so one run says little about their spread; with ε > 0 experiments run
+    /// them with every seed like the others.
+    #[serde(default)]
+    pub weight_jitter: f64,
 }
 
 /// Evaluation protocol (METHOD.md §5).
@@ -622,6 +630,7 @@ impl Config {
                 codec: FrameCodec::Png,
                 jpeg_quality: 90,
                 checkpoint_every: 0,
+                weight_jitter: 0.0,
             },
             eval: EvalConfig {
                 min_depth: 1e-3,
@@ -818,6 +827,12 @@ impl Config {
         }
         if !(o.reg_dt_cap >= 0.0 && o.reg_dt_cap.is_finite()) {
             return Err(Error::config("online.reg_dt_cap", format!("must be a finite number ≥ 0 (0 = no cap), got {}", o.reg_dt_cap)));
+        }
+        if !(o.weight_jitter >= 0.0 && o.weight_jitter < 1.0) {
+            return Err(Error::config(
+                "online.weight_jitter",
+                format!("must be in [0, 1) (a relative perturbation), got {}", o.weight_jitter),
+            ));
         }
         if !(o.gamma >= 0.0 && o.gamma.is_finite()) {
             return Err(Error::config("online.gamma", format!("must be a finite number ≥ 0, got {}", o.gamma)));

@@ -153,6 +153,13 @@ fn eval_pair(cfg: &Config, l: &Learner, sets: &[TestSet; 2]) -> Result<(EvalResu
     Ok((get(cfg.data.online_group)?, get(cfg.data.other_group)?))
 }
 
+/// The online seeds a method runs with: every seed of the experiment, except that FT and Reg.,
+/// which draw nothing at random online (no replay, no admission), run once, with the first,
+/// unless `online.weight_jitter` gives each seed its own start.
+pub fn method_seeds(method: crate::config::Method, seeds: &[u64], cfg: &Config) -> Vec<u64> {
+    if method.replays() || cfg.online.weight_jitter > 0.0 { seeds.to_vec() } else { seeds[..seeds.len().min(1)].to_vec() }
+}
+
 /// Runs (or resumes) an experiment into `out`: `pretrain/`, `online/<method>-s<seed>/` (each
 /// with `cell.json` once finished), `results.json`.
 pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<Outcome> {
@@ -192,9 +199,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     drop(learner);
     let mut cells = Vec::new();
     for &method in &spec.methods {
-        // FT and Reg. draw nothing at random online (no replay, no admission): one run is all
-        // their seeds would give.
-        let seeds: Vec<u64> = if method.replays() { spec.seeds.clone() } else { spec.seeds[..1].to_vec() };
+        let seeds = method_seeds(method, &spec.seeds, &cfg);
         for seed in seeds {
             let dir = out.join("online").join(format!("{}-s{seed}", method.name()));
             let cell_path = dir.join("cell.json");
@@ -374,6 +379,22 @@ mod tests {
             }
         }
         assert!(n >= 12, "{n} experiment files");
+    }
+
+    /// FT and Reg. run once unless `online.weight_jitter` seeds them; replaying methods run
+    /// with every seed.
+    #[test]
+    fn methods_without_online_randomness_run_once_unless_jittered() {
+        use crate::config::Method;
+        let mut cfg = Config::tiny();
+        let seeds = [0, 1, 2];
+        assert_eq!(method_seeds(Method::Ft, &seeds, &cfg), [0]);
+        assert_eq!(method_seeds(Method::Reg, &seeds, &cfg), [0]);
+        assert_eq!(method_seeds(Method::Prop, &seeds, &cfg), seeds);
+        cfg.online.weight_jitter = 1e-7;
+        assert_eq!(method_seeds(Method::Ft, &seeds, &cfg), seeds);
+        assert_eq!(method_seeds(Method::Reg, &seeds, &cfg), seeds);
+        assert!(cfg.set("online.weight_jitter=-1").is_err());
     }
 
     #[test]

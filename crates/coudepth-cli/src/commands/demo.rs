@@ -16,7 +16,8 @@ pub struct Args {
     /// Output directory.
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
-    /// Online seeds for COMODA and Prop. (FT runs once: it has no randomness online).
+    /// Online seeds of every method: each run's start (the demo's `online.weight_jitter`) and,
+    /// for COMODA and Prop., its replay draws.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
     /// Run one half only: stereo or sfm (default: both).

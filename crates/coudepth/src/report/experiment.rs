@@ -75,13 +75,21 @@ pub fn write_comparison(spec_name: &str, outcomes: &[(String, &Outcome)], out: &
 pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let sp = &o.spec;
     let mut md = format!(
-        "# {}: {} online on `{}`, NDP on `{}` ({} preset)\n\nTDP = test set of the group trained online; NDP = the other group's test set; `none` = the pre-trained model before online learning. Mean ± population std over {} online seed(s); FT and Reg. run once (no randomness online: no replay draws, no admissions). {}\n\n",
+        "# {}: {} online on `{}`, NDP on `{}` ({} preset)\n\nTDP = test set of the group trained online; NDP = the other group's test set; `none` = the pre-trained model before online learning. Mean ± population std over {} online seed(s); {} {}\n\n",
         sp.name,
         sp.mode,
         sp.online_group,
         sp.other_group,
         sp.preset,
         sp.seeds.len(),
+        if cfg.online.weight_jitter > 0.0 {
+            format!(
+                "every method runs with every seed, each from the pre-trained weights jittered by its own relative N(0, {:e}²) (`online.weight_jitter`), so FT and Reg. have a spread too.",
+                cfg.online.weight_jitter
+            )
+        } else {
+            "FT and Reg. run once (no randomness online: no replay draws, no admissions).".to_string()
+        },
         if sp.mode == Mode::Sfm {
             "SfM depth is median-scaled per frame."
         } else {
@@ -329,13 +337,29 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
     md.push_str(&summary);
     // The claims, per seed: forgetting is NDP AbsRel above the pre-trained model's.
     let none_ndp = o.none.1.mean.abs_rel;
-    let Some(ft) = o.cells.iter().find(|c| c.method == crate::config::Method::Ft) else { return };
-    let ft_ndp = ft.ndp.mean.abs_rel;
+    let fts: Vec<&crate::experiment::Cell> = o.cells.iter().filter(|c| c.method == crate::config::Method::Ft).collect();
+    if fts.is_empty() {
+        return;
+    }
+    // FT's mean over its runs (one unless `online.weight_jitter` seeds it).
+    let n_ft = fts.len() as f64;
+    let ft_ndp = fts.iter().map(|c| c.ndp.mean.abs_rel).sum::<f64>() / n_ft;
+    let ft_tdp = fts.iter().map(|c| c.tdp.mean.abs_rel).sum::<f64>() / n_ft;
+    let (which, spread) = if fts.len() > 1 {
+        let range = |f: fn(&crate::experiment::Cell) -> f64| {
+            let v: Vec<f64> = fts.iter().map(|c| f(c)).collect();
+            (v.iter().cloned().fold(f64::INFINITY, f64::min), v.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+        };
+        let (n0, n1) = range(|c| c.ndp.mean.abs_rel);
+        let (t0, t1) = range(|c| c.tdp.mean.abs_rel);
+        (format!("FT's mean NDP AbsRel over its {} runs", fts.len()), format!(" (its runs: NDP {n0:.4}–{n1:.4}, TDP {t0:.4}–{t1:.4})"))
+    } else {
+        ("FT's NDP AbsRel".to_string(), String::new())
+    };
     let _ = write!(
         md,
-        "\n## Forgetting and its prevention, per seed\n\nFT's NDP AbsRel is {:.3} × the pre-trained model's ({ft_ndp:.4} vs {none_ndp:.4}). For each other run: the share of FT's NDP forgetting it undoes, (FT − run) / (FT − pre-trained), and its TDP AbsRel against FT's ({:.4}).\n\n| method | seed | NDP AbsRel | forgetting undone | TDP AbsRel | TDP not worse than FT |\n|---|---:|---:|---:|---:|---|\n",
+        "\n## Forgetting and its prevention, per seed\n\n{which} is {:.3} × the pre-trained model's ({ft_ndp:.4} vs {none_ndp:.4}){spread}. For each other run: the share of FT's NDP forgetting it undoes, (FT − run) / (FT − pre-trained), and its TDP AbsRel against FT's ({ft_tdp:.4}).\n\n| method | seed | NDP AbsRel | forgetting undone | TDP AbsRel | TDP not worse than FT |\n|---|---:|---:|---:|---:|---|\n",
         ft_ndp / none_ndp,
-        ft.tdp.mean.abs_rel
     );
     for c in o.cells.iter().filter(|c| c.method != crate::config::Method::Ft) {
         let undone = if ft_ndp > none_ndp {
@@ -350,7 +374,7 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
             c.seed,
             c.ndp.mean.abs_rel,
             c.tdp.mean.abs_rel,
-            if c.tdp.mean.abs_rel <= ft.tdp.mean.abs_rel { "yes" } else { "no" }
+            if c.tdp.mean.abs_rel <= ft_tdp { "yes" } else { "no" }
         );
     }
 }

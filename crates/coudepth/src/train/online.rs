@@ -254,12 +254,16 @@ impl<'a> OnlineSession<'a> {
         // One owner per folder, before anything in it is read or written.
         let lock = crate::lock::FolderLock::acquire(run_dir)?;
         cfg.save(&run_dir.join("config.toml"))?;
+        let ck = run_dir.join("checkpoint");
+        let resuming = checkpoint::exists(&ck, STATE_FILE);
+        if !resuming && o.weight_jitter > 0.0 {
+            // Before the regulariser takes its anchor: the jittered weights are the start.
+            jitter_weights(&learner, o.weight_jitter, o.seed);
+        }
         let mut cont = ContinualStep::new(&learner, o, method.regularises());
         // The store starts empty: its contents are the checkpoint's snapshot when resuming, never
         // an `index.json` left by an attempt that died before its first checkpoint.
         let mut store = ReplayStore::fresh(&run_dir.join("replay"), o.memory_bytes, o.memory_frames, codec(cfg))?;
-        let ck = run_dir.join("checkpoint");
-        let resuming = checkpoint::exists(&ck, STATE_FILE);
         let state = if resuming {
             let st = read_state(&ck)?;
             if st.method != method.name() {
@@ -538,6 +542,22 @@ pub fn read_state(ck: &Path) -> Result<OnlineState> {
     serde_json::from_str(&text).map_err(|e| Error::data(&sp, e.to_string()))
 }
 
+/// `online.weight_jitter`: every trainable parameter θ of `learner` becomes θ·(1 + eps·z), with
+/// z ~ N(0, 1) drawn element by element, parameters in name order, from a ChaCha8 stream of
+/// `seed` (not libtorch's generator, so the draw does not depend on what else ran). BN running
+/// statistics are left as they are.
+pub fn jitter_weights(learner: &Learner, eps: f64, seed: u64) {
+    let mut rng = SeededRng::derive(seed, 0x717_7E2);
+    for (_, mut t) in crate::model::trainable(learner.vs()) {
+        let n = t.numel();
+        let z: Vec<f32> = (0..n).map(|_| (1.0 + eps * rng.normal()) as f32).collect();
+        let f = Tensor::from_slice(&z).view(t.size().as_slice()).to_kind(t.kind()).to_device(t.device());
+        tch::no_grad(|| {
+            let _ = t.g_mul_(&f);
+        });
+    }
+}
+
 /// Runs (or resumes) online learning of `learner` over `inputs.stream`, in `run_dir`
 /// (`online.csv`, `checkpoint/`, `replay/`, `domains/NN-<domain>/model.safetensors` after each
 /// domain). Returns the learner and the final state.
@@ -587,6 +607,60 @@ mod tests {
     fn frames(domain: &str, n: usize, cfg: &Config) -> Vec<Sample> {
         let seq = Sequence::new(Domain::parse(domain).unwrap_or_else(|e| panic!("{e}")), 2, n);
         (0..n).map(|i| Sample::Stereo(seq.stereo(i, cfg.data.width, cfg.data.height))).collect()
+    }
+
+    /// `online.weight_jitter`: relative changes ε·z with z standard normal (mean ≈ 0, std ≈ ε
+    /// over the network's parameters), the same for the same seed and others for another, BN
+    /// running statistics untouched; a session applies it at a fresh start and not on resume.
+    #[test]
+    fn weight_jitter_is_relative_seeded_and_only_at_a_fresh_start() {
+        let tiny = Config::tiny();
+        let base = Learner::new(&tiny, tch::Device::Cpu).unwrap();
+        let copy = |l: &Learner| {
+            let mut c = Learner::new(&tiny, tch::Device::Cpu).unwrap();
+            c.vs_mut().copy(l.vs()).unwrap();
+            c
+        };
+        let flat = |l: &Learner| -> Vec<f64> {
+            crate::model::trainable(l.vs())
+                .iter()
+                .flat_map(|(_, t)| Vec::<f64>::try_from(t.to_kind(tch::Kind::Double).flatten(0, -1)).unwrap())
+                .collect()
+        };
+        let eps = 0.01;
+        let a = copy(&base);
+        jitter_weights(&a, eps, 7);
+        let (x0, x1) = (flat(&base), flat(&a));
+        let rel: Vec<f64> = x0.iter().zip(&x1).filter(|(b, _)| b.abs() > 1e-6).map(|(b, a)| (a - b) / b).collect();
+        let n = rel.len() as f64;
+        let mean = rel.iter().sum::<f64>() / n;
+        let std = (rel.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+        assert!(n > 10_000.0, "{n}");
+        // Standard error of the mean ε/√n < 1e-4 here; of the std about ε/√(2n).
+        assert!(mean.abs() < 5e-4 && (std - eps).abs() < 5e-4, "mean {mean}, std {std}");
+        let b = copy(&base);
+        jitter_weights(&b, eps, 7);
+        assert_eq!(flat(&b), x1);
+        let c = copy(&base);
+        jitter_weights(&c, eps, 8);
+        assert_ne!(flat(&c), x1);
+        let av = a.vs().variables();
+        for (name, t) in base.vs().variables().into_iter().filter(|(_, t)| !t.requires_grad()) {
+            assert!(t.equal(&av[&name]), "{name}");
+        }
+        // A session: jittered at its fresh start with the online seed, not again on resume.
+        let mut cfg = tiny.clone();
+        cfg.online.weight_jitter = eps;
+        cfg.online.seed = 7;
+        let pre = frames("highway", 2, &cfg);
+        let d = tempfile::tempdir().unwrap();
+        let mut s = OnlineSession::open(&cfg, copy(&base), &pre, (0.5, 0.1), d.path()).unwrap();
+        s.save().unwrap();
+        let (l1, _) = s.into_parts();
+        assert_eq!(flat(&l1), x1);
+        let s = OnlineSession::open(&cfg, copy(&base), &pre, (0.5, 0.1), d.path()).unwrap();
+        let (l2, _) = s.into_parts();
+        assert_eq!(flat(&l2), x1);
     }
 
     #[test]
