@@ -545,7 +545,9 @@ pub fn read_state(ck: &Path) -> Result<OnlineState> {
 /// `online.weight_jitter`: every trainable parameter θ of `learner` becomes θ·(1 + eps·z), with
 /// z ~ N(0, 1) drawn element by element, parameters in name order, from a ChaCha8 stream of
 /// `seed` (not libtorch's generator, so the draw does not depend on what else ran). BN running
-/// statistics are left as they are.
+/// statistics are left as they are. The factor is formed in f32: at ε near f32's resolution
+/// (1.2e-7, the demo's 1e-7) it rounds to 1 or a few ulps off it, so each weight moves by 0 or a
+/// few ulps; any such move is enough to set FT's chaotic trajectory on another course.
 pub fn jitter_weights(learner: &Learner, eps: f64, seed: u64) {
     let mut rng = SeededRng::derive(seed, 0x717_7E2);
     for (_, mut t) in crate::model::trainable(learner.vs()) {
