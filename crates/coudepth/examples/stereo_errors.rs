@@ -1,11 +1,10 @@
 //! Where a stereo network's depth error is: AbsRel contribution, signed log bias and pixel share
 //! per ground-truth depth band, and for the pixels of the right view that the left one does not
-//! see (its right edge, `u + fx·B/Z > W − 1`) against the rest, on the outdoor and weather test
-//! sets under the run's protocol (issue 17), and the predicted disparity of the pixels whose true
+//! see (its right edge, `u + fx·B/Z > W − 1`) against the rest, on the test sets of the run's
+//! two groups (`data.other_group`, then `data.online_group`) under its protocol (issue 17), and the predicted disparity of the pixels whose true
 //! disparity is under 2 px (does it lock to whole pixels?).
 //!
 //! `cargo run --release -p coudepth --example stereo_errors -- RUN [key=value ...]`
-use coudepth::config::Group;
 use coudepth::data::sample::{DepthMap, Sample};
 use coudepth::eval::metrics::in_garg_crop;
 use coudepth::eval::protocol_for;
@@ -23,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let bands = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0];
     // Index of the GT depth band of z (metres); the last band takes anything beyond.
     let band_of = |z: f64| bands.windows(2).position(|r| z >= r[0] && z < r[1]).unwrap_or(4);
-    for g in [Group::Outdoor, Group::Weather] {
+    for g in [cfg.data.other_group, cfg.data.online_group] {
         let set = TestSet::load(&cfg, g)?;
         let p = protocol_for(&cfg, false, false);
         // Per band: (sum |p−g|/g, sum ln(p/g), n); index 5 = right-edge unmatched, 6 = matched.
