@@ -168,18 +168,27 @@ impl SfmLearner {
     ) -> Result<SfmForward> {
         let disp_t = self.disparity(t, true);
         let disp_t1 = self.disparity(t1, true);
-        let (mut t1_from_t, mut t_from_t1, k_pred) = self.poses(t, t1, true);
-        if !self.learn_pose {
-            let (a, b) = pose_known.ok_or_else(|| Error::config("model.learn_pose", "false, but the data carries no poses"))?;
-            t1_from_t = a.shallow_clone();
-            t_from_t1 = b.shallow_clone();
-        }
-        let k = if self.learn_intrinsics {
-            k_pred
-        } else {
+        let known_k = || {
             k_known
                 .map(|k| k.shallow_clone())
-                .ok_or_else(|| Error::config("model.learn_intrinsics", "false, but the data carries no intrinsics"))?
+                .ok_or_else(|| Error::config("model.learn_intrinsics", "false, but the data carries no intrinsics"))
+        };
+        let known_pose = || {
+            pose_known
+                .map(|(a, b)| (a.shallow_clone(), b.shallow_clone()))
+                .ok_or_else(|| Error::config("model.learn_pose", "false, but the data carries no poses"))
+        };
+        // The pose network runs only for what it is asked to learn: the pose, K or both.
+        let (t1_from_t, t_from_t1, k) = match (self.learn_pose, self.learn_intrinsics) {
+            (false, false) => {
+                let (a, b) = known_pose()?;
+                (a, b, known_k()?)
+            }
+            (learn_pose, learn_k) => {
+                let (f, r, k_pred) = self.poses(t, t1, true);
+                let (f, r) = if learn_pose { (f, r) } else { known_pose()? };
+                (f, r, if learn_k { k_pred } else { known_k()? })
+            }
         };
         let loss = sfm_loss(
             t,
