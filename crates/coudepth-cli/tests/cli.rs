@@ -115,6 +115,12 @@ fn stereo_pretraining_learns_depth() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("eval/metrics.json")).unwrap()).unwrap();
     let (p, u, c) = (abs_rel(&v, "pretrained", "outdoor"), abs_rel(&v, "untrained", "outdoor"), abs_rel(&v, "constant", "outdoor"));
     assert!(p < 0.75 * c && p < 0.75 * u, "pretrained {p} vs constant {c} / untrained {u}");
+    // The mean depth map of the pre-training frames: the layout alone (road below, sky above)
+    // beats a constant outdoors, and one stereo epoch must learn more than that layout
+    // (measured: pretrained 0.314, mean map 0.381, constant 0.686).
+    let m = abs_rel(&v, "mean map", "outdoor");
+    assert!(m < 0.75 * c, "mean map {m} vs constant {c}");
+    assert!(p < 0.95 * m, "pretrained {p} vs mean map {m}");
     assert!(run.join("eval/qualitative.png").exists());
     let rep = ok(&["report", r]);
     assert!(rep.contains("pretrained"));

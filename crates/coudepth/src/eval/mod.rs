@@ -87,6 +87,34 @@ pub fn median_gt_depth(samples: &[Sample], stereo_left: bool, max_depth: f64) ->
     if v.is_empty() { 10.0 } else { metrics::median(&mut v) }
 }
 
+/// Eigen et al. 2014's "mean" baseline: the per-pixel geometric mean of the valid ground-truth
+/// depths (metres, in (0, `max_depth`)) of `train`, on the grid of the first map (maps of
+/// another size are left out). A pixel with no valid depth in any map gets the geometric mean
+/// of all valid pixels. What it scores is what image position alone tells about depth (road
+/// below, sky above, the floor in front): a network must do better to have learned more than
+/// the layout. `None` when no sample carries ground truth.
+pub fn mean_depth_map(train: &[Sample], stereo_left: bool, max_depth: f64) -> Option<DepthMap> {
+    let first = train.iter().find_map(|s| s.gt(stereo_left))?;
+    let (w, h) = (first.width, first.height);
+    let (mut sum, mut n) = (vec![0.0f64; first.data.len()], vec![0u32; first.data.len()]);
+    for g in train.iter().filter_map(|s| s.gt(stereo_left)).filter(|g| g.width == w && g.height == h) {
+        for (i, &z) in g.data.iter().enumerate() {
+            let z = z as f64;
+            if z.is_finite() && z > 0.0 && z < max_depth {
+                sum[i] += z.ln();
+                n[i] += 1;
+            }
+        }
+    }
+    let total: u64 = n.iter().map(|&c| c as u64).sum();
+    if total == 0 {
+        return None;
+    }
+    let all = sum.iter().sum::<f64>() / total as f64;
+    let data = sum.iter().zip(&n).map(|(s, &c)| (if c > 0 { s / c as f64 } else { all }).exp() as f32).collect();
+    Some(DepthMap { width: w, height: h, data })
+}
+
 /// (domain, predicted, true) intrinsics `[fx, fy, cx, cy]` in pixels, with the image size
 /// (W, H), of each video sample that carries intrinsics; `None` for stereo learners.
 fn intrinsics_pairs<'a>(
@@ -155,6 +183,29 @@ mod tests {
     use super::*;
     use crate::data::synthetic::{Domain, Rig, Sequence};
     use crate::train::Learner;
+
+    /// A video sample whose only content is its ground-truth depth (2×1 pixels).
+    fn with_depth(d: [f32; 2]) -> Sample {
+        let mut v = Sequence::new(Domain::parse("city").unwrap(), 1, 4).video(0, 2, 1);
+        v.depth_t = Some(DepthMap { width: 2, height: 1, data: d.to_vec() });
+        Sample::Video(v)
+    }
+
+    #[test]
+    fn mean_depth_map_is_the_per_pixel_geometric_mean_of_valid_depths() {
+        // Pixel 0: 1 m and 4 m → √(1·4) = 2 m. Pixel 1: sky (0) in one map and beyond
+        // max_depth (90 m) in the other, so no valid depth: it gets the geometric mean of all
+        // valid pixels, again √(1·4) = 2 m. A third map valid only at pixel 1 (8 m) makes
+        // pixel 1 8 m and leaves pixel 0 at 2 m.
+        let two = [with_depth([1.0, 0.0]), with_depth([4.0, 90.0])];
+        let m = mean_depth_map(&two, false, 80.0).unwrap();
+        assert!((m.data[0] - 2.0).abs() < 1e-5 && (m.data[1] - 2.0).abs() < 1e-5, "{:?}", m.data);
+        let three = [with_depth([1.0, 0.0]), with_depth([4.0, 90.0]), with_depth([0.0, 8.0])];
+        let m = mean_depth_map(&three, false, 80.0).unwrap();
+        assert!((m.data[0] - 2.0).abs() < 1e-5 && (m.data[1] - 8.0).abs() < 1e-4, "{:?}", m.data);
+        // No valid depth anywhere: no baseline.
+        assert!(mean_depth_map(&[with_depth([0.0, 0.0])], false, 80.0).is_none());
+    }
 
     #[test]
     fn intrinsics_by_domain_reports_each_camera_against_its_rig() {

@@ -1,8 +1,8 @@
-//! The evaluation suite: trained networks next to an untrained one and a constant-depth baseline,
-//! on the test sets of several groups, with per-domain breakdowns. Stereo depth is metric (from
+//! The evaluation suite: trained networks next to an untrained one, a constant-depth baseline
+//! and (synthetic world) the mean depth map of the pre-training frames, on the test sets of several groups, with per-domain breakdowns. Stereo depth is metric (from
 //! the calibration); SfM depth is median-scaled per frame.
 
-use super::{EvalResult, evaluate, median_gt_depth, protocol_for};
+use super::{EvalResult, evaluate, mean_depth_map, median_gt_depth, protocol_for};
 use crate::config::{Config, Dataset, Mode};
 use crate::data::groups::split_samples;
 use crate::data::sample::{DepthMap, Sample};
@@ -47,8 +47,9 @@ pub struct Suite {
 }
 
 /// Evaluates each `(name, learner)` on every test set; with `baselines`, first the network as
-/// pre-training initialises it ([`Learner::initial`], "untrained") and the constant depth equal
-/// to the test set's median GT ("constant").
+/// pre-training initialises it ([`Learner::initial`], "untrained"), the constant depth equal
+/// to the test set's median GT ("constant") and, on the synthetic world, the per-pixel
+/// geometric mean of the group's pre-training ground truth ("mean map", [`mean_depth_map`]).
 pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], baselines: bool) -> Result<Suite> {
     let left = cfg.eval.stereo_left_gt;
     let scaling = cfg.mode == Mode::Sfm;
@@ -65,6 +66,37 @@ pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], base
             row.insert(s.group.name().to_string(), r);
         }
         suite.rows.push(("constant".into(), row));
+        // The mean depth map needs the pre-training frames' ground truth: the synthetic world
+        // renders it; the real datasets' training frames carry sparse or no depth.
+        if cfg.data.dataset == Dataset::Synthetic {
+            let mut row = BTreeMap::new();
+            for s in sets {
+                let p = protocol_for(cfg, s.group.indoor(), scaling);
+                let Some(map) = mean_depth_map(&split_samples(cfg, s.group, Split::Pretrain)?, left, p.max_depth) else {
+                    tracing::debug!("test set `{}`: no pre-training ground truth, no mean-map baseline", s.group.name());
+                    continue;
+                };
+                let r = evaluate(&s.samples, &p, left, &mut |x| {
+                    let im = x.image(left);
+                    if (im.width, im.height) != (map.width, map.height) {
+                        return Err(Error::Shape {
+                            context: "eval::suite mean map",
+                            message: format!(
+                                "{}: {}×{} frame, {}×{} pre-training maps",
+                                x.id(),
+                                im.width,
+                                im.height,
+                                map.width,
+                                map.height
+                            ),
+                        });
+                    }
+                    Ok(map.clone())
+                })?;
+                row.insert(s.group.name().to_string(), r);
+            }
+            suite.rows.push(("mean map".into(), row));
+        }
         let device = learners.first().map(|l| l.1.device()).unwrap_or(tch::Device::Cpu);
         let fresh = Learner::initial(cfg, device)?;
         suite.rows.push(("untrained".into(), eval_rows(cfg, &fresh, sets)?));
