@@ -7,7 +7,8 @@ pub(crate) use choices::choice;
 use crate::error::{Error, Result};
 pub use choices::{
     Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy,
-    Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SmoothEdges, StereoInput, Texture, TrackerInit, TrackerSource,
+    Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput, Texture, TrackerInit,
+    TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -257,6 +258,25 @@ pub struct ModelConfig {
     /// the mapping's range and gradient are otherwise the same.
     #[serde(default)]
     pub focal_init: Option<[f64; 2]>,
+    /// SfM: the factor on the pose network's three raw translation outputs (METHOD.md §1.2:
+    /// 0.01, as on the rotation). The warps see only translation / depth, so this sets at
+    /// which depth scale a small raw output suffices: with 0.01 the depth network's output
+    /// is pushed against its range's near end (10·sigmoid + 0.01 ≤ 10.01, depth ≥ 0.1) and
+    /// its sigmoid saturates there (issue 17).
+    #[serde(default = "default_translation_scale")]
+    pub pose_translation_scale: f64,
+    /// SfM: how the warps take the depth network's scale (`free`, the default; `pair-mean`:
+    /// Wang et al. 2018's normalisation).
+    #[serde(default = "default_sfm_scale")]
+    pub sfm_scale: SfmScale,
+}
+
+fn default_translation_scale() -> f64 {
+    0.01
+}
+
+fn default_sfm_scale() -> SfmScale {
+    SfmScale::Free
 }
 
 fn default_intrinsics_model() -> IntrinsicsModel {
@@ -582,6 +602,8 @@ impl Config {
                 intrinsics_scale: 1.0,
                 intrinsics_model: IntrinsicsModel::Pair,
                 focal_init: None,
+                pose_translation_scale: 0.01,
+                sfm_scale: SfmScale::Free,
             },
             loss: LossConfig {
                 l1_weight: 0.15,
@@ -791,6 +813,15 @@ impl Config {
         }
         if !(0.0..=0.5).contains(&self.data.camera_shake) {
             return Err(Error::config("data.camera_shake", "must be between 0 and 0.5 radians"));
+        }
+        if !(self.model.pose_translation_scale > 0.0 && self.model.pose_translation_scale.is_finite()) {
+            return Err(Error::config("model.pose_translation_scale", "must be a positive number"));
+        }
+        if self.model.sfm_scale == SfmScale::PairMean && !self.model.learn_pose {
+            return Err(Error::config(
+                "model.sfm_scale",
+                "\"pair-mean\" fixes the depth's scale, which known (metric) poses already set: use it with model.learn_pose = true",
+            ));
         }
         if !(self.model.intrinsics_scale > 0.0 && self.model.intrinsics_scale.is_finite()) {
             return Err(Error::config("model.intrinsics_scale", "must be a positive number"));

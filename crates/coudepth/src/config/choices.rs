@@ -406,6 +406,21 @@ choice!(
 );
 
 choice!(
+    /// How the SfM warps take the depth network's scale (`model.sfm_scale`).
+    SfmScale, "SfM depth scale" {
+        /// As the network outputs it, `1 / (10·sigmoid + 0.01)` (METHOD.md §1.1; the default):
+        /// the scale is set jointly with the pose network's translations.
+        Free = "free",
+        /// Both disparities of a pair divided by their joint mean before the warps and the
+        /// geometry term (Wang et al. 2018, "Learning depth from monocular videos using direct
+        /// methods", §3.1): the loss no longer depends on the depth network's scale, so nothing
+        /// drives it to the range's near end, and the translations carry the scale. The
+        /// predicted depth is then 1 / (disparity / its mean), mean inverse depth 1.
+        PairMean = "pair-mean",
+    }
+);
+
+choice!(
     /// What the stereo disparity network sees (`model.stereo_input`).
     StereoInput, "stereo network input" {
         /// concat(left, right), 6 channels: the paper's network (METHOD.md §1.1).

@@ -21,6 +21,9 @@ pub struct PoseNet {
     /// `model.focal_init`: biases added to the raw fx, fy outputs inside the softplus
     /// (softplus⁻¹ of the prior's fx/W, fy/H); zero = Gordon et al.'s start at ln 2.
     focal_bias: [f64; 2],
+    /// Factor on the three raw translation outputs (`model.pose_translation_scale`; METHOD.md
+    /// §1.2: 0.01, as on the rotation).
+    pub translation_scale: f64,
 }
 
 /// Gain of the shared camera intrinsics: raw = gain × parameter. Adam moves a parameter by
@@ -34,7 +37,8 @@ pub struct PoseOutput {
     pub b_from_a: Tensor,
     /// Intrinsics N×3×3 in pixels at the input resolution.
     pub k: Tensor,
-    /// The raw 6 pose numbers after the 0.01 scaling: N×6 (tx, ty, tz, a0, a1, a2).
+    /// The 6 pose numbers after their scaling (translation × `translation_scale`, Euler angles
+    /// × 0.01): N×6 (tx, ty, tz, a0, a1, a2).
     pub pose6: Tensor,
 }
 
@@ -52,6 +56,7 @@ impl PoseNet {
             intrinsics_scale: 1.0,
             camera: None,
             focal_bias: [0.0, 0.0],
+            translation_scale: 0.01,
             encoder,
         }
     }
@@ -86,7 +91,7 @@ impl PoseNet {
         let s = a.size();
         let (h, w) = (s[2] as f64, s[3] as f64);
         let out = self.raw(a, b, train);
-        let pose6 = out.narrow(1, 0, 6) * 0.01;
+        let pose6 = Tensor::cat(&[out.narrow(1, 0, 3) * self.translation_scale, out.narrow(1, 3, 3) * 0.01], 1);
         let b_from_a = pose_matrix(&pose6);
         let o = match &self.camera {
             Some(c) => (c * CAMERA_K_GAIN).to_kind(Kind::Float).unsqueeze(0).expand([s[0], 4], false),
@@ -151,6 +156,28 @@ mod tests {
         assert_eq!(o.k.size(), vec![2, 3, 3]);
         assert!(o.k.select(1, 0).select(1, 0).min().double_value(&[]) > 0.0);
         assert_eq!(o.k.double_value(&[0, 2, 2]), 1.0);
+    }
+
+    #[test]
+    fn translation_follows_its_scale_and_rotation_stays_at_one_hundredth() {
+        // pose6 = (s·o0, s·o1, s·o2, 0.01·o3, 0.01·o4, 0.01·o5) for model.pose_translation_scale s,
+        // and the matrix's translation column is that t.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = PoseNet::new(&vs.root(), &[16, 16, 32, 64, 128], &[1, 1, 1, 1], 32, false, false);
+        let a = Tensor::randn([1, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let b = Tensor::randn([1, 3, 64, 96], (Kind::Float, Device::Cpu));
+        let raw = net.raw(&a, &b, false);
+        for s in [0.01, 0.1] {
+            net.translation_scale = s;
+            let o = net.forward_t(&a, &b, false);
+            for i in 0..6 {
+                let want = raw.double_value(&[0, i]) * if i < 3 { s } else { 0.01 };
+                assert!((o.pose6.double_value(&[0, i]) - want).abs() < 1e-7 * (1.0 + want.abs()), "s {s}, output {i}");
+            }
+            for i in 0..3 {
+                assert!((o.b_from_a.double_value(&[0, i, 3]) - s * raw.double_value(&[0, i])).abs() < 1e-7);
+            }
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! [`Learner`], which holds either, so that pre-training, online learning and evaluation are
 //! written once.
 
-use crate::config::{Config, LossConfig, Mode};
+use crate::config::{Config, LossConfig, Mode, SfmScale};
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
@@ -96,6 +96,8 @@ pub struct SfmLearner {
     pub learn_intrinsics: bool,
     /// Learn the pose (else the sample's ground-truth `t_from_t1` is used).
     pub learn_pose: bool,
+    /// How the warps take the depth network's scale (`model.sfm_scale`).
+    pub scale: SfmScale,
     /// Loss weights.
     pub loss_cfg: LossConfig,
     /// Device.
@@ -123,6 +125,7 @@ impl SfmLearner {
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
         pose.intrinsics_scale = m.intrinsics_scale;
+        pose.translation_scale = m.pose_translation_scale;
         if let Some(f) = m.focal_init {
             pose = pose.with_focal_init(f);
         }
@@ -135,6 +138,7 @@ impl SfmLearner {
             pose,
             learn_intrinsics: m.learn_intrinsics,
             learn_pose: m.learn_pose,
+            scale: m.sfm_scale,
             loss_cfg: cfg.loss.clone(),
             device,
             geometry_scale: 1.0,
@@ -166,8 +170,11 @@ impl SfmLearner {
         pose_known: Option<(&Tensor, &Tensor)>,
         smooth_weight: f64,
     ) -> Result<SfmForward> {
-        let disp_t = self.disparity(t, true);
-        let disp_t1 = self.disparity(t1, true);
+        let (disp_t, disp_t1) = (self.disparity(t, true), self.disparity(t1, true));
+        let (disp_t, disp_t1) = match self.scale {
+            SfmScale::Free => (disp_t, disp_t1),
+            SfmScale::PairMean => pair_mean_normalised(&disp_t, &disp_t1),
+        };
         let known_k = || {
             k_known
                 .map(|k| k.shallow_clone())
@@ -206,11 +213,15 @@ impl SfmLearner {
         Ok(SfmForward { loss, k })
     }
 
-    /// Depth of frame t (1/disparity, unscaled) at `size` (W, H) (the sample's resolution when
-    /// `None`; the disparity is resized bilinearly, then inverted).
+    /// Depth of frame t (1/disparity, scale-ambiguous; with `model.sfm_scale = "pair-mean"` the
+    /// disparity is first divided by its mean over the frame) at `size` (W, H) (the sample's
+    /// resolution when `None`; the disparity is resized bilinearly, then inverted).
     pub fn predict_depth(&self, v: &VideoSample, size: Option<(u32, u32)>) -> Result<DepthMap> {
         let x = tensor::batch(&[&v.t], self.device)?;
         let mut disp = tch::no_grad(|| self.disparity(&x, false));
+        if self.scale == SfmScale::PairMean {
+            disp = &disp / disp.mean(Kind::Float);
+        }
         let (w, h) = size.unwrap_or((v.t.width, v.t.height));
         if (w, h) != (v.t.width, v.t.height) {
             disp = disp.upsample_bilinear2d([h as i64, w as i64], false, None, None);
@@ -227,6 +238,15 @@ impl SfmLearner {
         let (_, _, k) = tch::no_grad(|| self.poses(&a, &b, false));
         Ok([k.double_value(&[0, 0, 0]), k.double_value(&[0, 1, 1]), k.double_value(&[0, 0, 2]), k.double_value(&[0, 1, 2])])
     }
+}
+
+/// `model.sfm_scale = "pair-mean"` (Wang et al. 2018): both disparities of each pair
+/// (N×1×H×W, scale-ambiguous inverse depth) divided by their joint mean over both frames'
+/// pixels, so that each pair's mean inverse depth is 1 whatever the network's scale, and the
+/// two frames keep their relative scale (the geometry term compares them).
+pub fn pair_mean_normalised(disp_t: &Tensor, disp_t1: &Tensor) -> (Tensor, Tensor) {
+    let m = Tensor::cat(&[disp_t, disp_t1], 1).mean_dim(&[1i64, 2, 3][..], true, Kind::Float);
+    (disp_t / &m, disp_t1 / &m)
 }
 
 /// Scalar terms of one loss evaluation, for logs.
@@ -444,6 +464,38 @@ mod tests {
         assert!(with_grad > 10);
         let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
         assert!(l.loss(&[&stereo], 0.001).is_err());
+    }
+
+    /// Pair-mean normalisation: the pair's joint mean becomes 1, the frames keep their ratio,
+    /// and a disparity scaled by any c > 0 normalises to the same maps; with it, the learner's
+    /// predicted depth has mean inverse depth 1, and known poses are refused by the config.
+    #[test]
+    fn pair_mean_normalisation_removes_the_networks_scale() {
+        // Pair 0: frame t all 1, frame t+1 all 3 → joint mean 2 → 0.5 and 1.5.
+        let t = Tensor::ones([2, 1, 2, 2], (Kind::Float, Device::Cpu));
+        let t1 = &t * 3.0;
+        let (a, b) = pair_mean_normalised(&t, &t1);
+        assert!((a.double_value(&[0, 0, 1, 1]) - 0.5).abs() < 1e-6 && (b.double_value(&[1, 0, 0, 0]) - 1.5).abs() < 1e-6);
+        let x = Tensor::rand([2, 1, 4, 6], (Kind::Float, Device::Cpu)) + 0.1;
+        let y = Tensor::rand([2, 1, 4, 6], (Kind::Float, Device::Cpu)) + 0.1;
+        let (a, b) = pair_mean_normalised(&x, &y);
+        let (a7, b7) = pair_mean_normalised(&(&x * 7.0), &(&y * 7.0));
+        assert!((&a - &a7).abs().max().double_value(&[]) < 1e-5 && (&b - &b7).abs().max().double_value(&[]) < 1e-5);
+        for n in 0..2 {
+            let joint = (a.get(n).sum(Kind::Double) + b.get(n).sum(Kind::Double)).double_value(&[]) / 48.0;
+            assert!((joint - 1.0).abs() < 1e-5, "pair {n}: {joint}");
+        }
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        cfg.model.sfm_scale = SfmScale::PairMean;
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("rooms").unwrap(), 1, 4);
+        let Learner::Sfm(l) = Learner::new(&cfg, Device::Cpu).unwrap() else { unreachable!() };
+        let d = l.predict_depth(&seq.video(1, 96, 64), None).unwrap();
+        let mean_inv = d.data.iter().map(|z| 1.0 / *z as f64).sum::<f64>() / d.data.len() as f64;
+        assert!((mean_inv - 1.0).abs() < 1e-4, "{mean_inv}");
+        cfg.model.learn_pose = false;
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("model.sfm_scale"), "{e}");
     }
 
     /// `model.learn_pose = false` warps with the data's poses: the pose network then gets no
