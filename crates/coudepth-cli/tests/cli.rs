@@ -318,6 +318,9 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
         "| none |",
         "| FT |",
         "| Prop. |",
+        "| constant (baseline) |",
+        "| mean map (baseline) |",
+        "| untrained (baseline) |",
         "After each domain",
         "## Novelty D_t at the true domain changes",
         "## Forgetting and its prevention, per seed",
@@ -345,6 +348,15 @@ fn an_experiment_runs_end_to_end_writes_its_report_and_is_cached() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     // FT once, Prop. with both seeds.
     assert_eq!(v["cells"].as_array().unwrap().len(), 3);
+    // The baselines, on both test sets, each its own prediction (this run's tiny pre-training
+    // need not beat them: the demo's and `eval --baselines`' tests hold networks to them).
+    let baselines = v["baselines"].as_array().unwrap();
+    let names: Vec<&str> = baselines.iter().map(|b| b[0].as_str().unwrap()).collect();
+    assert_eq!(names, ["constant", "mean map", "untrained"]);
+    let abs = |b: &serde_json::Value, set: usize| b[1][set]["mean"]["abs_rel"].as_f64().unwrap();
+    let tdp: Vec<f64> = baselines.iter().map(|b| abs(b, 0)).collect();
+    assert!(baselines.iter().all(|b| abs(b, 0) > 0.0 && abs(b, 1) > 0.0), "{tdp:?}");
+    assert!(tdp[0] != tdp[1] && tdp[1] != tdp[2], "{tdp:?}");
     let csv = std::fs::read_to_string(out.join("online/prop-s1/online.csv")).unwrap();
     assert!(csv.starts_with("step,position,domain,loss,d_t,l_reg,replay,stored,memory_bytes,memory_frames,step_ms"));
     // A second run finds every cell cached and reports the same numbers.

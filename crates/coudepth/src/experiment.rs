@@ -126,6 +126,11 @@ pub struct Outcome {
     pub stream_levels: Vec<DomainLevel>,
     /// Every cell.
     pub cells: Vec<Cell>,
+    /// The baselines on (TDP, NDP), in display order: "constant", "mean map" (synthetic world)
+    /// and "untrained" ([`crate::eval::suite::baseline_rows`]); empty in results written
+    /// before they were added.
+    #[serde(default)]
+    pub baselines: Vec<(String, (EvalResult, EvalResult))>,
 }
 
 /// Progress of the runner.
@@ -172,6 +177,14 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     on_event(Event::Evaluating("pretrained"));
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;
+    on_event(Event::Evaluating("baselines"));
+    let mut baselines = Vec::new();
+    for (name, row) in crate::eval::suite::baseline_rows(&cfg, &sets, learner.device())? {
+        // A baseline missing on one of the two sets is left out whole.
+        if let (Some(t), Some(n)) = (row.get(cfg.data.online_group.name()), row.get(cfg.data.other_group.name())) {
+            baselines.push((name, (t.clone(), n.clone())));
+        }
+    }
     let mut data: Option<(Box<dyn SampleSet>, Box<dyn SampleSet>)> = None;
     // The pre-trained model's loss level per stream domain, measured once (stored beside the
     // cells: it depends on the stream as well as on the pre-trained model).
@@ -261,7 +274,7 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             cells.push(cell);
         }
     }
-    let outcome = Outcome { spec: spec.clone(), none, stream_levels, cells };
+    let outcome = Outcome { spec: spec.clone(), none, stream_levels, cells, baselines };
     let rp = out.join("results.json");
     let t = serde_json::to_string_pretty(&outcome).map_err(|e| Error::data(&rp, e.to_string()))?;
     std::fs::write(&rp, t).map_err(|e| Error::io(&rp, e))?;

@@ -51,60 +51,62 @@ pub struct Suite {
 /// to the test set's median GT ("constant") and, on the synthetic world, the per-pixel
 /// geometric mean of the group's pre-training ground truth ("mean map", [`mean_depth_map`]).
 pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], baselines: bool) -> Result<Suite> {
-    let left = cfg.eval.stereo_left_gt;
-    let scaling = cfg.mode == Mode::Sfm;
     let mut suite = Suite::default();
     if baselines {
-        let mut row = BTreeMap::new();
-        for s in sets {
-            let p = protocol_for(cfg, s.group.indoor(), scaling);
-            let c = median_gt_depth(&s.samples, left, p.max_depth) as f32;
-            let r = evaluate(&s.samples, &p, left, &mut |x| {
-                let im = x.image(left);
-                Ok(DepthMap { width: im.width, height: im.height, data: vec![c; (im.width * im.height) as usize] })
-            })?;
-            row.insert(s.group.name().to_string(), r);
-        }
-        suite.rows.push(("constant".into(), row));
-        // The mean depth map needs the pre-training frames' ground truth: the synthetic world
-        // renders it; the real datasets' training frames carry sparse or no depth.
-        if cfg.data.dataset == Dataset::Synthetic {
-            let mut row = BTreeMap::new();
-            for s in sets {
-                let p = protocol_for(cfg, s.group.indoor(), scaling);
-                let Some(map) = mean_depth_map(&split_samples(cfg, s.group, Split::Pretrain)?, left, p.max_depth) else {
-                    tracing::debug!("test set `{}`: no pre-training ground truth, no mean-map baseline", s.group.name());
-                    continue;
-                };
-                let r = evaluate(&s.samples, &p, left, &mut |x| {
-                    let im = x.image(left);
-                    if (im.width, im.height) != (map.width, map.height) {
-                        return Err(Error::Shape {
-                            context: "eval::suite mean map",
-                            message: format!(
-                                "{}: {}×{} frame, {}×{} pre-training maps",
-                                x.id(),
-                                im.width,
-                                im.height,
-                                map.width,
-                                map.height
-                            ),
-                        });
-                    }
-                    Ok(map.clone())
-                })?;
-                row.insert(s.group.name().to_string(), r);
-            }
-            suite.rows.push(("mean map".into(), row));
-        }
         let device = learners.first().map(|l| l.1.device()).unwrap_or(tch::Device::Cpu);
-        let fresh = Learner::initial(cfg, device)?;
-        suite.rows.push(("untrained".into(), eval_rows(cfg, &fresh, sets)?));
+        suite.rows.extend(baseline_rows(cfg, sets, device)?);
     }
     for (name, l) in learners {
         suite.rows.push((name.to_string(), eval_rows(cfg, l, sets)?));
     }
     Ok(suite)
+}
+
+/// The baseline rows of [`suite`], in display order: "constant" (the test set's median GT
+/// depth everywhere), "mean map" (synthetic world only: [`mean_depth_map`] of the group's
+/// pre-training frames) and "untrained" ([`Learner::initial`] on `device`).
+pub fn baseline_rows(cfg: &Config, sets: &[TestSet], device: tch::Device) -> Result<Vec<(String, BTreeMap<String, EvalResult>)>> {
+    let left = cfg.eval.stereo_left_gt;
+    let scaling = cfg.mode == Mode::Sfm;
+    let mut rows = Vec::new();
+    let mut row = BTreeMap::new();
+    for s in sets {
+        let p = protocol_for(cfg, s.group.indoor(), scaling);
+        let c = median_gt_depth(&s.samples, left, p.max_depth) as f32;
+        let r = evaluate(&s.samples, &p, left, &mut |x| {
+            let im = x.image(left);
+            Ok(DepthMap { width: im.width, height: im.height, data: vec![c; (im.width * im.height) as usize] })
+        })?;
+        row.insert(s.group.name().to_string(), r);
+    }
+    rows.push(("constant".into(), row));
+    // The mean depth map needs the pre-training frames' ground truth: the synthetic world
+    // renders it; the real datasets' training frames carry sparse or no depth.
+    if cfg.data.dataset == Dataset::Synthetic {
+        let mut row = BTreeMap::new();
+        for s in sets {
+            let p = protocol_for(cfg, s.group.indoor(), scaling);
+            let Some(map) = mean_depth_map(&split_samples(cfg, s.group, Split::Pretrain)?, left, p.max_depth) else {
+                tracing::debug!("test set `{}`: no pre-training ground truth, no mean-map baseline", s.group.name());
+                continue;
+            };
+            let r = evaluate(&s.samples, &p, left, &mut |x| {
+                let im = x.image(left);
+                if (im.width, im.height) != (map.width, map.height) {
+                    return Err(Error::Shape {
+                        context: "eval::suite mean map",
+                        message: format!("{}: {}×{} frame, {}×{} pre-training maps", x.id(), im.width, im.height, map.width, map.height),
+                    });
+                }
+                Ok(map.clone())
+            })?;
+            row.insert(s.group.name().to_string(), r);
+        }
+        rows.push(("mean map".into(), row));
+    }
+    let fresh = Learner::initial(cfg, device)?;
+    rows.push(("untrained".into(), eval_rows(cfg, &fresh, sets)?));
+    Ok(rows)
 }
 
 /// Evaluates one learner on every test set (test set name → result).

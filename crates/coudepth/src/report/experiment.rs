@@ -96,7 +96,18 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
             "Stereo depth is metric (f_x·B / disparity), unscaled."
         }
     );
-    let rows = table_rows(o);
+    let mut rows = table_rows(o);
+    if !o.baselines.is_empty() {
+        let names: Vec<&str> = o.baselines.iter().map(|b| b.0.as_str()).collect();
+        let _ = write!(
+            md,
+            "Baselines, not trained online ({}): `constant` = the test set's median ground-truth depth everywhere; `mean map` = the per-pixel geometric mean of the group's pre-training ground truth (Eigen et al. 2014's \"mean\": what image position alone tells); `untrained` = the network at its initialisation.\n\n",
+            names.join(", ")
+        );
+        for (name, (t, n)) in &o.baselines {
+            rows.push((format!("{name} (baseline)"), t.mean, Metrics::default(), n.mean, Metrics::default(), 1));
+        }
+    }
     md.push_str("## TDP\n\n");
     md.push_str(&metric_table(&rows.iter().map(|r| (r.0.clone(), r.1, r.2, r.5)).collect::<Vec<_>>()));
     md.push_str("\n## NDP\n\n");
