@@ -125,8 +125,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("  median-scaling factor: geometric mean {:.3}, std of its ln {sl:.3}", ml.exp());
         let (ma, _) = mean_std(&absrel);
         println!("  median-scaled AbsRel (image mean) {ma:.4}");
-        let train = coudepth::data::groups::split_samples(&cfg, g, coudepth::data::splits::Split::Pretrain)?;
-        let map = coudepth::eval::mean_depth_map(&train, false, p.max_depth).ok_or("no pre-training ground truth")?;
+        use coudepth::data::splits::{Split, render_split_sampled};
+        let frames = coudepth::eval::suite::MEAN_MAP_FRAMES;
+        let map = coudepth::eval::mean_depth_map(&render_split_sampled(&cfg, g, Split::Pretrain, frames, &mut || {}), false, p.max_depth)
+            .ok_or("no pre-training ground truth")?;
+        let train = coudepth::data::groups::split_samples(&cfg, g, Split::Pretrain)?;
         let layout = coudepth::eval::evaluate(&set.samples, &p, false, &mut |_| Ok(map.clone()))?;
         println!("  mean-map baseline (eval --baselines' \"mean map\") {:.4}", layout.mean.abs_rel);
         let step = (train.len() / set.samples.len().max(1)).max(1);

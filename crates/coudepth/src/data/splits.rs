@@ -209,10 +209,19 @@ impl World {
 /// Renders the samples of `split` of `group` for `cfg.mode` (stereo pairs or video pairs) at the
 /// config's resolution.
 pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
+    render_split_sampled(cfg, group, split, usize::MAX, on_frame)
+}
+
+/// [`render_split`] thinned to at most `max` samples, evenly spaced over the split (every
+/// ⌈n / max⌉-th from the first), rendering only those: for statistics of a split, such as
+/// the mean depth map of the pre-training frames, at a fraction of the cost.
+pub fn render_split_sampled(cfg: &Config, group: Group, split: Split, max: usize, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
     let mut refs = frames(&cfg.data, cfg.seed, group, split);
     if cfg.mode == Mode::Sfm {
         refs.retain(|f| f.frame + f.gap < f.frames);
     }
+    let step = refs.len().div_ceil(max.max(1)).max(1);
+    let refs: Vec<_> = refs.into_iter().step_by(step).collect();
     let mut world = World::new(&cfg.data);
     let (w, h) = (cfg.data.width, cfg.data.height);
     refs.iter()
@@ -232,6 +241,20 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
 mod tests {
     use super::*;
     use crate::config::Config;
+
+    #[test]
+    fn a_sampled_split_is_every_kth_sample_of_the_full_one() {
+        let mut c = Config::tiny();
+        c.mode = Mode::Sfm;
+        let full = render_split(&c, Group::Indoor, Split::Test, &mut || {});
+        let some = render_split_sampled(&c, Group::Indoor, Split::Test, 10, &mut || {});
+        let step = full.len().div_ceil(10);
+        assert!(step > 1 && some.len() <= 10 && some.len() == full.len().div_ceil(step), "{} of {}", some.len(), full.len());
+        for (i, s) in some.iter().enumerate() {
+            assert_eq!(s.id(), full[i * step].id());
+        }
+        assert_eq!(render_split_sampled(&c, Group::Indoor, Split::Test, usize::MAX, &mut || {}).len(), full.len());
+    }
 
     #[test]
     fn splits_use_disjoint_scenes() {

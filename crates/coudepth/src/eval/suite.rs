@@ -62,9 +62,13 @@ pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], base
     Ok(suite)
 }
 
+/// Pre-training frames the mean-map baseline averages, evenly spaced over the split (the
+/// demo's stereo weather split has 1 440; rendering them all took most of a minute).
+pub const MEAN_MAP_FRAMES: usize = 240;
+
 /// The baseline rows of [`suite`], in display order: "constant" (the test set's median GT
-/// depth everywhere), "mean map" (synthetic world only: [`mean_depth_map`] of the group's
-/// pre-training frames) and "untrained" ([`Learner::initial`] on `device`).
+/// depth everywhere), "mean map" (synthetic world only: [`mean_depth_map`] of at most
+/// [`MEAN_MAP_FRAMES`] of the group's pre-training frames) and "untrained" ([`Learner::initial`] on `device`).
 pub fn baseline_rows(cfg: &Config, sets: &[TestSet], device: tch::Device) -> Result<Vec<(String, BTreeMap<String, EvalResult>)>> {
     let left = cfg.eval.stereo_left_gt;
     let scaling = cfg.mode == Mode::Sfm;
@@ -86,7 +90,8 @@ pub fn baseline_rows(cfg: &Config, sets: &[TestSet], device: tch::Device) -> Res
         let mut row = BTreeMap::new();
         for s in sets {
             let p = protocol_for(cfg, s.group.indoor(), scaling);
-            let Some(map) = mean_depth_map(&split_samples(cfg, s.group, Split::Pretrain)?, left, p.max_depth) else {
+            let train = crate::data::splits::render_split_sampled(cfg, s.group, Split::Pretrain, MEAN_MAP_FRAMES, &mut || {});
+            let Some(map) = mean_depth_map(&train, left, p.max_depth) else {
                 tracing::debug!("test set `{}`: no pre-training ground truth, no mean-map baseline", s.group.name());
                 continue;
             };
