@@ -528,3 +528,28 @@ fn the_demo_starts_its_stereo_half_from_the_shipped_weights() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("holds the shipped weights"), "{}", String::from_utf8_lossy(&again.stderr));
 }
+
+/// `eval --dataset kitti-frames --adapt-steps N` learns online on the real frames before it
+/// warps them again, and says so; the loss on the pairs falls (skipped without ../shared/data).
+#[test]
+fn real_frames_can_be_adapted_to_before_the_warp_check() {
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/slambook2_kitti");
+    if !root.join("ch8_000001.png").exists() {
+        eprintln!("skipping: {} is absent", root.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("sfm");
+    let r = run.to_str().unwrap();
+    ok(&["pretrain", "--mode", "sfm", "--out", r, "--set", "pretrain.epochs=0"]);
+    let out = dir.path().join("frames");
+    let args = ["eval", "--dataset", "kitti-frames", "--root", root.to_str().unwrap(), "--run", r, "--adapt-steps", "30"];
+    let md = ok(&[&args[..], &["--out", out.to_str().unwrap(), "--set", "online.lr=1e-3"]].concat());
+    assert!(md.contains("after 30 online steps on these frames"), "{md}");
+    let line = md.lines().find(|l| l.contains("SfM loss on the pairs")).unwrap_or_else(|| panic!("{md}"));
+    let nums: Vec<f64> = line.rsplit("pairs ").next().unwrap().split(" -> ").map(|x| x.trim().parse().unwrap()).collect();
+    assert!(nums[1] < nums[0], "{line}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("kitti-frames_adapted.json")).unwrap()).unwrap();
+    assert_eq!(v["steps"], 30);
+    assert_eq!(v["predicted_after"].as_array().unwrap().len(), 4);
+}

@@ -74,9 +74,12 @@ pub struct Args {
     /// Also evaluate an untrained network and a constant-depth baseline.
     #[arg(long)]
     baselines: bool,
-    /// Stereo benchmarks: adaptation steps on the pairs.
-    #[arg(long, default_value_t = 200)]
-    adapt_steps: usize,
+    /// Stereo benchmarks: adaptation steps on the pairs (default 200). Real-frame checks
+    /// (kinect, iclnuim, kitti-frames): online SfM steps on the sequence's own consecutive
+    /// pairs before predicting, as `online`/`stream` learn from a camera (default 0: the
+    /// pre-trained networks as they are; with N > 0 both are printed).
+    #[arg(long)]
+    adapt_steps: Option<usize>,
     /// Stereo benchmarks: network input WxH (default: the native resolution rounded to
     /// multiples of 32).
     #[arg(long)]
@@ -206,7 +209,7 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 }
 
 fn real_frames(a: &Args) -> Result<()> {
-    use coudepth::eval::realframes::{RgbdCamera, RgbdSequence, no_motion_error, predicted_error};
+    use coudepth::eval::realframes::{PairErrors, RgbdCamera, RgbdSequence, adapt_on_frames, no_motion_error, predicted_error};
     let learner = match &a.run {
         Some(run) => Some(load_run(run, &a.cfg)?),
         None => None,
@@ -217,38 +220,81 @@ fn real_frames(a: &Args) -> Result<()> {
         None => None,
     };
     let root = a.root.clone().ok_or_else(|| anyhow::anyhow!("--root DIR is required"))?;
-    let rows = match a.dataset {
-        EvalDataset::Kinect => RgbdSequence::load(&root, &RgbdCamera::KINECT)?.pair_errors(sfm)?,
-        EvalDataset::Iclnuim => RgbdSequence::load(&root, &RgbdCamera::ICL_NUIM)?.pair_errors(sfm)?,
+    // The frames and the errors that need no network: RGB-D sequences with their ground truth,
+    // or the plain ordered frames of kitti-frames.
+    let (frames, mut rows) = match a.dataset {
+        EvalDataset::Kinect | EvalDataset::Iclnuim => {
+            let cam = if a.dataset == EvalDataset::Kinect { RgbdCamera::KINECT } else { RgbdCamera::ICL_NUIM };
+            let seq = RgbdSequence::load(&root, &cam)?;
+            let rows = seq.pair_errors(None)?;
+            (seq.color, rows)
+        }
         _ => {
             let frames: Vec<_> = (1..=5).map(|i| io::load_rgb(&root.join(format!("ch8_{i:06}.png")))).collect::<Result<_, _>>()?;
-            let mut v = Vec::new();
-            for i in 0..frames.len() - 1 {
-                let predicted = match sfm {
-                    Some((l, w, h)) => Some(predicted_error(l, &frames[i], &frames[i + 1], w, h)?),
-                    None => None,
-                };
-                v.push(coudepth::eval::realframes::PairErrors {
+            let rows = (0..frames.len() - 1)
+                .map(|i| PairErrors {
                     pair: format!("{}->{}", i + 2, i + 1),
                     gt: None,
                     no_motion: no_motion_error(&frames[i], &frames[i + 1]),
-                    predicted,
+                    predicted: None,
                     gt_coverage: None,
-                });
-            }
-            v
+                })
+                .collect();
+            (frames, rows)
         }
     };
+    let steps = a.adapt_steps.unwrap_or(0);
+    // Predicted errors: the pre-trained networks, then (with --adapt-steps) the adapted ones.
+    let mut adapted: Option<(Vec<f64>, f64, f64)> = None;
+    if let (Some((l, w, h)), Some((cfg, _))) = (sfm, &learner) {
+        for (i, r) in rows.iter_mut().enumerate() {
+            r.predicted = Some(predicted_error(l, &frames[i], &frames[i + 1], w, h)?);
+        }
+        if steps > 0 {
+            let (before, after) = adapt_on_frames(l, &frames, (w, h), steps, cfg.online.lr, cfg.loss.sfm_smooth_online)?;
+            let errs = (0..rows.len()).map(|i| predicted_error(l, &frames[i], &frames[i + 1], w, h)).collect::<Result<Vec<_>, _>>()?;
+            adapted = Some((errs, before, after));
+        }
+    }
     println!("Photometric error of warping frame j into frame i (mean |I_i - warp(I_j)|, 0..255), {}:", a.dataset.name());
-    println!("| pair | GT depth + pose | coverage | no motion | predicted depth + pose + K |");
-    println!("|---|---:|---:|---:|---:|");
     let f = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-    for r in &rows {
-        println!("| {} | {} | {} | {:.2} | {} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+    match &adapted {
+        None => {
+            println!("| pair | GT depth + pose | coverage | no motion | predicted depth + pose + K |");
+            println!("|---|---:|---:|---:|---:|");
+            for r in &rows {
+                println!("| {} | {} | {} | {:.2} | {} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+            }
+        }
+        Some((errs, before, after)) => {
+            // The predicted warps are measured at the network's input size, where resizing has
+            // smoothed the frames: no motion is compared at that size too.
+            let (w, h) = sfm.map(|s| (s.1, s.2)).unwrap_or((0, 0));
+            let still: Vec<f64> =
+                (0..rows.len()).map(|i| no_motion_error(&frames[i].resized(w, h), &frames[i + 1].resized(w, h))).collect();
+            println!(
+                "| pair | GT depth + pose | coverage | no motion | no motion at {w}x{h} | predicted depth + pose + K at {w}x{h} | after {steps} online steps on these frames |"
+            );
+            println!("|---|---:|---:|---:|---:|---:|---:|");
+            for ((r, e), s) in rows.iter().zip(errs).zip(&still) {
+                println!("| {} | {} | {} | {:.2} | {s:.2} | {} | {e:.2} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+            }
+            let better = |v: &dyn Fn(usize) -> Option<f64>| (0..rows.len()).filter(|&i| v(i).is_some_and(|p| p < still[i])).count();
+            println!(
+                "better than no motion at {w}x{h}: {} of {} pairs before, {} after; SfM loss on the pairs {before:.4} -> {after:.4}",
+                better(&|i| rows[i].predicted),
+                rows.len(),
+                better(&|i| Some(errs[i])),
+            );
+        }
     }
     if let Some(out) = &a.out {
         mkdir(out)?;
         std::fs::write(out.join(format!("{}.json", a.dataset.name())), serde_json::to_string_pretty(&rows)?)?;
+        if let Some((errs, before, after)) = &adapted {
+            let v = serde_json::json!({ "steps": steps, "predicted_after": errs, "loss_before": before, "loss_after": after });
+            std::fs::write(out.join(format!("{}_adapted.json", a.dataset.name())), serde_json::to_string_pretty(&v)?)?;
+        }
     }
     Ok(())
 }
@@ -294,7 +340,7 @@ pub fn run(a: Args) -> Result<()> {
                 Some(s) => parse_size(s)?,
                 None => default_size(nw, nh),
             };
-            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps, cfg.pretrain.lr)?;
+            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps.unwrap_or(200), cfg.pretrain.lr)?;
             println!("{}, left disparity at {nw}x{nh} (network input {w}x{h}, {} pair(s)):", r.benchmark, r.pairs);
             println!("| | EPE px | bad-1 | bad-2 | bad-3 | D1 | stereo loss |");
             println!("|---|---:|---:|---:|---:|---:|---:|");

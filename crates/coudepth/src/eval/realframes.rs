@@ -92,6 +92,43 @@ pub fn predicted_error(l: &SfmLearner, target: &Frame, reference: &Frame, width:
     Ok(warp_error(&t, &r, &depth, &kk, &pose).0)
 }
 
+/// The SfM networks adapted online on a sequence's own frames, as `coudepth online` and
+/// `coudepth stream` learn from a camera: `steps` Adam steps (learning rate `lr`, β1 0.9,
+/// β2 0.999) of the SfM loss (METHOD.md §2.3, smoothness weight `smooth`) at `width` ×
+/// `height`, one consecutive pair (i, i+1) a step, cycling through the pairs in order. The
+/// networks must learn K (`model.learn_intrinsics`): frames without calibration carry none.
+/// Returns the mean loss over the pairs (inference mode, so measuring changes nothing) before
+/// and after.
+pub fn adapt_on_frames(l: &SfmLearner, frames: &[Frame], size: (u32, u32), steps: usize, lr: f64, smooth: f64) -> Result<(f64, f64)> {
+    if !l.learn_intrinsics || !l.learn_pose {
+        return Err(Error::config(
+            "model.learn_intrinsics / model.learn_pose",
+            "adapting on real frames needs both learned: the frames carry no intrinsics or poses",
+        ));
+    }
+    if frames.len() < 2 {
+        return Err(Error::Training(format!("adapting on real frames needs at least 2 frames, got {}", frames.len())));
+    }
+    let (w, h) = size;
+    let x: Vec<Tensor> = frames.iter().map(|f| crate::data::tensor::batch(&[&f.resized(w, h)], l.device)).collect::<Result<_>>()?;
+    let mean_loss = || -> Result<f64> {
+        let mut sum = 0.0;
+        for i in 0..x.len() - 1 {
+            sum += tch::no_grad(|| l.forward_t(&x[i], &x[i + 1], None, None, smooth, false))?.loss.total.double_value(&[]);
+        }
+        Ok(sum / (x.len() - 1) as f64)
+    };
+    let before = mean_loss()?;
+    let mut opt = crate::train::Adam::new(&l.vs, lr, 0.9, 0.999);
+    for s in 0..steps {
+        let i = s % (x.len() - 1);
+        opt.zero_grad();
+        l.forward(&x[i], &x[i + 1], None, None, smooth)?.loss.total.backward();
+        opt.step();
+    }
+    Ok((before, mean_loss()?))
+}
+
 /// How an RGB-D camera's files read: depth units and colour intrinsics.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RgbdCamera {
@@ -169,5 +206,42 @@ impl RgbdSequence {
             });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Config, Mode};
+    use crate::data::synthetic::{Domain, Sequence};
+    use crate::train::Learner;
+
+    fn sfm_learner(learn_intrinsics: bool) -> SfmLearner {
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        cfg.model.learn_intrinsics = learn_intrinsics;
+        crate::rng::seed_torch(5);
+        match Learner::new(&cfg, Device::Cpu).unwrap() {
+            Learner::Sfm(l) => l,
+            Learner::Stereo(_) => unreachable!(),
+        }
+    }
+
+    /// Adapting on a sequence's own frames trains the networks on them: the SfM loss on the
+    /// pairs, measured in inference mode before and after, goes down; networks that take K or
+    /// poses from the data are refused (real frames carry neither).
+    #[test]
+    fn adapting_on_frames_lowers_their_loss_and_needs_learned_k_and_pose() {
+        let seq = Sequence::new(Domain::parse("city").unwrap(), 2, 8);
+        let frames: Vec<Frame> = (0..4).map(|i| seq.video(i, 96, 64).t).collect();
+        let l = sfm_learner(true);
+        let (before, after) = adapt_on_frames(&l, &frames, (96, 64), 40, 1e-3, 0.1).unwrap();
+        assert!(before.is_finite() && after < before, "loss {before} -> {after}");
+        // Measuring alone changes nothing: zero steps give the same loss twice.
+        let (a, b) = adapt_on_frames(&l, &frames, (96, 64), 0, 1e-3, 0.1).unwrap();
+        assert_eq!(a, b);
+        let e = adapt_on_frames(&sfm_learner(false), &frames, (96, 64), 1, 1e-3, 0.1).unwrap_err().to_string();
+        assert!(e.contains("model.learn_intrinsics"), "{e}");
+        assert!(adapt_on_frames(&l, &frames[..1], (96, 64), 1, 1e-3, 0.1).is_err());
     }
 }

@@ -170,7 +170,22 @@ impl SfmLearner {
         pose_known: Option<(&Tensor, &Tensor)>,
         smooth_weight: f64,
     ) -> Result<SfmForward> {
-        let (disp_t, disp_t1) = (self.disparity(t, true), self.disparity(t1, true));
+        self.forward_t(t, t1, k_known, pose_known, smooth_weight, true)
+    }
+
+    /// [`Self::forward`] with the networks in training (`train`: batch statistics, BN running
+    /// statistics updated) or inference mode (running statistics, nothing updated: for
+    /// measuring a loss without changing the networks).
+    pub fn forward_t(
+        &self,
+        t: &Tensor,
+        t1: &Tensor,
+        k_known: Option<&Tensor>,
+        pose_known: Option<(&Tensor, &Tensor)>,
+        smooth_weight: f64,
+        train: bool,
+    ) -> Result<SfmForward> {
+        let (disp_t, disp_t1) = (self.disparity(t, train), self.disparity(t1, train));
         let (disp_t, disp_t1) = match self.scale {
             SfmScale::Free => (disp_t, disp_t1),
             SfmScale::PairMean => pair_mean_normalised(&disp_t, &disp_t1),
@@ -192,7 +207,7 @@ impl SfmLearner {
                 (a, b, known_k()?)
             }
             (learn_pose, learn_k) => {
-                let (f, r, k_pred) = self.poses(t, t1, true);
+                let (f, r, k_pred) = self.poses(t, t1, train);
                 let (f, r) = if learn_pose { (f, r) } else { known_pose()? };
                 (f, r, if learn_k { k_pred } else { known_k()? })
             }
