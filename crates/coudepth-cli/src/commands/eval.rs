@@ -244,6 +244,9 @@ fn real_frames(a: &Args) -> Result<()> {
         }
     };
     let steps = a.adapt_steps.unwrap_or(0);
+    if steps > 0 && sfm.is_none() {
+        bail!("--adapt-steps on real frames adapts an SfM run's networks: give --run SFM_RUN");
+    }
     // Predicted errors: the pre-trained networks, then (with --adapt-steps) the adapted ones.
     let mut adapted: Option<(Vec<f64>, f64, f64)> = None;
     if let (Some((l, w, h)), Some((cfg, _))) = (sfm, &learner) {

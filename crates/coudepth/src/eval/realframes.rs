@@ -94,9 +94,10 @@ pub fn predicted_error(l: &SfmLearner, target: &Frame, reference: &Frame, width:
 
 /// The SfM networks adapted online on a sequence's own frames, as `coudepth online` and
 /// `coudepth stream` learn from a camera: `steps` Adam steps (learning rate `lr`, β1 0.9,
-/// β2 0.999) of the SfM loss (METHOD.md §2.3, smoothness weight `smooth`) at `width` ×
-/// `height`, one consecutive pair (i, i+1) a step, cycling through the pairs in order. The
-/// networks must learn K (`model.learn_intrinsics`): frames without calibration carry none.
+/// β2 0.999) of the SfM loss (METHOD.md §2.3, smoothness weight `smooth`) on the frames
+/// resized to `size` (W, H), one consecutive pair (i, i+1) a step, cycling through the pairs
+/// in order. The networks must learn K and the pose (`model.learn_intrinsics`,
+/// `model.learn_pose`): these frames carry neither.
 /// Returns the mean loss over the pairs (inference mode, so measuring changes nothing) before
 /// and after.
 pub fn adapt_on_frames(l: &SfmLearner, frames: &[Frame], size: (u32, u32), steps: usize, lr: f64, smooth: f64) -> Result<(f64, f64)> {

@@ -1,6 +1,7 @@
 //! The evaluation suite: trained networks next to an untrained one, a constant-depth baseline
-//! and (synthetic world) the mean depth map of the pre-training frames, on the test sets of several groups, with per-domain breakdowns. Stereo depth is metric (from
-//! the calibration); SfM depth is median-scaled per frame.
+//! and (synthetic world) the mean depth map of the pre-training frames, on the test sets of
+//! several groups, with per-domain breakdowns. Stereo depth is metric (from the calibration);
+//! SfM depth is median-scaled per frame.
 
 use super::{EvalResult, evaluate, mean_depth_map, median_gt_depth, protocol_for};
 use crate::config::{Config, Dataset, Mode};
@@ -68,7 +69,8 @@ pub const MEAN_MAP_FRAMES: usize = 240;
 
 /// The baseline rows of [`suite`], in display order: "constant" (the test set's median GT
 /// depth everywhere), "mean map" (synthetic world only: [`mean_depth_map`] of at most
-/// [`MEAN_MAP_FRAMES`] of the group's pre-training frames) and "untrained" ([`Learner::initial`] on `device`).
+/// [`MEAN_MAP_FRAMES`] of the group's pre-training frames) and "untrained"
+/// ([`Learner::initial`] on `device`).
 pub fn baseline_rows(cfg: &Config, sets: &[TestSet], device: tch::Device) -> Result<Vec<(String, BTreeMap<String, EvalResult>)>> {
     let left = cfg.eval.stereo_left_gt;
     let scaling = cfg.mode == Mode::Sfm;
