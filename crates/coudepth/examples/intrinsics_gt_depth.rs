@@ -26,7 +26,7 @@
 
 use coudepth::config::Mode;
 use coudepth::data::splits::{Group, Split};
-use coudepth::data::{DepthMap, Sample, groups, tensor};
+use coudepth::data::{Sample, groups, tensor};
 use coudepth::geometry::warp::{k_tensor, pose_tensor};
 use coudepth::loss::sfm::sfm_loss;
 use coudepth::model::pose::pose_matrix;
@@ -34,13 +34,10 @@ use coudepth::rng::SeededRng;
 use coudepth::train::{Adam, Learner};
 use tch::{Device, Kind, Tensor};
 
-type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+mod common;
+use common::{ExactPair, inverse_depth};
 
-/// Inverse depth 1×1×H×W of a ground-truth map (metres clamped to 0.1–80), in units of
-/// `scale` metres: 1 / (depth · scale) — SfM's depth is defined up to a scale.
-fn inverse_depth(m: &DepthMap, scale: f64) -> Tensor {
-    Tensor::from_slice(&m.data).view([1, 1, m.height as i64, m.width as i64]).clamp(0.1, 80.0).reciprocal() / scale
-}
+type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 /// Mean |predicted − true| (fx, fy, cx, cy) in pixels over the test pairs.
 fn k_error(learner: &Learner, pairs: &[Sample]) -> Res<[f64; 4]> {
@@ -186,17 +183,12 @@ fn landscape(cfg: &coudepth::Config, test: &[Sample]) -> Res<()> {
     let mut n = 0;
     for x in test {
         let Sample::Video(v) = x else { continue };
-        let (Some(k), Some(p), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
-        let a = tensor::batch(&[&v.t], Device::Cpu)?;
-        let b = tensor::batch(&[&v.t1], Device::Cpu)?;
-        let k = k_tensor(&k, Kind::Float).unsqueeze(0);
-        let (f, r) = (pose_tensor(&p.inverse(), Kind::Float), pose_tensor(&p, Kind::Float));
-        let (i0, i1) = (inverse_depth(d0, 1.0), inverse_depth(d1, 1.0));
+        let Some(e) = ExactPair::of(v)? else { continue };
+        let (i0, i1) = (&e.inv_t, &e.inv_t1);
         let flat = |t: &Tensor| t.ones_like() * t.median();
-        let cases = [(i0.shallow_clone(), i1.shallow_clone()), (flat(&i0), flat(&i1)), ((&i0 + flat(&i0)) / 2.0, (&i1 + flat(&i1)) / 2.0)];
+        let cases = [(i0.shallow_clone(), i1.shallow_clone()), (flat(i0), flat(i1)), ((i0 + flat(i0)) / 2.0, (i1 + flat(i1)) / 2.0)];
         for (sum, (c0, c1)) in sums.iter_mut().zip(cases.iter()) {
-            let l = tch::no_grad(|| sfm_loss(&a, &b, c0, c1, &k, &f, &r, &cfg.loss, 0.0, false, 1.0));
-            *sum += l.total.double_value(&[]);
+            *sum += e.loss(cfg, c0, c1);
         }
         n += 1;
     }

@@ -27,19 +27,12 @@ use coudepth::eval::suite::TestSet;
 use coudepth::train::{Learner, RunDir};
 use tch::{Device, Kind};
 
-/// The q-quantile (0..=1) of sorted values.
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
+mod common;
+use common::{ExactPair, inverse_depth};
 
-/// Mean and standard deviation.
+/// Mean and population standard deviation (0, 0 when empty).
 fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (m, (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt())
+    coudepth::stats::mean_var(v).map(|(m, var)| (m, var.sqrt())).unwrap_or((0.0, 0.0))
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -49,17 +42,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for s in &args[1..] {
         cfg.set(s)?;
     }
-    let Learner::Sfm(l) = run.learner(&cfg)? else { return Err("an SfM run".into()) };
+    let learner = run.learner(&cfg)?;
+    let Learner::Sfm(l) = &learner else { return Err("an SfM run".into()) };
     for g in [cfg.data.other_group, cfg.data.online_group] {
         let set = TestSet::load(&cfg, g)?;
         let p = protocol_for(&cfg, g == coudepth::data::splits::Group::Indoor, true);
         let mut sig_all = Vec::new();
-        let (mut spread_pred, mut spread_gt, mut corr, mut scale, mut absrel) = (vec![], vec![], vec![], vec![], vec![]);
+        let (mut spread_pred, mut spread_gt, mut corr, mut scale) = (vec![], vec![], vec![], vec![]);
         for s in &set.samples {
             let Sample::Video(v) = s else { continue };
             let Some(gt) = v.depth_t.as_ref() else { continue };
             let x = tensor::batch(&[&v.t], Device::Cpu)?;
             let sig = tch::no_grad(|| l.depth.forward_t(&x, false)).to_kind(Kind::Float);
+            let disp: Vec<f32> = Vec::<f32>::try_from(coudepth::model::sfm_disparity(&sig).flatten(0, -1))?;
             let sig: Vec<f32> = Vec::<f32>::try_from(sig.flatten(0, -1))?;
             // Valid pixels: GT inside the protocol's range (and crop); pairs (ln pred, ln gt).
             let (w, h) = (gt.width, gt.height);
@@ -70,9 +65,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     if !(z > p.min_depth && z < p.max_depth) || (p.garg_crop && !coudepth::eval::metrics::in_garg_crop(vv, u, h, w)) {
                         continue;
                     }
-                    let sg = sig[(vv * w + u) as usize] as f64;
-                    sig_all.push(sg);
-                    pairs.push(((1.0 / (10.0 * sg + 0.01)).ln(), z.ln()));
+                    let i = (vv * w + u) as usize;
+                    sig_all.push(sig[i] as f64);
+                    pairs.push((-(disp[i] as f64).ln(), z.ln()));
                 }
             }
             if pairs.len() < 2 {
@@ -85,34 +80,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             spread_gt.push(sgt);
             let cov = pairs.iter().map(|(a, b)| (a - mp) * (b - mg)).sum::<f64>() / pairs.len() as f64;
             corr.push(if sp > 0.0 && sgt > 0.0 { cov / (sp * sgt) } else { 0.0 });
-            let (mut sp_sorted, mut sg_sorted) = (lp.clone(), lg.clone());
-            sp_sorted.sort_by(f64::total_cmp);
-            sg_sorted.sort_by(f64::total_cmp);
-            let k = (quantile(&sg_sorted, 0.5) - quantile(&sp_sorted, 0.5)).exp();
-            scale.push(k);
-            let e: f64 = pairs
-                .iter()
-                .map(|(a, b)| {
-                    let (zp, zg) = (a.exp() * k, b.exp());
-                    let zp = if p.clamp { zp.clamp(p.min_depth, p.max_depth) } else { zp };
-                    (zp - zg).abs() / zg
-                })
-                .sum::<f64>()
-                / pairs.len() as f64;
-            absrel.push(e);
+            let (mut lp, mut lg) = (lp, lg);
+            scale.push(coudepth::stats::median(&mut lg) - coudepth::stats::median(&mut lp));
         }
-        sig_all.sort_by(f64::total_cmp);
         let n = sig_all.len().max(1) as f64;
         let lo = sig_all.iter().filter(|&&s| s < 1e-3).count() as f64 / n;
         let hi = sig_all.iter().filter(|&&s| s > 0.99).count() as f64 / n;
         println!("{} ({} images, {} px)", g.name(), corr.len(), sig_all.len());
         println!(
             "  sigmoid p0 {:.4} p5 {:.4} p50 {:.4} p95 {:.4} p100 {:.4}; under 1e-3 {:.1} %, over 0.99 {:.1} %",
-            quantile(&sig_all, 0.0),
-            quantile(&sig_all, 0.05),
-            quantile(&sig_all, 0.5),
-            quantile(&sig_all, 0.95),
-            quantile(&sig_all, 1.0),
+            coudepth::stats::quantile(&mut sig_all, 0.0),
+            coudepth::stats::quantile(&mut sig_all, 0.05),
+            coudepth::stats::quantile(&mut sig_all, 0.5),
+            coudepth::stats::quantile(&mut sig_all, 0.95),
+            coudepth::stats::quantile(&mut sig_all, 1.0),
             100.0 * lo,
             100.0 * hi
         );
@@ -120,22 +101,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (msg, _) = mean_std(&spread_gt);
         let (mc, sc) = mean_std(&corr);
         println!("  per image: std ln(depth) predicted {msp:.3} against true {msg:.3}; corr(ln pred, ln true) {mc:.3} ± {sc:.3}");
-        let ls: Vec<f64> = scale.iter().map(|k| k.ln()).collect();
-        let (ml, sl) = mean_std(&ls);
+        let (ml, sl) = mean_std(&scale);
         println!("  median-scaling factor: geometric mean {:.3}, std of its ln {sl:.3}", ml.exp());
-        let (ma, _) = mean_std(&absrel);
-        println!("  median-scaled AbsRel (image mean) {ma:.4}");
+        let ours = coudepth::eval::evaluate(&set.samples, &p, false, &mut |x| learner.predict_depth(x, false))?;
+        println!("  median-scaled AbsRel (eval's) {:.4}", ours.mean.abs_rel);
         use coudepth::data::splits::{Split, render_split_sampled};
         let frames = coudepth::eval::suite::MEAN_MAP_FRAMES;
         let map = coudepth::eval::mean_depth_map(&render_split_sampled(&cfg, g, Split::Pretrain, frames, &mut || {}), false, p.max_depth)
             .ok_or("no pre-training ground truth")?;
-        let train = coudepth::data::groups::split_samples(&cfg, g, Split::Pretrain)?;
         let layout = coudepth::eval::evaluate(&set.samples, &p, false, &mut |_| Ok(map.clone()))?;
         println!("  mean-map baseline (eval --baselines' \"mean map\") {:.4}", layout.mean.abs_rel);
+        let train = coudepth::data::groups::split_samples(&cfg, g, Split::Pretrain)?;
         let step = (train.len() / set.samples.len().max(1)).max(1);
         let train: Vec<Sample> = train.into_iter().step_by(step).take(set.samples.len()).collect();
         for (name, pairs) in [("test", &set.samples), ("pre-training", &train)] {
-            let e = exact_losses(&cfg, &l, pairs, &map)?;
+            let e = exact_losses(&cfg, l, pairs, &map)?;
             println!(
                 "  loss with true poses and K, {name} pairs: true depth {:.4}, network {:.4}, mean map {:.4}, constant {:.4}",
                 e[0], e[1], e[2], e[3]
@@ -143,11 +123,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     Ok(())
-}
-
-/// Inverse depth 1×1×H×W of a depth map (metres, clamped to 0.1–80).
-fn inverse(m: &coudepth::data::DepthMap) -> tch::Tensor {
-    tch::Tensor::from_slice(&m.data).view([1, 1, m.height as i64, m.width as i64]).clamp(0.1, 80.0).reciprocal()
 }
 
 /// Mean SfM loss (no smoothness) over the pairs with the true poses and K, at the true depth,
@@ -159,31 +134,25 @@ fn exact_losses(
     pairs: &[Sample],
     map: &coudepth::data::DepthMap,
 ) -> Result<[f64; 4], Box<dyn std::error::Error>> {
-    use coudepth::geometry::warp::{k_tensor, pose_tensor};
     let mut sums = [0.0f64; 4];
     let mut n = 0;
+    let m = inverse_depth(map, 1.0);
     for x in pairs {
         let Sample::Video(v) = x else { continue };
-        let (Some(k), Some(pose), Some(d0), Some(d1)) = (v.k, v.t_from_t1, &v.depth_t, &v.depth_t1) else { continue };
-        let a = tensor::batch(&[&v.t], Device::Cpu)?;
-        let b = tensor::batch(&[&v.t1], Device::Cpu)?;
-        let k = k_tensor(&k, Kind::Float).unsqueeze(0);
-        let (f, r) = (pose_tensor(&pose.inverse(), Kind::Float), pose_tensor(&pose, Kind::Float));
-        let (g0, g1) = (inverse(d0), inverse(d1));
+        let Some(e) = ExactPair::of(v)? else { continue };
+        let (g0, g1) = (&e.inv_t, &e.inv_t1);
         // Inverse depth `pred` scaled so that its median matches the truth's `gt`.
         let scaled = |pred: &tch::Tensor, gt: &tch::Tensor| pred * (gt.median() / pred.median());
         let net = |im: &tch::Tensor| tch::no_grad(|| l.disparity(im, false)).to_kind(Kind::Float);
-        let m = inverse(map);
         let flat = |t: &tch::Tensor| t.ones_like() * t.median();
         let cases = [
             (g0.shallow_clone(), g1.shallow_clone()),
-            (scaled(&net(&a), &g0), scaled(&net(&b), &g1)),
-            (scaled(&m, &g0), scaled(&m, &g1)),
-            (flat(&g0), flat(&g1)),
+            (scaled(&net(&e.a), g0), scaled(&net(&e.b), g1)),
+            (scaled(&m, g0), scaled(&m, g1)),
+            (flat(g0), flat(g1)),
         ];
         for (sum, (c0, c1)) in sums.iter_mut().zip(cases.iter()) {
-            let loss = tch::no_grad(|| coudepth::loss::sfm::sfm_loss(&a, &b, c0, c1, &k, &f, &r, &cfg.loss, 0.0, false, 1.0));
-            *sum += loss.total.double_value(&[]);
+            *sum += e.loss(cfg, c0, c1);
         }
         n += 1;
     }
