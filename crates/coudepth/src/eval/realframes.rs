@@ -124,7 +124,7 @@ pub fn adapt_on_frames(l: &SfmLearner, frames: &[Frame], size: (u32, u32), steps
     for s in 0..steps {
         let i = s % (x.len() - 1);
         opt.zero_grad();
-        l.forward(&x[i], &x[i + 1], None, None, smooth)?.loss.total.backward();
+        l.forward_t(&x[i], &x[i + 1], None, None, smooth, true)?.loss.total.backward();
         opt.step();
     }
     Ok((before, mean_loss()?))

@@ -162,20 +162,9 @@ impl SfmLearner {
     /// The SfM loss of a batch. `k_known` (N×3×3) replaces the learned intrinsics when
     /// `learn_intrinsics` is off; `pose_known` (`t1_from_t`, `t_from_t1`, each N×3×4, metres)
     /// replaces the predicted poses when `learn_pose` is off; `smooth_weight` is β_s.
-    pub fn forward(
-        &self,
-        t: &Tensor,
-        t1: &Tensor,
-        k_known: Option<&Tensor>,
-        pose_known: Option<(&Tensor, &Tensor)>,
-        smooth_weight: f64,
-    ) -> Result<SfmForward> {
-        self.forward_t(t, t1, k_known, pose_known, smooth_weight, true)
-    }
-
-    /// [`Self::forward`] with the networks in training (`train`: batch statistics, BN running
-    /// statistics updated) or inference mode (running statistics, nothing updated: for
-    /// measuring a loss without changing the networks).
+    /// With the networks in training (`train`: batch statistics, BN running statistics
+    /// updated) or inference mode (running statistics, nothing updated: for measuring a loss
+    /// without changing the networks).
     pub fn forward_t(
         &self,
         t: &Tensor,
@@ -377,8 +366,14 @@ impl Learner {
                     (Tensor::cat(&f, 0).to_device(l.device), Tensor::cat(&r, 0).to_device(l.device))
                 });
                 let ta = tensor::batch(&a, l.device)?;
-                let f =
-                    l.forward(&ta, &tensor::batch(&b, l.device)?, k_known.as_ref(), pose_known.as_ref().map(|(f, r)| (f, r)), sfm_smooth)?;
+                let f = l.forward_t(
+                    &ta,
+                    &tensor::batch(&b, l.device)?,
+                    k_known.as_ref(),
+                    pose_known.as_ref().map(|(f, r)| (f, r)),
+                    sfm_smooth,
+                    true,
+                )?;
                 // The intrinsics in use (batch mean) as fractions of the image size.
                 let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);
                 // One read (a device sync on GPUs) for all nine entries.
