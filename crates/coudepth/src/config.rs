@@ -358,9 +358,10 @@ pub struct LossConfig {
     /// uses the full term.
     #[serde(default)]
     pub sfm_geometry_warmup: u64,
-    /// Stereo: monodepth2's multi-scale loss (disparities at full, 1/2, 1/4 and 1/8 resolution,
-    /// each upsampled for its photometric term, smoothness weighed 1/2^s; ResNet decoder only).
-    /// Default off: the paper's loss is single-scale.
+    /// monodepth2's multi-scale loss, stereo and SfM (disparities at full, 1/2, 1/4 and 1/8
+    /// resolution, each upsampled to full resolution for its warp and photometric term — for
+    /// SfM also its auto-mask and geometry term — smoothness weighed 1/2^s; ResNet decoder
+    /// only). Default off: the paper's loss is single-scale.
     #[serde(default)]
     pub multi_scale: bool,
     /// Stereo: leave out of the photometric term the right-view pixels whose match in the left

@@ -85,7 +85,8 @@ pub struct SfmLoss {
 /// Both directions summed. `t`, `t1`: N×3×H×W normalised frames; `disp_t`, `disp_t1`: N×1×H×W
 /// SfM disparities (depth = 1/disp); `k`: N×3×3 intrinsics; `t1_from_t` and `t_from_t1`:
 /// N×3×4 poses; `smooth_weight` = β_s; `smooth_on_depth` = the authors' variant;
-/// `geometry_scale` as in [`direction`] (1 = METHOD.md).
+/// `geometry_scale` as in [`direction`] (1 = METHOD.md). The single-scale case of
+/// [`sfm_loss_multiscale`].
 #[allow(clippy::too_many_arguments)]
 pub fn sfm_loss(
     t: &Tensor,
@@ -100,21 +101,73 @@ pub fn sfm_loss(
     smooth_on_depth: bool,
     geometry_scale: f64,
 ) -> SfmLoss {
+    sfm_loss_multiscale(
+        t,
+        t1,
+        std::slice::from_ref(disp_t),
+        std::slice::from_ref(disp_t1),
+        k,
+        t1_from_t,
+        t_from_t1,
+        cfg,
+        smooth_weight,
+        smooth_on_depth,
+        geometry_scale,
+    )
+}
+
+/// monodepth2's multi-scale form of [`sfm_loss`] (`loss.multi_scale`): `disps_t[s]` and
+/// `disps_t1[s]` (the same number, at least one) are the SfM disparities of scale s,
+/// N×1×(H/2^s)×(W/2^s). Each is upsampled bilinearly to H×W, where both directions' warps,
+/// auto-masks, photometric and geometry terms are taken with its depth 1/disp (the frames and
+/// `k`, pixels of H×W, are never resized); its smoothness is taken at its own resolution
+/// against the frame resized to it and weighed by 1/2^s. The photometric, geometry and
+/// smoothness terms and the mask fraction are the means over the scales; total =
+/// photo + 0.5·geom + β_s·smooth as at one scale.
+#[allow(clippy::too_many_arguments)]
+pub fn sfm_loss_multiscale(
+    t: &Tensor,
+    t1: &Tensor,
+    disps_t: &[Tensor],
+    disps_t1: &[Tensor],
+    k: &Tensor,
+    t1_from_t: &Tensor,
+    t_from_t1: &Tensor,
+    cfg: &LossConfig,
+    smooth_weight: f64,
+    smooth_on_depth: bool,
+    geometry_scale: f64,
+) -> SfmLoss {
     let s = t.size();
+    let (h, w) = (s[2], s[3]);
     // 1e4 of the 3-channel count at 256×320, scaled with the image area.
-    let min_mask = 1e4 * (s[2] * s[3]) as f64 / (256.0 * 320.0);
-    let (d_t, d_t1) = (disp_t.reciprocal(), disp_t1.reciprocal());
-    let f = direction(t, t1, &d_t, &d_t1, k, t1_from_t, cfg, min_mask, geometry_scale);
-    let r = direction(t1, t, &d_t1, &d_t, k, t_from_t1, cfg, min_mask, geometry_scale);
-    let smooth = if smooth_on_depth {
-        edge_aware_smoothness(&d_t, &d_t) + edge_aware_smoothness(&d_t1, &d_t1)
-    } else {
-        edge_aware_smoothness(disp_t, t) + edge_aware_smoothness(disp_t1, t1)
-    };
-    let photo = &f.photo + &r.photo;
-    let geom = &f.geom + &r.geom;
+    let min_mask = 1e4 * (h * w) as f64 / (256.0 * 320.0);
+    let (mut photos, mut geoms, mut smooths, mut fraction) = (Vec::new(), Vec::new(), Vec::new(), 0.0);
+    for (i, (disp_t, disp_t1)) in disps_t.iter().zip(disps_t1).enumerate() {
+        let ds = disp_t.size();
+        let same = (ds[2], ds[3]) == (h, w);
+        let full = |d: &Tensor| if same { d.shallow_clone() } else { d.upsample_bilinear2d([h, w], false, None, None) };
+        let (d_t, d_t1) = (full(disp_t).reciprocal(), full(disp_t1).reciprocal());
+        let f = direction(t, t1, &d_t, &d_t1, k, t1_from_t, cfg, min_mask, geometry_scale);
+        let r = direction(t1, t, &d_t1, &d_t, k, t_from_t1, cfg, min_mask, geometry_scale);
+        let at_scale = |img: &Tensor| if same { img.shallow_clone() } else { img.upsample_bilinear2d([ds[2], ds[3]], false, None, None) };
+        let smooth = if smooth_on_depth {
+            let (s_t, s_t1) = (disp_t.reciprocal(), disp_t1.reciprocal());
+            edge_aware_smoothness(&s_t, &s_t) + edge_aware_smoothness(&s_t1, &s_t1)
+        } else {
+            edge_aware_smoothness(disp_t, &at_scale(t)) + edge_aware_smoothness(disp_t1, &at_scale(t1))
+        };
+        photos.push(&f.photo + &r.photo);
+        geoms.push(&f.geom + &r.geom);
+        smooths.push(smooth / f64::powi(2.0, i as i32));
+        fraction += 0.5 * (f.mask_fraction + r.mask_fraction);
+    }
+    // One scale is returned as it is (METHOD.md's loss, bit for bit); several are averaged in
+    // their own kind.
+    let mean = |v: &[Tensor]| if v.len() == 1 { v[0].shallow_clone() } else { Tensor::stack(v, 0).mean(None::<Kind>) };
+    let (photo, geom, smooth) = (mean(&photos), mean(&geoms), mean(&smooths));
     let total = &photo + &geom * 0.5 + &smooth * smooth_weight;
-    SfmLoss { total, photo, geom, smooth, mask_fraction: 0.5 * (f.mask_fraction + r.mask_fraction) }
+    SfmLoss { total, photo, geom, smooth, mask_fraction: fraction / photos.len().max(1) as f64 }
 }
 
 #[cfg(test)]
@@ -225,6 +278,35 @@ mod tests {
         assert!((none.photo.double_value(&[]) - off.photo.double_value(&[])).abs() < 1e-12);
         let ratio = on.photo.double_value(&[]) / off.photo.double_value(&[]);
         assert!((0.4..0.6).contains(&ratio), "weighted / unweighted photometric term {ratio}");
+    }
+
+    #[test]
+    fn the_multi_scale_loss_is_the_mean_of_each_scales_full_resolution_loss() {
+        // Scale s carries a constant disparity c_s at (H/2^s)×(W/2^s). Upsampling a constant
+        // gives the same constant at H×W, so each scale's photometric and geometry terms are
+        // those of the single-scale loss at disparity c_s, and a constant has zero smoothness.
+        // (The terms are summed in fp32: compared to 1e-6.)
+        let (img, _, k, _) = setup();
+        let cfg = Config::tiny().loss;
+        let p = pose_tensor(&Pose::translation([0.08, 0.0, 0.02]), Kind::Double);
+        let back = pose_tensor(&Pose::translation([-0.08, 0.0, -0.02]), Kind::Double);
+        let reference = (&img * 0.9 + 0.05).roll([1], [3]);
+        let (h, w) = (12i64, 16i64);
+        let c = [0.25, 0.4, 0.7];
+        let at = |s: usize, v: f64| Tensor::full([1, 1, h >> s, w >> s], v, F);
+        let single: Vec<SfmLoss> =
+            c.iter().map(|&v| sfm_loss(&img, &reference, &at(0, v), &at(0, v), &k, &p, &back, &cfg, 0.1, false, 1.0)).collect();
+        let disps: Vec<Tensor> = c.iter().enumerate().map(|(s, &v)| at(s, v)).collect();
+        let multi = sfm_loss_multiscale(&img, &reference, &disps, &disps, &k, &p, &back, &cfg, 0.1, false, 1.0);
+        let mean = |f: &dyn Fn(&SfmLoss) -> f64| single.iter().map(f).sum::<f64>() / 3.0;
+        let photo = mean(&|l| l.photo.double_value(&[]));
+        let geom = mean(&|l| l.geom.double_value(&[]));
+        assert!(single[0].photo.double_value(&[]) != single[2].photo.double_value(&[]), "the scales must differ");
+        assert!((multi.photo.double_value(&[]) - photo).abs() < 1e-6, "photo {} vs {photo}", multi.photo.double_value(&[]));
+        assert!((multi.geom.double_value(&[]) - geom).abs() < 1e-6);
+        assert_eq!(multi.smooth.double_value(&[]), 0.0);
+        assert!((multi.total.double_value(&[]) - (photo + 0.5 * geom)).abs() < 1e-6);
+        assert!((multi.mask_fraction - mean(&|l| l.mask_fraction)).abs() < 1e-12);
     }
 
     #[test]

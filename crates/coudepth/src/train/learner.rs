@@ -8,7 +8,7 @@ use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
 use crate::geometry::warp::{k_tensor, pose_tensor};
-use crate::loss::sfm::sfm_loss;
+use crate::loss::sfm::sfm_loss_multiscale;
 use crate::loss::stereo::{StereoLoss, stereo_loss_multiscale};
 use crate::model::pose::PoseNet;
 use crate::model::{DispNet, sfm_disparity, stereo_disparity};
@@ -120,7 +120,7 @@ impl SfmLearner {
     pub fn new(cfg: &Config, device: Device) -> Result<Self> {
         let vs = nn::VarStore::new(device);
         let bf16 = crate::model::resolved_bf16(cfg, device)?;
-        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, false)?;
+        let depth = DispNet::new(&(vs.root() / "depth"), &cfg.model, bf16, 3, cfg.loss.multi_scale)?;
         let m = &cfg.model;
         let cbam = crate::model::pose_cbam(m);
         let mut pose = PoseNet::new(&(vs.root() / "pose"), &m.encoder_channels, &m.encoder_blocks, m.pose_head_channels, cbam, bf16);
@@ -150,6 +150,16 @@ impl SfmLearner {
         sfm_disparity(&self.depth.forward_t(x, train))
     }
 
+    /// The SfM disparities the loss is taken on: scales 0..=3 (N×1×(H/2^s)×(W/2^s)) with
+    /// `loss.multi_scale`, else the full-resolution one alone.
+    fn disparities(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
+        if self.loss_cfg.multi_scale {
+            self.depth.forward_scales_t(x, train).iter().map(sfm_disparity).collect()
+        } else {
+            vec![self.disparity(x, train)]
+        }
+    }
+
     /// Runs the pose network both ways: `(t1_from_t, t_from_t1, K)` with K the mean of the two
     /// predicted intrinsics (N×3×3, pixels).
     pub fn poses(&self, t: &Tensor, t1: &Tensor, train: bool) -> (Tensor, Tensor, Tensor) {
@@ -159,7 +169,8 @@ impl SfmLearner {
         (f.b_from_a, r.b_from_a, k)
     }
 
-    /// The SfM loss of a batch. `k_known` (N×3×3) replaces the learned intrinsics when
+    /// The SfM loss of a batch (single-scale, METHOD.md; over the depth decoder's four scales
+    /// with `loss.multi_scale`, [`sfm_loss_multiscale`]). `k_known` (N×3×3) replaces the learned intrinsics when
     /// `learn_intrinsics` is off; `pose_known` (`t1_from_t`, `t_from_t1`, each N×3×4, metres)
     /// replaces the predicted poses when `learn_pose` is off; `smooth_weight` is β_s.
     /// With the networks in training (`train`: batch statistics, BN running statistics
@@ -174,11 +185,15 @@ impl SfmLearner {
         smooth_weight: f64,
         train: bool,
     ) -> Result<SfmForward> {
-        let (disp_t, disp_t1) = (self.disparity(t, train), self.disparity(t1, train));
-        let (disp_t, disp_t1) = match self.scale {
-            SfmScale::Free => (disp_t, disp_t1),
-            SfmScale::PairMean => pair_mean_normalised(&disp_t, &disp_t1),
-        };
+        let (disps_t, disps_t1): (Vec<Tensor>, Vec<Tensor>) = self
+            .disparities(t, train)
+            .into_iter()
+            .zip(self.disparities(t1, train))
+            .map(|(a, b)| match self.scale {
+                SfmScale::Free => (a, b),
+                SfmScale::PairMean => pair_mean_normalised(&a, &b),
+            })
+            .unzip();
         let known_k = || {
             k_known
                 .map(|k| k.shallow_clone())
@@ -201,11 +216,11 @@ impl SfmLearner {
                 (f, r, if learn_k { k_pred } else { known_k()? })
             }
         };
-        let loss = sfm_loss(
+        let loss = sfm_loss_multiscale(
             t,
             t1,
-            &disp_t,
-            &disp_t1,
+            &disps_t,
+            &disps_t1,
             &k,
             &t1_from_t,
             &t_from_t1,
@@ -536,32 +551,36 @@ mod tests {
         assert!(e.contains("model.learn_pose"), "{e}");
     }
 
-    /// The multi-scale stereo loss trains the decoder's scale 1–3 heads (their gradients are
-    /// defined and non-zero); without it they are not built at all.
+    /// The multi-scale loss, stereo and SfM, trains the depth decoder's scale 1–3 heads (their
+    /// gradients are defined and non-zero); without it they are not built at all.
     #[test]
     fn the_multi_scale_loss_reaches_the_side_heads() {
         let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 2, 4);
-        let s = Sample::Stereo(seq.stereo(1, 96, 64));
-        for multi in [true, false] {
-            let mut cfg = Config::tiny();
-            cfg.loss.multi_scale = multi;
-            let l = Learner::new(&cfg, Device::Cpu).unwrap();
-            let (loss, _) = l.loss(&[&s], 0.001).unwrap();
-            loss.backward();
-            let vars = l.vs().variables();
-            for k in 1..4 {
-                let name = format!("decoder.dispconv_{k}.conv.weight");
-                match vars.get(&name) {
-                    Some(t) => {
-                        assert!(multi, "{name} built without the multi-scale loss");
-                        let g = t.grad();
-                        assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}: no gradient");
+        let stereo = Sample::Stereo(seq.stereo(1, 96, 64));
+        let video = Sample::Video(seq.video(1, 96, 64));
+        for (mode, s, prefix) in [(Mode::Stereo, &stereo, ""), (Mode::Sfm, &video, "depth.")] {
+            for multi in [true, false] {
+                let mut cfg = Config::tiny();
+                cfg.mode = mode;
+                cfg.loss.multi_scale = multi;
+                let l = Learner::new(&cfg, Device::Cpu).unwrap();
+                let (loss, _) = l.loss(&[s], 0.001).unwrap();
+                loss.backward();
+                let vars = l.vs().variables();
+                for k in 1..4 {
+                    let name = format!("{prefix}decoder.dispconv_{k}.conv.weight");
+                    match vars.get(&name) {
+                        Some(t) => {
+                            assert!(multi, "{name} built without the multi-scale loss");
+                            let g = t.grad();
+                            assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}: no gradient");
+                        }
+                        None => assert!(
+                            !multi,
+                            "{name} missing with the multi-scale loss (have {:?})",
+                            vars.keys().filter(|k| k.contains("dispconv")).collect::<Vec<_>>()
+                        ),
                     }
-                    None => assert!(
-                        !multi,
-                        "{name} missing with the multi-scale loss (have {:?})",
-                        vars.keys().filter(|k| k.contains("dispconv")).collect::<Vec<_>>()
-                    ),
                 }
             }
         }
