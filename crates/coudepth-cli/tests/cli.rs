@@ -495,38 +495,43 @@ fn bench_profiles_the_online_steps_and_times_them_under_contention() {
 }
 
 #[test]
-fn the_demo_starts_its_stereo_half_from_the_shipped_weights() {
-    // The demo's own stereo experiment, shortened only where pre-training does not look
-    // (one online seed, one sequence of two domains, one test sequence), so that the shipped
-    // weights apply; then `--from-scratch` on that folder is refused rather than mixed in.
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("demo");
-    let o = out.to_str().unwrap();
-    let printed = ok(&[
-        "demo",
-        "--only",
-        "stereo",
-        "--seeds",
-        "1",
-        "--out",
-        o,
-        "--set",
-        "data.online_sequences=1",
-        "--set",
-        "data.test_sequences=1",
-        "--set",
-        "data.online_order=['residential-overcast', 'residential-night']",
-    ]);
-    assert!(printed.contains("starting from the weights shipped in weights/demo-stereo"), "{printed}");
-    let pre = out.join("stereo").join("pretrain");
-    assert!(pre.join("SHIPPED.md").exists() && !pre.join("pretrain.csv").exists(), "the shipped run was pre-trained again");
-    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../weights/demo-stereo/model.safetensors")).unwrap();
-    assert_eq!(std::fs::read(pre.join("checkpoint").join("model.safetensors")).unwrap(), shipped);
-    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(report.contains("Stereo pre-training: the weights shipped in `weights/demo-stereo/`"), "{report}");
-    let again = coudepth(&["demo", "--only", "stereo", "--from-scratch", "--out", o]);
-    assert!(!again.status.success());
-    assert!(String::from_utf8_lossy(&again.stderr).contains("holds the shipped weights"), "{}", String::from_utf8_lossy(&again.stderr));
+fn the_demo_starts_both_halves_from_the_shipped_weights() {
+    // The demo's own experiments, shortened only where pre-training does not look (one online
+    // seed, one sequence of two domains, one test sequence), so that the shipped weights apply;
+    // then `--from-scratch` on that folder is refused rather than mixed in.
+    for (half, what, order) in [
+        ("stereo", "Stereo", "data.online_order=['residential-overcast', 'residential-night']"),
+        ("sfm", "SfM", "data.online_order=['office', 'kitchen']"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("demo");
+        let o = out.to_str().unwrap();
+        let printed = ok(&[
+            "demo",
+            "--only",
+            half,
+            "--seeds",
+            "1",
+            "--out",
+            o,
+            "--set",
+            "data.online_sequences=1",
+            "--set",
+            "data.test_sequences=1",
+            "--set",
+            order,
+        ]);
+        assert!(printed.contains(&format!("starting from the weights shipped in weights/demo-{half}")), "{printed}");
+        let pre = out.join(half).join("pretrain");
+        assert!(pre.join("SHIPPED.md").exists() && !pre.join("pretrain.csv").exists(), "the shipped {half} run was pre-trained again");
+        let shipped = std::fs::read(format!("{}/../../weights/demo-{half}/model.safetensors", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        assert_eq!(std::fs::read(pre.join("checkpoint").join("model.safetensors")).unwrap(), shipped);
+        let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(report.contains(&format!("{what} pre-training: the weights shipped in `weights/demo-{half}/`")), "{report}");
+        let again = coudepth(&["demo", "--only", half, "--from-scratch", "--out", o]);
+        assert!(!again.status.success());
+        assert!(String::from_utf8_lossy(&again.stderr).contains("holds the shipped weights"), "{}", String::from_utf8_lossy(&again.stderr));
+    }
 }
 
 /// `eval --dataset kitti-frames --adapt-steps N` learns online on the real frames before it

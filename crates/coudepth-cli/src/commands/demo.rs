@@ -23,9 +23,10 @@ pub struct Args {
     /// Run one half only: stereo or sfm (default: both).
     #[arg(long, value_enum)]
     only: Option<coudepth::Mode>,
-    /// Pre-train the stereo network here instead of starting from the weights shipped in
-    /// `weights/demo-stereo/` (which this produced; 15–28 min more on 2 CPU cores: 871 s and 1678 s
-    /// measured on two days).
+    /// Pre-train both networks here instead of starting from the weights shipped in
+    /// `weights/demo-stereo/` and `weights/demo-sfm/` (which this produced; on 2 CPU cores
+    /// 15–28 min more for stereo, 871 s and 1678 s measured on two days, and about 10 min for
+    /// SfM).
     #[arg(long)]
     from_scratch: bool,
     #[command(flatten)]
@@ -68,7 +69,7 @@ pub fn run(a: Args) -> Result<()> {
         spec.seeds = (0..a.seeds.max(1)).collect();
         spec.set.extend(a.opts.overrides.iter().cloned());
         let out = a.out.join(name);
-        let origin = if mode == coudepth::Mode::Stereo { stereo_start(&spec, &out, a.from_scratch)? } else { String::new() };
+        let origin = shipped_start(mode, &spec, &out, a.from_scratch)?;
         let md = super::run::run_spec(spec, &out, a.opts.device.as_deref(), a.opts.threads)?;
         println!("{md}");
         report.push_str(&origin);
@@ -81,36 +82,41 @@ pub fn run(a: Args) -> Result<()> {
     Ok(())
 }
 
-/// Where the stereo half's pre-trained network comes from: the shipped weights, installed into
+/// Where a half's pre-trained network comes from: the weights shipped for it, installed into
 /// `out/pretrain/` unless `from_scratch`, a `--set` changes what pre-training would do, or the
 /// folder already holds a pre-training. Returns the report's line saying which.
-fn stereo_start(spec: &Spec, out: &std::path::Path, from_scratch: bool) -> Result<String> {
-    let shipped = coudepth::train::shipped::DEMO_STEREO;
+fn shipped_start(mode: coudepth::Mode, spec: &Spec, out: &std::path::Path, from_scratch: bool) -> Result<String> {
+    use coudepth::train::shipped::{DEMO_SFM, DEMO_STEREO};
+    let (shipped, what, minutes) = match mode {
+        coudepth::Mode::Stereo => (DEMO_STEREO, "Stereo", "15–28 min"),
+        coudepth::Mode::Sfm => (DEMO_SFM, "SfM", "about 10 min"),
+    };
+    let name = mode.name();
     let pre = out.join("pretrain");
     let installed = pre.join("SHIPPED.md").exists();
     let from_shipped =
-        format!("Stereo pre-training: the weights shipped in `weights/{}/` (see `stereo/pretrain/SHIPPED.md`).\n\n", shipped.name);
+        format!("{what} pre-training: the weights shipped in `weights/{}/` (see `{name}/pretrain/SHIPPED.md`).\n\n", shipped.name);
     if from_scratch && installed {
         anyhow::bail!("{} holds the shipped weights; give --from-scratch another --out", pre.display());
     }
     if coudepth::train::checkpoint::exists(&pre.join("checkpoint"), "state.json") {
-        return Ok(if installed { from_shipped } else { "Stereo pre-training: trained in this folder.\n\n".into() });
+        return Ok(if installed { from_shipped } else { format!("{what} pre-training: trained in this folder.\n\n") });
     }
     if from_scratch {
-        return Ok("Stereo pre-training: from scratch (`--from-scratch`).\n\n".into());
+        return Ok(format!("{what} pre-training: from scratch (`--from-scratch`).\n\n"));
     }
     let cfg = spec.config()?;
     let differ = shipped.differences(&cfg)?;
     if !differ.is_empty() {
         println!(
-            "stereo: {} differ from the shipped weights' pre-training; pre-training from scratch (15–28 min on 2 CPU cores)",
+            "{name}: {} differ from the shipped weights' pre-training; pre-training from scratch ({minutes} on 2 CPU cores)",
             differ.join(", ")
         );
-        return Ok(format!("Stereo pre-training: from scratch ({} differ from the shipped weights').\n\n", differ.join(", ")));
+        return Ok(format!("{what} pre-training: from scratch ({} differ from the shipped weights').\n\n", differ.join(", ")));
     }
     mkdir(&pre)?;
     shipped.install(&cfg, &pre)?;
-    println!("stereo: starting from the weights shipped in weights/{} (`--from-scratch` re-trains them)", shipped.name);
+    println!("{name}: starting from the weights shipped in weights/{} (`--from-scratch` re-trains them)", shipped.name);
     Ok(from_shipped)
 }
 

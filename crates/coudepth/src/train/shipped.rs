@@ -37,6 +37,15 @@ pub const DEMO_STEREO: Shipped = Shipped {
     provenance: include_str!("../../../../weights/demo-stereo/PROVENANCE.md"),
 };
 
+/// The SfM half of `coudepth demo`, pre-trained by `experiments/demo_sfm.toml`.
+pub const DEMO_SFM: Shipped = Shipped {
+    name: "demo-sfm",
+    config_toml: include_str!("../../../../weights/demo-sfm/config.toml"),
+    state_json: include_str!("../../../../weights/demo-sfm/state.json"),
+    model: include_bytes!("../../../../weights/demo-sfm/model.safetensors"),
+    provenance: include_str!("../../../../weights/demo-sfm/PROVENANCE.md"),
+};
+
 /// `cfg` with every setting that pre-training does not read set to `like`'s: the online, eval,
 /// runtime and stream sections, and the online stream's and test sets' sizes and order.
 fn pretraining_part(cfg: &Config, like: &Config) -> Config {
@@ -139,15 +148,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_shipped_config_is_the_demo_stereo_experiment_and_the_state_a_finished_run() {
-        let spec: crate::experiment::Spec = toml::from_str(include_str!("../../../../experiments/demo_stereo.toml")).unwrap();
-        let cfg = spec.config().unwrap();
-        // Not a copy of the shipped file: the experiment file resolved now. Changing the demo's
-        // pre-training without re-producing the weights fails here.
-        assert_eq!(DEMO_STEREO.differences(&cfg).unwrap(), Vec::<String>::new());
-        let st = DEMO_STEREO.state().unwrap();
-        assert!(st.finished && st.epoch == cfg.pretrain.epochs, "{st:?}");
-        assert!(DEMO_STEREO.provenance.contains("commit"));
+    fn the_shipped_configs_are_the_demo_experiments_and_the_states_finished_runs() {
+        for (shipped, spec) in [
+            (DEMO_STEREO, include_str!("../../../../experiments/demo_stereo.toml")),
+            (DEMO_SFM, include_str!("../../../../experiments/demo_sfm.toml")),
+        ] {
+            let spec: crate::experiment::Spec = toml::from_str(spec).unwrap();
+            let cfg = spec.config().unwrap();
+            // Not a copy of the shipped file: the experiment file resolved now. Changing the
+            // demo's pre-training without re-producing the weights fails here.
+            assert_eq!(shipped.differences(&cfg).unwrap(), Vec::<String>::new(), "{}", shipped.name);
+            let st = shipped.state().unwrap();
+            assert!(st.finished && st.epoch == cfg.pretrain.epochs && st.mode == cfg.mode, "{}: {st:?}", shipped.name);
+            assert!(shipped.provenance.contains("commit"));
+        }
     }
 
     #[test]
