@@ -170,9 +170,10 @@ impl SfmLearner {
     }
 
     /// The SfM loss of a batch (single-scale, METHOD.md; over the depth decoder's four scales
-    /// with `loss.multi_scale`, [`sfm_loss_multiscale`]). `k_known` (N×3×3) replaces the learned intrinsics when
-    /// `learn_intrinsics` is off; `pose_known` (`t1_from_t`, `t_from_t1`, each N×3×4, metres)
-    /// replaces the predicted poses when `learn_pose` is off; `smooth_weight` is β_s.
+    /// with `loss.multi_scale`, [`sfm_loss_multiscale`]). `k_known` (N×3×3) replaces the
+    /// learned intrinsics when `learn_intrinsics` is off; `pose_known` (`t1_from_t`,
+    /// `t_from_t1`, each N×3×4, metres) replaces the predicted poses when `learn_pose` is off;
+    /// `smooth_weight` is β_s.
     /// With the networks in training (`train`: batch statistics, BN running statistics
     /// updated) or inference mode (running statistics, nothing updated: for measuring a loss
     /// without changing the networks).
