@@ -142,7 +142,7 @@ impl KittiCalib {
         Intrinsics { fx: p[0], fy: p[5], cx: p[2], cy: p[6], width: self.size.0, height: self.size.1 }
     }
 
-    /// Stereo baseline between cameras 2 and 3, metres: (P2[0,3] − P3[0,3]) / fx.
+    /// Stereo baseline between cameras 2 and 3, metres: (`P2[0,3]` − `P3[0,3]`) / fx.
     pub fn baseline(&self) -> f64 {
         (self.p_rect_02[3] - self.p_rect_03[3]) / self.p_rect_02[0]
     }
