@@ -6,9 +6,9 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network, Policy,
-    Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput, Texture, TrackerInit,
-    TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network,
+    OnlineBatchNorm, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput, Texture,
+    TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -501,6 +501,12 @@ pub struct OnlineConfig {
     /// them with every seed like the others.
     #[serde(default)]
     pub weight_jitter: f64,
+    /// Batch normalisation during online steps: `"train"` (default, the paper's protocol: batch
+    /// statistics of the one-frame batch, running statistics updated) or `"frozen"` (the
+    /// pre-trained running statistics, never updated; γ and β still learn). The tracker's
+    /// calibration measures the loss the same way.
+    #[serde(default = "default_online_batch_norm")]
+    pub batch_norm: OnlineBatchNorm,
 }
 
 /// Evaluation protocol (METHOD.md §5).
@@ -540,6 +546,10 @@ pub struct RuntimeConfig {
 
 fn default_replay_step_dt() -> ReplayStepDt {
     ReplayStepDt::Sample
+}
+
+fn default_online_batch_norm() -> OnlineBatchNorm {
+    OnlineBatchNorm::Train
 }
 
 fn default_reg_update() -> RegUpdate {
@@ -654,6 +664,7 @@ impl Config {
                 jpeg_quality: 90,
                 checkpoint_every: 0,
                 weight_jitter: 0.0,
+                batch_norm: OnlineBatchNorm::Train,
             },
             eval: EvalConfig {
                 min_depth: 1e-3,

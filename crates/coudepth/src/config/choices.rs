@@ -246,6 +246,20 @@ choice!(
 );
 
 choice!(
+    /// What batch normalisation does during an online step (`online.batch_norm`).
+    OnlineBatchNorm, "online batch normalisation" {
+        /// Training mode: each step normalises with its own batch's statistics (one frame
+        /// under coin-flip mixing) and moves the running statistics (METHOD.md §4, the paper's
+        /// protocol).
+        Train = "train",
+        /// Frozen: the pre-trained running statistics normalise every step and are never
+        /// updated; γ and β still learn (as BN is usually handled in test-time adaptation with
+        /// batch 1).
+        Frozen = "frozen",
+    }
+);
+
+choice!(
     /// How the regulariser's gradient reaches the weights (`online.reg_update`).
     RegUpdate, "regulariser update" {
         /// The paper's form: `γ·D_t·L_reg` joins the loss, so its gradient goes through Adam's

@@ -6,7 +6,7 @@
 //! another smoothness weight, a different quantity.
 
 use super::learner::Learner;
-use crate::config::{Config, Group, Mode};
+use crate::config::{Config, Group, Mode, OnlineBatchNorm};
 use crate::data::sets::SampleSet;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -33,13 +33,24 @@ pub struct Calibration {
     pub group: Group,
     /// The SfM smoothness weight of the online loss used (`loss.sfm_smooth_online`).
     pub smooth: f64,
+    /// BN during the measurement (`online.batch_norm`; files written before the option
+    /// existed were measured in training mode).
+    #[serde(default = "train_mode")]
+    pub batch_norm: OnlineBatchNorm,
+}
+
+fn train_mode() -> OnlineBatchNorm {
+    OnlineBatchNorm::Train
 }
 
 impl Calibration {
     /// Whether this calibration was measured for online learning under `cfg` (same mode, online
-    /// group and online loss weight).
+    /// group, online loss weight and BN mode).
     pub fn fits(&self, cfg: &Config) -> bool {
-        self.mode == cfg.mode && self.group == cfg.data.online_group && self.smooth == cfg.loss.sfm_smooth_online
+        self.mode == cfg.mode
+            && self.group == cfg.data.online_group
+            && self.smooth == cfg.loss.sfm_smooth_online
+            && self.batch_norm == cfg.online.batch_norm
     }
 
     /// (μ, σ²).
@@ -89,21 +100,30 @@ pub fn calibrate(cfg: &Config, learner: &Learner, set: &dyn SampleSet, frames: u
     };
     // One frame (or identical ones) would give σ² = 0 and an infinite D_t: floor σ at 0.1 % of μ.
     let var = var.max((1e-3 * mean).powi(2)).max(f64::MIN_POSITIVE);
-    Ok(Calibration { mean, var, frames: losses.len(), mode: cfg.mode, group: cfg.data.online_group, smooth: cfg.loss.sfm_smooth_online })
+    Ok(Calibration {
+        mean,
+        var,
+        frames: losses.len(),
+        mode: cfg.mode,
+        group: cfg.data.online_group,
+        smooth: cfg.loss.sfm_smooth_online,
+        batch_norm: cfg.online.batch_norm,
+    })
 }
 
 /// The online loss L_t (loss units) of `learner` on each sample `indices` of `set`, one sample at
-/// a time as an online step computes it (batch 1, BN in training mode, `loss.sfm_smooth_online`),
+/// a time as an online step computes it (batch 1, BN as `online.batch_norm` says, `loss.sfm_smooth_online`),
 /// without changing the learner: no gradient, BN running statistics restored. Non-finite losses
 /// are left out (logged at DEBUG).
 fn online_losses(cfg: &Config, learner: &Learner, set: &dyn SampleSet, indices: &[usize]) -> Result<Vec<f64>> {
     let buffers = learner.buffers();
     let saved: Vec<tch::Tensor> = buffers.iter().map(|t| t.copy()).collect();
     let smooth = cfg.loss.sfm_smooth_online;
+    let bn_train = cfg.online.batch_norm == crate::config::OnlineBatchNorm::Train;
     let mut losses = Vec::with_capacity(indices.len());
     let mut result = Ok(());
     for &i in indices {
-        let step = set.sample(i).and_then(|s| tch::no_grad(|| learner.loss(&[&s], smooth)).map(|(l, _)| l.double_value(&[])));
+        let step = set.sample(i).and_then(|s| tch::no_grad(|| learner.loss_t(&[&s], smooth, bn_train)).map(|(l, _)| l.double_value(&[])));
         match step {
             Ok(l) if l.is_finite() => losses.push(l),
             Ok(l) => tracing::debug!("sample {i} has a non-finite online loss {l}: left out"),
@@ -251,6 +271,14 @@ mod tests {
         let mut other_cfg = cfg.clone();
         other_cfg.data.online_group = Group::Weather;
         assert_eq!(Calibration::load(d.path(), &other_cfg).unwrap(), None);
+        // Nor does one measured with BN in training mode fit online steps with frozen BN, whose
+        // losses are another quantity: the same frames measured frozen give another mean.
+        let mut frozen = cfg.clone();
+        frozen.online.batch_norm = OnlineBatchNorm::Frozen;
+        assert_eq!(Calibration::load(d.path(), &frozen).unwrap(), None);
+        let cf = calibrate(&frozen, &learner, &chain, 3).unwrap();
+        assert_eq!(cf.batch_norm, OnlineBatchNorm::Frozen);
+        assert!((cf.mean - c.mean).abs() > 1e-6 * c.mean.abs(), "frozen {} against training-mode {}", cf.mean, c.mean);
         // Levels per domain run of a stream: frames 0, 2, 4 of the 6 highway ones (the same three
         // as above), then 3 of the 5 rooms frames (evenly spaced: 0, 1, 3).
         let mut stream = first.clone();

@@ -61,11 +61,18 @@ impl StereoLearner {
     /// The stereo loss on a batch (training mode): single-scale (METHOD.md), or over the
     /// decoder's four scales with `loss.multi_scale`.
     pub fn loss(&self, left: &Tensor, right: &Tensor) -> StereoLoss {
+        self.loss_t(left, right, true)
+    }
+
+    /// [`Self::loss`] with BN in training mode (`train`: batch statistics, running statistics
+    /// updated) or inference mode (running statistics, nothing updated; gradients still reach
+    /// every weight, γ and β included). `left`, `right`: N×3×H×W, normalised.
+    pub fn loss_t(&self, left: &Tensor, right: &Tensor, train: bool) -> StereoLoss {
         let disps = if self.loss_cfg.multi_scale {
             let x = Tensor::cat(&[left, right], 1);
-            self.net.forward_scales_t(&x, true).iter().map(|s| stereo_disparity(s, self.max_disp)).collect()
+            self.net.forward_scales_t(&x, train).iter().map(|s| stereo_disparity(s, self.max_disp)).collect()
         } else {
-            vec![self.disparity(left, right, true)]
+            vec![self.disparity(left, right, train)]
         };
         stereo_loss_multiscale(left, right, &disps, &self.loss_cfg)
     }
@@ -348,11 +355,17 @@ impl Learner {
     /// The training loss of a batch of samples (BN in training mode) and its logged terms.
     /// `sfm_smooth` is β_s for SfM (pre-training and online differ).
     pub fn loss(&self, batch: &[&Sample], sfm_smooth: f64) -> Result<(Tensor, Terms)> {
+        self.loss_t(batch, sfm_smooth, true)
+    }
+
+    /// [`Self::loss`] with BN in training mode (`train`) or inference mode (the running
+    /// statistics normalise and stay as they are: `online.batch_norm = "frozen"`).
+    pub fn loss_t(&self, batch: &[&Sample], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
         match self {
             Learner::Stereo(l) => {
                 let lf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.left) } else { None }, "stereo")?;
                 let rf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.right) } else { None }, "stereo")?;
-                let loss = l.loss(&tensor::batch(&lf, l.device)?, &tensor::batch(&rf, l.device)?);
+                let loss = l.loss_t(&tensor::batch(&lf, l.device)?, &tensor::batch(&rf, l.device)?, train);
                 let terms = vec![("photometric", loss.photometric.double_value(&[])), ("smoothness", loss.smoothness.double_value(&[]))];
                 Ok((loss.total, terms))
             }
@@ -388,7 +401,7 @@ impl Learner {
                     k_known.as_ref(),
                     pose_known.as_ref().map(|(f, r)| (f, r)),
                     sfm_smooth,
-                    true,
+                    train,
                 )?;
                 // The intrinsics in use (batch mean) as fractions of the image size.
                 let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);

@@ -40,6 +40,9 @@ pub struct ContinualStep {
     pub dt_cap: f64,
     /// Through Adam (the paper's) or decoupled from it (`online.reg_update`).
     pub reg_update: crate::config::RegUpdate,
+    /// BN in training mode during the step's forward (`online.batch_norm = "train"`), else
+    /// the running statistics, frozen.
+    pub bn_train: bool,
 }
 
 impl ContinualStep {
@@ -52,6 +55,7 @@ impl ContinualStep {
             regularise,
             dt_cap: o.reg_dt_cap,
             reg_update: o.reg_update,
+            bn_train: o.batch_norm == crate::config::OnlineBatchNorm::Train,
         }
     }
 
@@ -59,7 +63,7 @@ impl ContinualStep {
     /// weight `smooth`): the scalar graph to back-propagate and its value L_t.
     pub fn loss(&mut self, learner: &Learner, batch: &[&Sample], smooth: f64) -> Result<(Tensor, f64)> {
         self.opt.zero_grad();
-        let (loss, _terms) = learner.loss(batch, smooth)?;
+        let (loss, _terms) = learner.loss_t(batch, smooth, self.bn_train)?;
         let l_t = loss.double_value(&[]);
         Ok((loss, l_t))
     }
@@ -150,6 +154,47 @@ mod tests {
         let dec_in_v = max_diff(&v_dec, &v_ft);
         assert!(dec_in_v <= 1e-4 * v_max, "decoupled v moved by {dec_in_v} (largest v {v_max}; the in-Adam penalty: {penalty_in_v})");
         assert!(max_diff(&w_dec, &w_ft) > 0.0, "the decoupled pull moved nothing");
+    }
+
+    /// Inference-mode BN normalises each sample with the running statistics alone, so the
+    /// samples of a batch no longer see each other: the loss of the pair is the mean of each one's
+    /// loss (the stereo loss is a mean over the batch's equally many pixels). In training mode the
+    /// batch's own statistics couple them, and the step moves the running statistics.
+    #[test]
+    fn a_frozen_batch_norm_step_treats_samples_alone_and_keeps_the_running_statistics() {
+        let mut cfg = crate::Config::tiny();
+        let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+        let seq = Sequence::new(Domain::parse("city").unwrap(), 1, 3);
+        let (a, b) = (Sample::Stereo(seq.stereo(0, 96, 64)), Sample::Stereo(seq.stereo(2, 96, 64)));
+        let loss_of = |step: &mut ContinualStep, batch: &[&Sample]| tch::no_grad(|| step.loss(&learner, batch, 0.0).unwrap().1);
+        // By name: each `variables()` map iterates in its own order.
+        let buffers = || {
+            let mut v: Vec<(String, Tensor)> =
+                learner.vs().variables().into_iter().filter(|(_, t)| !t.requires_grad()).map(|(n, t)| (n, t.copy())).collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v.into_iter().map(|(_, t)| t).collect::<Vec<_>>()
+        };
+        let same = |x: &[Tensor], y: &[Tensor]| x.iter().zip(y).all(|(p, q)| p.equal(q));
+        let start = buffers();
+        assert!(!start.is_empty(), "the tiny network has no BN running statistics to test with");
+
+        cfg.online.batch_norm = crate::config::OnlineBatchNorm::Frozen;
+        let mut frozen = ContinualStep::new(&learner, &cfg.online, false);
+        let (la, lb, lab) = (loss_of(&mut frozen, &[&a]), loss_of(&mut frozen, &[&b]), loss_of(&mut frozen, &[&a, &b]));
+        assert!((lab - 0.5 * (la + lb)).abs() <= 1e-5 * lab.abs(), "frozen: pair {lab}, alone {la} and {lb}");
+        assert!(same(&buffers(), &start), "a frozen-BN loss moved the running statistics");
+        let trainable_before: Vec<Tensor> = crate::model::trainable(learner.vs()).into_iter().map(|(_, t)| t.detach().copy()).collect();
+        let mut tracker = LossTracker::new(0.2, 1.0, 0.1, false);
+        frozen.run(&learner, &[&a], 0.0, &mut tracker).unwrap();
+        assert!(same(&buffers(), &start), "a frozen-BN step moved the running statistics");
+        let trainable_after: Vec<Tensor> = crate::model::trainable(learner.vs()).into_iter().map(|(_, t)| t.detach().copy()).collect();
+        assert!(!same(&trainable_after, &trainable_before), "a frozen-BN step learned nothing");
+
+        cfg.online.batch_norm = crate::config::OnlineBatchNorm::Train;
+        let mut train = ContinualStep::new(&learner, &cfg.online, false);
+        let (la, lb, lab) = (loss_of(&mut train, &[&a]), loss_of(&mut train, &[&b]), loss_of(&mut train, &[&a, &b]));
+        assert!((lab - 0.5 * (la + lb)).abs() > 1e-4 * lab.abs(), "training mode: pair {lab}, alone {la} and {lb}");
+        assert!(!same(&buffers(), &start), "training-mode losses left the running statistics as they were");
     }
 
     #[test]
