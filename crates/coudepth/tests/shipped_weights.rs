@@ -3,7 +3,7 @@
 //! (`weights/demo-stereo/`) gives metric AbsRel ≤ 0.15 outdoors, far below a constant depth, the
 //! untrained network and the mean depth map of the pre-training frames (what image position
 //! alone tells); the SfM network (`weights/demo-sfm/`, learned pose and K) gives median-scaled
-//! AbsRel well below the constant's outdoors and indoors (0.58× and 0.70×), below the mean map
+//! AbsRel ≤ 0.7× the constant's outdoors and indoors (0.54× and 0.66×), below the mean map
 //! and the untrained network on both.
 
 use coudepth::config::Group;
@@ -38,14 +38,13 @@ fn the_shipped_stereo_network_beats_0_15_outdoors_and_every_baseline() {
 #[test]
 fn the_shipped_sfm_network_learns_depth_beyond_the_layout_outdoors_and_indoors() {
     let scores = evaluate(DEMO_SFM, &[Group::Outdoor, Group::Indoor]);
-    // Issue 17, must-show 2 asks for 0.7× the constant on both. Measured when shipped (AMX Xeon):
-    // outdoor 0.2965 against 0.5079 (0.584×), indoor 0.1871 against 0.2669 (0.701×: the
-    // must-show is missed by 0.0003 indoors, and this test does not claim it); mean map
+    // Issue 17, must-show 2: 0.7× the constant on both. Measured when shipped (AMX Xeon):
+    // outdoor 0.2748 against 0.5079 (0.541×), indoor 0.1760 against 0.2669 (0.659×); mean map
     // 0.3427 / 0.2200, untrained 0.6043 / 0.3062. Other CPU classes move the third decimal.
-    for (group, bar) in [("outdoor", 0.62), ("indoor", 0.72)] {
+    for group in ["outdoor", "indoor"] {
         let abs_rel = |row: &str| scores(row, group);
         let (shipped, constant, untrained, mean_map) = (abs_rel("shipped"), abs_rel("constant"), abs_rel("untrained"), abs_rel("mean map"));
-        assert!(shipped <= bar * constant, "{group}: shipped {shipped:.4} against constant {constant:.4}");
+        assert!(shipped <= 0.7 * constant, "{group}: shipped {shipped:.4} against constant {constant:.4}");
         assert!(
             shipped < untrained && shipped < mean_map,
             "{group}: {shipped:.4} against untrained {untrained:.4}, mean map {mean_map:.4}"
