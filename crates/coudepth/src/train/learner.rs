@@ -314,7 +314,8 @@ impl Learner {
         }
     }
     /// The non-trainable variables (BN running statistics), as shallow handles: a training
-    /// forward updates them in place.
+    /// forward updates them in place. Their order differs from call to call (the var store's
+    /// map), so a copy taken for [`Learner::restore_buffers`] must come from the same vector.
     pub fn buffers(&self) -> Vec<Tensor> {
         self.vs().variables().into_values().filter(|t| !t.requires_grad()).collect()
     }

@@ -60,7 +60,8 @@ impl ContinualStep {
     }
 
     /// Clears the gradients and computes the self-supervised loss of `batch` (SfM smoothness
-    /// weight `smooth`): the scalar graph to back-propagate and its value L_t.
+    /// weight `smooth`), BN as `online.batch_norm` says: the scalar graph to back-propagate and
+    /// its value L_t.
     pub fn loss(&mut self, learner: &Learner, batch: &[&Sample], smooth: f64) -> Result<(Tensor, f64)> {
         self.opt.zero_grad();
         let (loss, _terms) = learner.loss_t(batch, smooth, self.bn_train)?;
