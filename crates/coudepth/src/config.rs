@@ -180,10 +180,11 @@ pub struct DataConfig {
     #[serde(default)]
     pub max_frames_per_sequence: usize,
     /// The synthetic online stream's domains in this order (names as `coudepth synth --list`
-    /// prints them, each one of the online group's online domains, each at most once); empty =
-    /// the group's order. A domain keeps its scenes whatever its place, so a reordered stream
-    /// shows the same frames in another order. Checked when the stream is built
-    /// (`data::splits::check_online_order`).
+    /// prints them, each one of the online group's online domains or a look of one of its scene
+    /// families, e.g. `kitchen-night`, each at most once); empty = the group's order. A domain
+    /// keeps its scenes whatever its place, so a reordered stream shows the same frames in
+    /// another order; a look variant has scenes of its own and is not in the test sets. Checked
+    /// when the stream is built (`data::splits::check_online_order`).
     #[serde(default)]
     pub online_order: Vec<String>,
 }

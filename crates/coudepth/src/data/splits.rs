@@ -106,8 +106,9 @@ pub struct FrameRef {
     pub gap: usize,
 }
 
-/// Checks `data.online_order`: each name one of the online group's online domains, each at most
-/// once, and the synthetic world only (real datasets stream in their own order).
+/// Checks `data.online_order`: each name one of the online group's online domains or a look
+/// variant of one (`kitchen-night`: an online scene family in another look), each at most once,
+/// and the synthetic world only (real datasets stream in their own order).
 pub fn check_online_order(d: &DataConfig) -> Result<()> {
     if d.online_order.is_empty() {
         return Ok(());
@@ -118,11 +119,11 @@ pub fn check_online_order(d: &DataConfig) -> Result<()> {
     let allowed = d.online_group.online_domains();
     for (i, name) in d.online_order.iter().enumerate() {
         let dom = Domain::parse(name).map_err(|e| Error::config("data.online_order", e.to_string()))?;
-        if !allowed.contains(&dom) {
+        if !allowed.iter().any(|a| a.kind == dom.kind) {
             let known: Vec<String> = allowed.iter().map(|x| x.name()).collect();
             return Err(Error::config(
                 "data.online_order",
-                format!("'{name}' is not an online domain of the {} group ({})", d.online_group, known.join(", ")),
+                format!("'{name}' is not an online domain of the {} group ({}) nor a look of one", d.online_group, known.join(", ")),
             ));
         }
         if d.online_order[..i].contains(name) {
@@ -130,6 +131,19 @@ pub fn check_online_order(d: &DataConfig) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The place that seeds `d`'s online scenes: its index in the group's `domains`, or for a look
+/// variant of one of them (same scene family, another look) a place after every listed domain,
+/// `len · (1 + look) + index`, so that a variant shows scenes of its own, not a listed domain's
+/// scenes relit. `None` when `d`'s scene family is not in `domains`.
+fn online_place(domains: &[Domain], d: Domain) -> Option<usize> {
+    if let Some(i) = domains.iter().position(|x| *x == d) {
+        return Some(i);
+    }
+    let i = domains.iter().position(|x| x.kind == d.kind)?;
+    let look = Look::ALL.iter().position(|l| *l == d.look)?;
+    Some(domains.len() * (1 + look) + i)
 }
 
 /// The frames of `split` of `group`, in order (online: domain after domain, sequence after
@@ -148,7 +162,7 @@ pub fn frames(cfg: &DataConfig, master_seed: u64, group: Group, split: Split) ->
             .online_order
             .iter()
             .filter_map(|n| Domain::parse(n).ok())
-            .filter_map(|d| domains.iter().position(|x| *x == d).map(|i| (i, d)))
+            .filter_map(|d| online_place(&domains, d).map(|i| (i, d)))
             .collect();
     }
     let n = cfg.frames_per_sequence;
@@ -323,5 +337,37 @@ mod tests {
         let mut r = c.clone();
         r.data.dataset = crate::config::Dataset::Real;
         assert!(check_online_order(&r.data).unwrap_err().to_string().contains("data.online_order"));
+    }
+
+    #[test]
+    fn a_look_variant_of_an_online_domain_streams_scenes_of_its_own() {
+        let mut c = Config::tiny();
+        c.data.online_group = Group::Indoor;
+        let default = frames(&c.data, 0, Group::Indoor, Split::Online);
+        c.set("data.online_order=['office', 'kitchen', 'kitchen-night']").unwrap();
+        check_online_order(&c.data).unwrap();
+        let f = frames(&c.data, 0, Group::Indoor, Split::Online);
+        let per = default.len() / 2;
+        assert_eq!(f.len(), 3 * per);
+        // The first two domains are the default stream's frames; the variant has the kitchen's
+        // look changed and seeds no other domain uses.
+        assert_eq!(f[..2 * per], default[..]);
+        let night = &f[2 * per..];
+        assert!(night.iter().all(|x| x.domain.name() == "kitchen-night"));
+        let used: Vec<u64> = f[..2 * per].iter().map(|x| x.seed).collect();
+        assert!(night.iter().all(|x| !used.contains(&x.seed)), "the variant reuses a listed domain's scenes");
+        // Every other look of every online family has seeds of its own too.
+        let mut seeds = std::collections::HashSet::new();
+        for kind in ["office", "kitchen"] {
+            for look in Look::ALL {
+                let d = Domain { kind: Domain::parse(kind).unwrap().kind, look };
+                let place = online_place(&Group::Indoor.online_domains(), d).unwrap();
+                assert!(seeds.insert(place), "{} shares place {place}", d.name());
+            }
+        }
+        // A family the group does not stream online is still refused.
+        let mut b = c.clone();
+        b.set("data.online_order=['rooms-night']").unwrap();
+        assert!(check_online_order(&b.data).unwrap_err().to_string().contains("nor a look of one"));
     }
 }
