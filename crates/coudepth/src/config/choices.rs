@@ -259,6 +259,14 @@ choice!(
     }
 );
 
+impl OnlineBatchNorm {
+    /// Whether an online step's forward runs BN in training mode (its batch's statistics, the
+    /// running statistics updated).
+    pub fn batch_statistics(self) -> bool {
+        self == OnlineBatchNorm::Train
+    }
+}
+
 choice!(
     /// How the regulariser's gradient reaches the weights (`online.reg_update`).
     RegUpdate, "regulariser update" {

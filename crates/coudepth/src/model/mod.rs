@@ -156,7 +156,18 @@ pub fn sfm_disparity(sigmoid: &Tensor) -> Tensor {
 
 /// The trainable variables of `vs`, sorted by name (BN running statistics excluded).
 pub fn trainable(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    by_name(vs, true)
+}
+
+/// The non-trainable variables of `vs` (BN running statistics), sorted by name.
+pub fn buffers(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    by_name(vs, false)
+}
+
+/// The variables of `vs` that do (`trainable`) or do not require a gradient, sorted by name so
+/// that every call lists them in one order (the var store's map has none).
+fn by_name(vs: &nn::VarStore, trainable: bool) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad() == trainable).collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
 }

@@ -119,7 +119,7 @@ fn online_losses(cfg: &Config, learner: &Learner, set: &dyn SampleSet, indices: 
     let buffers = learner.buffers();
     let saved: Vec<tch::Tensor> = buffers.iter().map(|t| t.copy()).collect();
     let smooth = cfg.loss.sfm_smooth_online;
-    let bn_train = cfg.online.batch_norm == crate::config::OnlineBatchNorm::Train;
+    let bn_train = cfg.online.batch_norm.batch_statistics();
     let mut losses = Vec::with_capacity(indices.len());
     let mut result = Ok(());
     for &i in indices {

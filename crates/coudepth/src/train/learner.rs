@@ -313,11 +313,10 @@ impl Learner {
             Learner::Sfm(l) => &l.vs,
         }
     }
-    /// The non-trainable variables (BN running statistics), as shallow handles: a training
-    /// forward updates them in place. Their order differs from call to call (the var store's
-    /// map), so a copy taken for [`Learner::restore_buffers`] must come from the same vector.
+    /// The non-trainable variables (BN running statistics), as shallow handles sorted by name: a
+    /// training forward updates them in place.
     pub fn buffers(&self) -> Vec<Tensor> {
-        self.vs().variables().into_values().filter(|t| !t.requires_grad()).collect()
+        crate::model::buffers(self.vs()).into_iter().map(|(_, t)| t).collect()
     }
 
     /// Copies `saved` (deep copies of [`Learner::buffers`] taken earlier) back into `live` (those

@@ -55,7 +55,7 @@ impl ContinualStep {
             regularise,
             dt_cap: o.reg_dt_cap,
             reg_update: o.reg_update,
-            bn_train: o.batch_norm == crate::config::OnlineBatchNorm::Train,
+            bn_train: o.batch_norm.batch_statistics(),
         }
     }
 
@@ -168,13 +168,7 @@ mod tests {
         let seq = Sequence::new(Domain::parse("city").unwrap(), 1, 3);
         let (a, b) = (Sample::Stereo(seq.stereo(0, 96, 64)), Sample::Stereo(seq.stereo(2, 96, 64)));
         let loss_of = |step: &mut ContinualStep, batch: &[&Sample]| tch::no_grad(|| step.loss(&learner, batch, 0.0).unwrap().1);
-        // By name: each `variables()` map iterates in its own order.
-        let buffers = || {
-            let mut v: Vec<(String, Tensor)> =
-                learner.vs().variables().into_iter().filter(|(_, t)| !t.requires_grad()).map(|(n, t)| (n, t.copy())).collect();
-            v.sort_by(|a, b| a.0.cmp(&b.0));
-            v.into_iter().map(|(_, t)| t).collect::<Vec<_>>()
-        };
+        let buffers = || learner.buffers().iter().map(|t| t.copy()).collect::<Vec<_>>();
         let same = |x: &[Tensor], y: &[Tensor]| x.iter().zip(y).all(|(p, q)| p.equal(q));
         let start = buffers();
         assert!(!start.is_empty(), "the tiny network has no BN running statistics to test with");
