@@ -54,12 +54,30 @@ pub struct ChangeResponse {
     pub loss_after: f64,
 }
 
+/// A true change whose window holds no online step: with coin mixing (METHOD.md §3.3) every
+/// frame of it was skipped for a replay sample (probability 2^-window per change), so the
+/// tracker never saw the new domain there. It does not fire.
+#[derive(Clone, Debug, Serialize)]
+pub struct UnseenChange {
+    /// Change stream position.
+    pub position: usize,
+    /// Domain that starts there (from the log's replay steps, which carry the stream's domain).
+    pub domain: String,
+    /// Mean loss of the online steps in the window before the change (NaN when there are none).
+    pub loss_before: f64,
+    /// The first online step after the window, if any: its stream position, D_t and rank among
+    /// the stream's online D_t values.
+    pub next: Option<(usize, f64, usize)>,
+}
+
 /// D_t at the true domain changes of a run and replay admission inside and outside the windows
 /// after them.
 #[derive(Clone, Debug, Serialize)]
 pub struct Novelty {
     /// One entry per change with an online step in its window.
     pub changes: Vec<ChangeResponse>,
+    /// The changes whose window holds no online step (each change is in `changes` or here).
+    pub unseen: Vec<UnseenChange>,
     /// Online steps within `window` frames after a change, and how many of them stored the frame.
     pub inside: (usize, usize),
     /// Online steps elsewhere, and how many stored the frame.
@@ -116,6 +134,17 @@ pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_frac
                 spike,
             }
         })
+        .collect::<Vec<ChangeResponse>>();
+    let rank_of = |d: f64| online.iter().filter(|r| r.d_t > d).count() + 1;
+    let unseen = boundaries
+        .iter()
+        .filter(|&&b| log.iter().any(|r| r.position == b) && !changes.iter().any(|c| c.spike.position == b))
+        .map(|&b| UnseenChange {
+            position: b,
+            domain: log.iter().find(|r| r.position >= b).map(|r| r.domain.clone()).unwrap_or_default(),
+            loss_before: mean_loss(b.saturating_sub(window), b),
+            next: online.iter().find(|r| r.position >= b + window).map(|r| (r.position, r.d_t, rank_of(r.d_t))),
+        })
         .collect();
     let near = |p: usize| boundaries.iter().any(|&b| p >= b && p < b + window);
     let (mut inside, mut outside) = ((0, 0), (0, 0));
@@ -124,7 +153,7 @@ pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_frac
         slot.0 += 1;
         slot.1 += r.stored as usize;
     }
-    Novelty { changes, inside, outside }
+    Novelty { changes, unseen, inside, outside }
 }
 
 #[cfg(test)]
@@ -200,5 +229,33 @@ mod tests {
         assert!((a - 2.0 / 6.0).abs() < 1e-12 && (b - 1.0 / 14.0).abs() < 1e-12);
         // The level to reach: the 2nd largest of the 20 online D_t values.
         assert_eq!(fire_level(&log, 0.1), Some(2.0));
+        assert!(n.unseen.is_empty());
+    }
+
+    #[test]
+    fn a_change_whose_window_was_replayed_throughout_is_reported_unseen_not_dropped() {
+        // 12 stream positions, D_t 0.5 online; the change at 6 has its window (6, 7) replayed
+        // (replay D_t 40 must not count), and the first online step after it, at 8, has D_t 4.0:
+        // the largest of the 10 online values, rank 1. A change past the log's end (at 50) is
+        // neither seen nor unseen.
+        let mut log: Vec<StepRecord> = (0..12).map(|p| rec(p, 0.5, false)).collect();
+        for p in [6, 7] {
+            log[p].replay = true;
+            log[p].d_t = 40.0;
+        }
+        log[8].d_t = 4.0;
+        for (p, l) in [(4, 0.2), (5, 0.6)] {
+            log[p].loss = l;
+        }
+        let n = novelty(&log, &[6, 50], 2, 0.1);
+        assert!(n.changes.is_empty());
+        assert_eq!(n.fired(), 0);
+        assert_eq!(n.unseen.len(), 1);
+        let u = &n.unseen[0];
+        assert_eq!((u.position, u.domain.as_str(), u.next), (6, "b", Some((8, 4.0, 1))));
+        // Loss before: mean of the online positions 4 and 5.
+        assert!((u.loss_before - 0.4).abs() < 1e-12);
+        // No online step is inside a window: the replayed ones are not admissions' population.
+        assert_eq!((n.inside, n.outside), ((0, 0), (10, 0)));
     }
 }

@@ -297,7 +297,7 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
     }
     let _ = write!(
         md,
-        "\n## Novelty D_t at the true domain changes (every run)\n\nFor each change: the mean online loss L_t of the {w} frames before and after it, the largest D_t of the online steps in the {w} frames after it, its rank among the stream's online D_t values, and whether it *fires*: D_t > 1 and in the top {p:.0} % (D_t > 1 alone holds for about a third of in-distribution frames, D_t being a squared z-score). Admission = the online frame was stored (Rep., Prop.).\n\n| method | seed | change at | new domain | L_t before → after | max D_t | rank | fires | \n|---|---:|---:|---|---:|---:|---:|---|\n",
+        "\n## Novelty D_t at the true domain changes (every run)\n\nFor each change: the mean online loss L_t of the {w} frames before and after it, the largest D_t of the online steps in the {w} frames after it, its rank among the stream's online D_t values, and whether it *fires*: D_t > 1 and in the top {p:.0} % (D_t > 1 alone holds for about a third of in-distribution frames, D_t being a squared z-score). Admission = the online frame was stored (Rep., Prop.). A replay step skips its online frame (coin mixing), so a window may hold no online step at all (probability 2^-{w} per change): such a change does not fire, and its row gives the first online step after the window.\n\n| method | seed | change at | new domain | L_t before → after | max D_t | rank | fires | \n|---|---:|---:|---|---:|---:|---:|---|\n",
         w = CHANGE_WINDOW,
         p = TOP_FRACTION * 100.0
     );
@@ -315,28 +315,56 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
         };
         let n = crate::eval::boundaries::novelty(&log, &c.boundaries, CHANGE_WINDOW, TOP_FRACTION);
         let label = c.method.label();
-        for ch in &n.changes {
-            let s = &ch.spike;
-            let _ = writeln!(
-                md,
-                "| {label} | {} | {} | {} | {} → {} | {:.2} | {} of {} | {} |",
+        // One row per change, in stream order; a change whose window was replayed throughout
+        // is shown as such, not left out.
+        let mut rows: Vec<(usize, String)> = n
+            .changes
+            .iter()
+            .map(|ch| {
+                let s = &ch.spike;
+                let row = format!(
+                    "| {label} | {} | {} | {} | {} → {} | {:.2} | {} of {} | {} |",
+                    c.seed,
+                    s.position,
+                    s.domain,
+                    mean_or_dash(ch.loss_before),
+                    mean_or_dash(ch.loss_after),
+                    s.max_d_t,
+                    s.rank,
+                    ch.online_steps,
+                    if ch.fires { "yes" } else { "no" }
+                );
+                (s.position, row)
+            })
+            .collect();
+        for u in &n.unseen {
+            let next = match u.next {
+                Some((p, d, rank)) => format!("; the first online step, at {p}, has D_t {d:.2}, rank {rank}"),
+                None => String::new(),
+            };
+            let row = format!(
+                "| {label} | {} | {} | {} | {} → – | – | – | no: every frame of the window replayed{next} |",
                 c.seed,
-                s.position,
-                s.domain,
-                mean_or_dash(ch.loss_before),
-                mean_or_dash(ch.loss_after),
-                s.max_d_t,
-                s.rank,
-                ch.online_steps,
-                if ch.fires { "yes" } else { "no" }
+                u.position,
+                u.domain,
+                mean_or_dash(u.loss_before)
             );
+            rows.push((u.position, row));
+        }
+        rows.sort_by_key(|r| r.0);
+        for (_, row) in rows {
+            let _ = writeln!(md, "{row}");
         }
         let (a, b) = n.admission_rates();
         let rate =
             |r: f64, (steps, k): (usize, usize)| if r.is_nan() { "–".to_string() } else { format!("{:.0} % ({k}/{steps})", r * 100.0) };
+        let unseen = match n.unseen.len() {
+            0 => String::new(),
+            k => format!(" ({k} with every frame of its window replayed)"),
+        };
         let _ = writeln!(
             summary,
-            "| {label} | {} | {} of {} | {} | {} | {} |",
+            "| {label} | {} | {} of {}{unseen} | {} | {} | {} |",
             c.seed,
             n.fired(),
             c.boundaries.len(),
