@@ -138,7 +138,7 @@ pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_frac
     let rank_of = |d: f64| online.iter().filter(|r| r.d_t > d).count() + 1;
     let unseen = boundaries
         .iter()
-        .filter(|&&b| log.iter().any(|r| r.position == b) && !changes.iter().any(|c| c.spike.position == b))
+        .filter(|&&b| log.iter().any(|r| r.position >= b && r.position < b + window) && !changes.iter().any(|c| c.spike.position == b))
         .map(|&b| UnseenChange {
             position: b,
             domain: log.iter().find(|r| r.position >= b).map(|r| r.domain.clone()).unwrap_or_default(),
