@@ -25,16 +25,20 @@ pub struct BoundarySpike {
 pub fn boundary_spikes(log: &[StepRecord], boundaries: &[usize], window: usize) -> Vec<BoundarySpike> {
     let rows: Vec<&StepRecord> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect();
     let mut all: Vec<f64> = rows.iter().map(|r| r.d_t).collect();
-    let median = crate::stats::median(&mut all.clone());
-    all.sort_by(|a, b| b.total_cmp(a));
+    let median = crate::stats::median(&mut all);
     boundaries
         .iter()
         .filter_map(|&b| {
             let best = rows.iter().filter(|r| r.position >= b && r.position < b + window).max_by(|x, y| x.d_t.total_cmp(&y.d_t))?;
-            let rank = all.iter().position(|&v| v <= best.d_t).unwrap_or(all.len()) + 1;
+            let rank = rank_among(rows.iter().map(|r| r.d_t), best.d_t);
             Some(BoundarySpike { position: b, domain: best.domain.clone(), max_d_t: best.d_t, median_d_t: median, rank })
         })
         .collect()
+}
+
+/// The rank of `d` among `values` (1 = largest): one more than the number of values above it.
+fn rank_among(values: impl Iterator<Item = f64>, d: f64) -> usize {
+    values.filter(|&v| v > d).count() + 1
 }
 
 /// How the novelty score behaved at one true domain change.
@@ -135,7 +139,6 @@ pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_frac
             }
         })
         .collect::<Vec<ChangeResponse>>();
-    let rank_of = |d: f64| online.iter().filter(|r| r.d_t > d).count() + 1;
     let unseen = boundaries
         .iter()
         .filter(|&&b| log.iter().any(|r| r.position >= b && r.position < b + window) && !changes.iter().any(|c| c.spike.position == b))
@@ -143,7 +146,10 @@ pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_frac
             position: b,
             domain: log.iter().find(|r| r.position >= b).map(|r| r.domain.clone()).unwrap_or_default(),
             loss_before: mean_loss(b.saturating_sub(window), b),
-            next: online.iter().find(|r| r.position >= b + window).map(|r| (r.position, r.d_t, rank_of(r.d_t))),
+            next: online
+                .iter()
+                .find(|r| r.position >= b + window)
+                .map(|r| (r.position, r.d_t, rank_among(online.iter().map(|o| o.d_t), r.d_t))),
         })
         .collect();
     let near = |p: usize| boundaries.iter().any(|&b| p >= b && p < b + window);
