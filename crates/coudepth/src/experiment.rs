@@ -252,7 +252,14 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
             // Only the first seed's curve is reported; evaluating the others' snapshots took
             // a fifth of the demo's stereo half at 192x128 (4 s an evaluation, 6 per run).
             let snapshots = if seed == spec.seeds[0] { RunDir::new(&dir).domain_snapshots()? } else { Vec::new() };
-            for (domain, model) in snapshots {
+            let last = snapshots.len().saturating_sub(1);
+            for (k, (domain, model)) in snapshots.into_iter().enumerate() {
+                if k == last && st.finished {
+                    // The snapshot after the stream's last domain holds the weights just
+                    // evaluated (the run saved it at its final step): the same numbers, bit for bit.
+                    after_domain.push((domain, tdp.mean.abs_rel, ndp.mean.abs_rel));
+                    continue;
+                }
                 let sl = RunDir::learner_from(&c, &model)?;
                 let (t, n) = eval_pair(&c, &sl, &sets)?;
                 after_domain.push((domain, t.mean.abs_rel, n.mean.abs_rel));

@@ -229,26 +229,87 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
 /// [`render_split`] thinned to at most `max` samples, evenly spaced over the split (every
 /// ⌈n / max⌉-th from the first), rendering only those: for statistics of a split, such as
 /// the mean depth map of the pre-training frames, at a fraction of the cost.
+///
+/// The frames are rendered on as many threads as libtorch is given (`threads`; the renderer
+/// runs between, not beside, the network's steps), each over a contiguous run of the split with
+/// a [`World`] of its own. A frame is a pure function of its [`FrameRef`] and the world's
+/// settings, so the samples are the same, in the same order, for any thread count.
 pub fn render_split_sampled(cfg: &Config, group: Group, split: Split, max: usize, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
     let mut refs = frames(&cfg.data, cfg.seed, group, split);
     if cfg.mode == Mode::Sfm {
         refs.retain(|f| f.frame + f.gap < f.frames);
     }
     let step = refs.len().div_ceil(max.max(1)).max(1);
-    let refs: Vec<_> = refs.into_iter().step_by(step).collect();
-    let mut world = World::new(&cfg.data);
+    let refs: Vec<FrameRef> = refs.into_iter().step_by(step).collect();
+    let threads = (tch::get_num_threads().max(1) as usize).min(refs.len().div_ceil(MIN_FRAMES_PER_THREAD)).max(1);
+    render_frames(cfg, &refs, threads, on_frame)
+}
+
+/// Fewest frames a rendering thread is started for: below it the thread costs more than it saves.
+const MIN_FRAMES_PER_THREAD: usize = 8;
+
+/// Renders `refs` in order for `cfg.mode` at the config's resolution on `threads` threads (the
+/// calling one included), calling `on_frame` on the calling thread once per rendered frame.
+fn render_frames(cfg: &Config, refs: &[FrameRef], threads: usize, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
     let (w, h) = (cfg.data.width, cfg.data.height);
-    refs.iter()
-        .map(|f| {
-            let seq = world.sequence(f);
-            let s = match cfg.mode {
-                Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
-                Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
-            };
-            on_frame();
-            s
-        })
-        .collect()
+    let render = |world: &mut World, f: &FrameRef| {
+        let seq = world.sequence(f);
+        match cfg.mode {
+            Mode::Stereo => Sample::Stereo(seq.stereo(f.frame, w, h)),
+            Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
+        }
+    };
+    if threads <= 1 || refs.len() < 2 {
+        let mut world = World::new(&cfg.data);
+        return refs
+            .iter()
+            .map(|f| {
+                let s = render(&mut world, f);
+                on_frame();
+                s
+            })
+            .collect();
+    }
+    let chunk = refs.len().div_ceil(threads);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let mut reported = 0;
+    let mut out = Vec::with_capacity(refs.len());
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = refs[chunk..]
+            .chunks(chunk)
+            .map(|part| {
+                let (render, done) = (&render, &done);
+                scope.spawn(move || {
+                    let mut world = World::new(&cfg.data);
+                    part.iter()
+                        .map(|f| {
+                            let s = render(&mut world, f);
+                            done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            s
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        // The calling thread renders the first run and reports everyone's progress.
+        let mut world = World::new(&cfg.data);
+        for f in &refs[..chunk] {
+            out.push(render(&mut world, f));
+            let n = done.load(std::sync::atomic::Ordering::Relaxed) + out.len();
+            for _ in reported..n {
+                on_frame();
+            }
+            reported = n;
+        }
+        for wkr in workers {
+            // A renderer thread that panicked has a bug, not a user error: re-raise it here.
+            out.extend(wkr.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        }
+    });
+    for _ in reported..out.len() {
+        on_frame();
+    }
+    out
 }
 
 #[cfg(test)]
@@ -268,6 +329,28 @@ mod tests {
             assert_eq!(s.id(), full[i * step].id());
         }
         assert_eq!(render_split_sampled(&c, Group::Indoor, Split::Test, usize::MAX, &mut || {}).len(), full.len());
+    }
+
+    #[test]
+    fn frames_rendered_on_several_threads_are_the_ones_one_thread_renders_in_its_order() {
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            let mut c = Config::tiny();
+            c.mode = mode;
+            c.data.frames_per_sequence = 6;
+            let mut refs = frames(&c.data, c.seed, Group::Weather, Split::Pretrain);
+            refs.retain(|f| f.frame + f.gap < f.frames);
+            refs.truncate(13);
+            let mut ticks = [0usize; 2];
+            let one = render_frames(&c, &refs, 1, &mut || ticks[0] += 1);
+            let three = render_frames(&c, &refs, 3, &mut || ticks[1] += 1);
+            assert_eq!(ticks, [refs.len(); 2], "one progress tick per frame");
+            assert_eq!(one.len(), refs.len());
+            assert_eq!(three.len(), refs.len());
+            for (k, (a, b)) in one.iter().zip(&three).enumerate() {
+                // Debug prints every f32 exactly (shortest round-trip form): equal text, equal bits.
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "{mode:?} frame {k} ({})", a.id());
+            }
+        }
     }
 
     #[test]
