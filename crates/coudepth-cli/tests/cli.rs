@@ -462,6 +462,12 @@ fn bench_profiles_the_online_steps_and_times_them_under_contention() {
     for r in rows.iter().filter(|r| !r["phase"].as_str().unwrap().starts_with("regulariser")) {
         assert!(r["median_ms"].as_f64().is_some_and(|x| x > 0.0), "{r}");
     }
+    // --set reaches the timed networks (here the input size, printed as H x W), and an unknown
+    // key is refused, naming it.
+    let out = ok(&["bench", "--profile", "--presets", "tiny", "--reps", "1", "--set", "data.height=96", "--set", "data.width=128"]);
+    assert!(out.contains("stereo, tiny fp32, 96x128") && !out.contains("64x96"), "{out}");
+    let e = coudepth(&["bench", "--profile", "--presets", "tiny", "--reps", "1", "--set", "model.no_such_key=1"]);
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("no_such_key"), "{}", String::from_utf8_lossy(&e.stderr));
     // --contention: one row per mode with both policies and their ratios to the step alone.
     let json = dir.path().join("c.json");
     let out = ok(&[

@@ -3,7 +3,7 @@
 //! and `paper` presets. Prints a table and writes JSON.
 
 use crate::common::Preset;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use coudepth::Config;
 use coudepth::config::{Contention, Mode, Network, Precision};
 use coudepth::continual::LossTracker;
@@ -35,6 +35,12 @@ pub struct Args {
     /// of 32, e.g. `192x128`), to see a camera's resolution or where bf16 starts to pay.
     #[arg(long, value_parser = parse_size)]
     size: Option<(u32, u32)>,
+    /// Override a config key of every timed preset, as `run` and `pretrain` take it (repeatable),
+    /// e.g. `--set "model.stereo_input='correlation'"` to time the demo's stereo network; applied
+    /// after `--size` and before `--precisions` and `--networks` (which set `model.precision`
+    /// and `model.network`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
     /// Skip the renderer timings.
     #[arg(long)]
     no_render: bool,
@@ -96,11 +102,14 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     Ok((w, h))
 }
 
-/// `preset` at `--size` when given.
-fn sized(preset: &str, size: Option<(u32, u32)>) -> Result<Config> {
+/// `preset` at `--size` when given, with the `--set` overrides.
+fn sized(preset: &str, a: &Args) -> Result<Config> {
     let mut cfg = Config::preset(preset)?;
-    if let Some((w, h)) = size {
+    if let Some((w, h)) = a.size {
         (cfg.data.width, cfg.data.height) = (w, h);
+    }
+    for o in &a.overrides {
+        cfg.set(o).with_context(|| format!("--set {o}"))?;
     }
     Ok(cfg)
 }
@@ -336,7 +345,7 @@ fn profile(a: &Args) -> Result<()> {
     let mut results = Vec::new();
     for p in &a.presets {
         for &precision in &a.precisions {
-            let mut cfg = sized(p.name(), a.size)?;
+            let mut cfg = sized(p.name(), a)?;
             cfg.model.precision = precision;
             cfg.runtime.device = a.device.clone();
             let (h, w) = (cfg.data.height, cfg.data.width);
@@ -536,7 +545,7 @@ fn contention(a: &Args) -> Result<()> {
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
     for p in &a.presets {
-        let mut cfg = sized(p.name(), a.size)?;
+        let mut cfg = sized(p.name(), a)?;
         cfg.model.precision = Precision::Fp32;
         let (h, w) = (cfg.data.height, cfg.data.width);
         for mode in [Mode::Stereo, Mode::Sfm] {
@@ -637,7 +646,7 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     for &(preset, network, precision) in &combos {
-        let mut cfg = sized(preset, a.size)?;
+        let mut cfg = sized(preset, &a)?;
         cfg.runtime.device = a.device.clone();
         cfg.model.precision = precision;
         cfg.model.network = network;
