@@ -450,7 +450,9 @@ choice!(
         /// concat(left, right) plus a 1-D correlation volume of learned features over
         /// [`crate::model::correlation::SHIFTS`] disparities from 0 to `model.stereo_max_disp`
         /// (DispNetC-style): explicit matching evidence for small networks and budgets. Not the
-        /// paper's network; an option for the demo's scale (issue 17).
+        /// paper's network; an option for the demo's scale (issue 17). About twice the
+        /// concat input's step time (tiny network at 192×128 on 2 AVX2 cores: 107 against 51 ms
+        /// a Prop. step), mostly the encoder's first convolution on 6 + SHIFTS channels.
         Correlation = "correlation",
     }
 );
