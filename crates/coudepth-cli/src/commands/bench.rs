@@ -35,10 +35,10 @@ pub struct Args {
     /// of 32, e.g. `192x128`), to see a camera's resolution or where bf16 starts to pay.
     #[arg(long, value_parser = parse_size)]
     size: Option<(u32, u32)>,
-    /// Override a config key of every timed preset, as `run` and `pretrain` take it (repeatable),
-    /// e.g. `--set "model.stereo_input='correlation'"` to time the demo's stereo network; applied
-    /// after `--size` and before `--precisions` and `--networks` (which set `model.precision`
-    /// and `model.network`).
+    /// Override a config key of every timed preset, as `run` and `pretrain` take it and checked
+    /// the same way (repeatable), e.g. `--set "model.stereo_input='correlation'"` to time the
+    /// demo's stereo network; applied after `--size` and before `--precisions` and `--networks`
+    /// (which set `model.precision` and `model.network`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
     /// Skip the renderer timings.

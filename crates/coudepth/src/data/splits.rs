@@ -230,8 +230,9 @@ pub fn render_split(cfg: &Config, group: Group, split: Split, on_frame: &mut dyn
 /// ⌈n / max⌉-th from the first), rendering only those: for statistics of a split, such as
 /// the mean depth map of the pre-training frames, at a fraction of the cost.
 ///
-/// The frames are rendered on as many threads as libtorch is given (`threads`; the renderer
-/// runs between, not beside, the network's steps), each over a contiguous run of the split with
+/// The frames are rendered on as many threads as libtorch has now (`runtime.threads`, or fewer
+/// where the contention governor lowered it; the renderer runs between the network's steps,
+/// never beside them), at most one per 8 frames, each over a contiguous run of the split with
 /// a [`World`] of its own. A frame is a pure function of its [`FrameRef`] and the world's
 /// settings, so the samples are the same, in the same order, for any thread count.
 pub fn render_split_sampled(cfg: &Config, group: Group, split: Split, max: usize, on_frame: &mut dyn FnMut()) -> Vec<Sample> {
