@@ -260,23 +260,14 @@ fn render_frames(cfg: &Config, refs: &[FrameRef], threads: usize, on_frame: &mut
             Mode::Sfm => Sample::Video(seq.video_pair(f.frame, f.frame + f.gap, w, h)),
         }
     };
-    if threads <= 1 || refs.len() < 2 {
-        let mut world = World::new(&cfg.data);
-        return refs
-            .iter()
-            .map(|f| {
-                let s = render(&mut world, f);
-                on_frame();
-                s
-            })
-            .collect();
-    }
-    let chunk = refs.len().div_ceil(threads);
+    // The calling thread takes the first run; each other thread one of the rest (none for one).
+    let chunk = refs.len().div_ceil(threads.max(1)).max(1);
+    let (first, rest) = refs.split_at(chunk.min(refs.len()));
     let done = std::sync::atomic::AtomicUsize::new(0);
     let mut reported = 0;
     let mut out = Vec::with_capacity(refs.len());
     std::thread::scope(|scope| {
-        let workers: Vec<_> = refs[chunk..]
+        let workers: Vec<_> = rest
             .chunks(chunk)
             .map(|part| {
                 let (render, done) = (&render, &done);
@@ -294,7 +285,7 @@ fn render_frames(cfg: &Config, refs: &[FrameRef], threads: usize, on_frame: &mut
             .collect();
         // The calling thread renders the first run and reports everyone's progress.
         let mut world = World::new(&cfg.data);
-        for f in &refs[..chunk] {
+        for f in first {
             out.push(render(&mut world, f));
             let n = done.load(std::sync::atomic::Ordering::Relaxed) + out.len();
             for _ in reported..n {

@@ -23,7 +23,7 @@ pub struct BoundarySpike {
 /// The spikes at `boundaries` in the online steps of `log` (replay steps and non-finite D_t
 /// left out).
 pub fn boundary_spikes(log: &[StepRecord], boundaries: &[usize], window: usize) -> Vec<BoundarySpike> {
-    let rows: Vec<&StepRecord> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect();
+    let rows = online_steps(log);
     let mut all: Vec<f64> = rows.iter().map(|r| r.d_t).collect();
     let median = crate::stats::median(&mut all);
     boundaries
@@ -34,6 +34,11 @@ pub fn boundary_spikes(log: &[StepRecord], boundaries: &[usize], window: usize) 
             Some(BoundarySpike { position: b, domain: best.domain.clone(), max_d_t: best.d_t, median_d_t: median, rank })
         })
         .collect()
+}
+
+/// The online steps of `log` with a finite D_t, the population every rank here is taken in.
+fn online_steps(log: &[StepRecord]) -> Vec<&StepRecord> {
+    log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect()
 }
 
 /// The rank of `d` among `values` (1 = largest): one more than the number of values above it.
@@ -110,7 +115,7 @@ pub fn top_rank(n: usize, fraction: f64) -> usize {
 /// The D_t a spike must reach to rank in the top `fraction` of `log`'s online steps (the
 /// [`top_rank`]-th largest); `None` without online steps.
 pub fn fire_level(log: &[StepRecord], fraction: f64) -> Option<f64> {
-    let mut v: Vec<f64> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).map(|r| r.d_t).collect();
+    let mut v: Vec<f64> = online_steps(log).iter().map(|r| r.d_t).collect();
     v.sort_by(|a, b| b.total_cmp(a));
     v.get(top_rank(v.len(), fraction).saturating_sub(1)).copied()
 }
@@ -119,7 +124,7 @@ pub fn fire_level(log: &[StepRecord], fraction: f64) -> Option<f64> {
 /// change (and, for the loss jump, before it); a spike fires when its D_t > 1 and its rank is at
 /// most ⌈`top_fraction` · online steps⌉.
 pub fn novelty(log: &[StepRecord], boundaries: &[usize], window: usize, top_fraction: f64) -> Novelty {
-    let online: Vec<&StepRecord> = log.iter().filter(|r| !r.replay && r.d_t.is_finite()).collect();
+    let online = online_steps(log);
     let n = online.len();
     let top = top_rank(n, top_fraction);
     let mean_loss = |lo: usize, hi: usize| {
