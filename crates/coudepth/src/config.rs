@@ -6,9 +6,9 @@ pub(crate) use choices::choice;
 
 use crate::error::{Error, Result};
 pub use choices::{
-    Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LrSchedule, Method, Mixing, Mode, Motion, Network,
-    OnlineBatchNorm, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput, Texture,
-    TrackerInit, TrackerSource,
+    Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LearnerPriority, LrSchedule, Method, Mixing, Mode, Motion,
+    Network, OnlineBatchNorm, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput,
+    Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -77,10 +77,19 @@ pub struct StreamConfig {
     /// learning steps.
     #[serde(default = "one_step")]
     pub publish_every: usize,
+    /// Policy `async`: the learner thread's scheduling priority on Linux. `idle` (the default):
+    /// it trains only in the CPU time inference leaves, so learning does not slow depth; `low`
+    /// (nice 19) or `equal`. Ignored on other systems and by the other policies.
+    #[serde(default = "idle_learner")]
+    pub learner_priority: LearnerPriority,
 }
 
 fn one_step() -> usize {
     1
+}
+
+fn idle_learner() -> LearnerPriority {
+    LearnerPriority::Idle
 }
 
 impl Default for StreamConfig {
@@ -94,6 +103,7 @@ impl Default for StreamConfig {
             guard_cap: 1.0,
             rollback_after: 5,
             publish_every: 1,
+            learner_priority: LearnerPriority::Idle,
         }
     }
 }
@@ -1090,6 +1100,7 @@ mod tests {
             ("online.reg_update=sgd", "online.reg_update"),
             ("online.replay_step_dt=batch", "online.replay_step_dt"),
             ("runtime.under_contention=ignore", "runtime.under_contention"),
+            ("stream.learner_priority=high", "stream.learner_priority"),
             ("model.precision=fp16", "model.precision"),
             ("online.beta2=1", "online.beta2"),
             ("online.tracker_alpha=0", "online.tracker_alpha"),

@@ -54,6 +54,45 @@ pub fn set_threads(threads: usize) -> Result<()> {
     Ok(())
 }
 
+/// Lowers the calling thread's scheduling priority to `priority`, before it runs any libtorch op:
+/// libgomp's worker threads are created by the thread that first runs a parallel region and
+/// inherit its policy and nice value, so the thread and the OpenMP team it will lead yield the
+/// cores to the process's other threads. Lowering a priority needs no privilege (raising one
+/// back does). Linux only: elsewhere an error says so.
+pub fn lower_this_thread_priority(priority: crate::config::LearnerPriority) -> std::io::Result<()> {
+    use crate::config::LearnerPriority;
+    #[cfg(target_os = "linux")]
+    {
+        // Both calls act on the calling thread alone on Linux: pid 0 of sched_setscheduler is the
+        // caller, and setpriority's PRIO_PROCESS with a thread id sets that thread's nice value.
+        let r = match priority {
+            LearnerPriority::Equal => return Ok(()),
+            LearnerPriority::Idle => {
+                let param = libc::sched_param { sched_priority: 0 };
+                // SAFETY: a plain system call; `param` is a valid, initialised sched_param that
+                // outlives the call.
+                #[allow(unsafe_code)]
+                unsafe {
+                    libc::sched_setscheduler(0, libc::SCHED_IDLE, &param)
+                }
+            }
+            LearnerPriority::Low => {
+                // SAFETY: plain system calls on the calling thread's id; no memory is passed.
+                #[allow(unsafe_code)]
+                unsafe {
+                    libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 19)
+                }
+            }
+        };
+        if r == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+    }
+    #[cfg(not(target_os = "linux"))]
+    match priority {
+        LearnerPriority::Equal => Ok(()),
+        _ => Err(std::io::Error::new(std::io::ErrorKind::Unsupported, "a thread's own priority is set only on Linux")),
+    }
+}
+
 /// The CPU a run is on, for benchmark reports: its model name and the instruction-set features
 /// that decide which kernels libtorch can use.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -300,6 +339,52 @@ pub fn this_cpu() -> &'static CpuInfo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// (nice value, scheduling policy) of a task, from its `/proc/.../stat` line (fields 19 and
+    /// 41, counted after the parenthesised command name, which may hold spaces).
+    #[cfg(target_os = "linux")]
+    fn nice_and_policy(stat: &str) -> (i64, i64) {
+        let f: Vec<&str> = stat[stat.rfind(')').unwrap() + 1..].split_whitespace().collect();
+        (f[19 - 3].parse().unwrap(), f[41 - 3].parse().unwrap())
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_lowered_thread_and_the_libtorch_threads_it_starts_run_at_the_lowered_priority() {
+        use crate::config::LearnerPriority;
+        const SCHED_IDLE: i64 = 5;
+        let own = || nice_and_policy(&std::fs::read_to_string("/proc/thread-self/stat").unwrap());
+        let low = std::thread::spawn(move || {
+            lower_this_thread_priority(LearnerPriority::Low).unwrap();
+            own()
+        });
+        assert_eq!(low.join().unwrap(), (19, 0), "nice 19 under SCHED_OTHER (policy 0)");
+        // SCHED_IDLE, then a libtorch op large enough for a parallel region of two threads: its
+        // OpenMP worker is created by this thread and must inherit the policy.
+        let idle = std::thread::spawn(move || {
+            lower_this_thread_priority(LearnerPriority::Idle).unwrap();
+            if tch::get_num_threads() < 2 {
+                tch::set_num_threads(2);
+            }
+            let x = tch::Tensor::ones([1 << 22], (tch::Kind::Float, Device::Cpu)).sin().sum(tch::Kind::Double).double_value(&[]);
+            let idle_tasks = std::fs::read_dir("/proc/self/task")
+                .unwrap()
+                .filter_map(|t| std::fs::read_to_string(t.unwrap().path().join("stat")).ok())
+                .filter(|s| nice_and_policy(s).1 == SCHED_IDLE)
+                .count();
+            (own(), idle_tasks, x)
+        });
+        let (policy, idle_tasks, x) = idle.join().unwrap();
+        assert_eq!(policy.1, SCHED_IDLE);
+        assert!((x - (1u64 << 22) as f64 * 1f64.sin()).abs() < 1.0, "{x}");
+        assert!(idle_tasks >= 2, "only {idle_tasks} SCHED_IDLE task(s): the OpenMP worker did not inherit the policy");
+        // `equal` leaves the thread as it is: as its parent, this one.
+        let equal = std::thread::spawn(move || {
+            lower_this_thread_priority(LearnerPriority::Equal).unwrap();
+            own()
+        });
+        assert_eq!(equal.join().unwrap(), own());
+    }
 
     #[test]
     fn parses_cpu_and_rejects_nonsense() {

@@ -311,6 +311,23 @@ choice!(
     }
 );
 
+choice!(
+    /// The scheduling priority of the async stream's learner thread against inference
+    /// (`stream.learner_priority`, Linux; [`crate::device::lower_this_thread_priority`]).
+    LearnerPriority, "learner priority" {
+        /// `SCHED_IDLE`: the learner runs only on a core nothing else wants, so inference runs
+        /// at the speed it has alone; while other processes keep every core busy the learner
+        /// waits for them too.
+        Idle = "idle",
+        /// Nice 19: the learner yields to inference but keeps a small share of a busy core (on
+        /// the EEVDF scheduler of Linux ≥ 6.6 it may finish its time slice before a woken
+        /// inference thread runs, which slows inference by a third, measured).
+        Low = "low",
+        /// The priority inference has: the two share the cores.
+        Equal = "equal",
+    }
+);
+
 /// serde for `Option<PathBuf>` written as a string, `""` meaning none: configs of older run
 /// folders wrote absent paths as `""`, and a key that is always present can be overridden with
 /// `--set` like any other.

@@ -13,8 +13,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// An ordered, indexable set of samples: a split held in memory (`Vec<Sample>`), read from disk
-/// on demand ([`LazySet`]), or rendered on demand (`train::pretrain::SyntheticSet`).
-pub trait SampleSet {
+/// on demand ([`LazySet`]), or rendered on demand (`train::pretrain::SyntheticSet`). Sets are
+/// shared with the thread that learns on them (`Send + Sync`): `coudepth stream`'s async learner
+/// replays from its pre-training set on a thread of its own.
+pub trait SampleSet: Send + Sync {
     /// Number of samples.
     fn count(&self) -> usize;
     /// Sample `i` (`i < count()`); an error names the file at fault.

@@ -9,9 +9,13 @@
 //! - `infer-only`: no learning;
 //! - `async`: an inference thread answers every frame from the most recently published weights
 //!   (its own copy of the networks) and never waits for a learning step; the learner trains on
-//!   the newest frame on the calling thread and publishes its weights every
-//!   `stream.publish_every` steps (a copy sent whole: no torn weights). Use it where depth must
-//!   keep camera rate while learning goes on; which frames are learned on depends on timing.
+//!   the newest frame on a thread of its own and publishes its weights every
+//!   `stream.publish_every` steps (a copy sent whole: no torn weights). On Linux the learner runs
+//!   at a lower priority (`stream.learner_priority`, default `idle`), so it learns in the CPU
+//!   time inference leaves and a CPU that can infer at camera rate keeps that rate while it
+//!   learns. Use it
+//!   where depth must keep camera rate while learning goes on; which frames are learned on
+//!   depends on timing.
 //!
 //! An unpaced recording (a folder, `synthetic:`) is never dropped from: its reader waits for the
 //! learner under every policy, so every usable frame gets depth.
@@ -161,7 +165,7 @@ pub fn run_stream(
     outputs: &mut Outputs,
     stop: &AtomicBool,
     max_items: Option<u64>,
-    on_live: &mut dyn FnMut(&Live),
+    on_live: &mut (dyn FnMut(&Live) + Send),
 ) -> Result<Summary> {
     let mut run = Run::open(cfg, session, source.as_mut(), outputs)?;
     let sc = &cfg.stream;
@@ -169,11 +173,17 @@ pub fn run_stream(
     // Frames are dropped only where a camera would lose them: a live source, or a recording
     // paced at `stream.fps`. An unpaced recording waits for the learner under every policy.
     let blocking = sc.policy == Policy::Every || (!source.live() && period.is_none());
+    // The async policy's inference networks are built before the first frame is read, so that
+    // building them does not count in that frame's latency.
+    let inference_net = match sc.policy {
+        Policy::Async => Some(Learner::new(cfg, crate::device::parse_device(&cfg.runtime.device)?)?),
+        _ => None,
+    };
     let (rx, reader) = Reader::spawn(source, sc.queue, blocking, period, max_items);
     let guard = Guard { sigma_k: sc.guard_sigma, abs_cap: sc.guard_cap };
     let mut env = Env { cfg, policy: sc.policy, reader: &reader, stop, on_live, guard, interrupted: false };
-    let result = if sc.policy == Policy::Async {
-        run_async(&mut env, session, rx, outputs, &mut run)
+    let result = if let Some(net) = inference_net {
+        run_async(&mut env, session, net, rx, outputs, &mut run)
     } else {
         let r = run_sync(&mut env, session, &rx, outputs, &mut run);
         drop(rx);
@@ -385,7 +395,7 @@ struct Env<'a> {
     policy: Policy,
     reader: &'a Reader,
     stop: &'a AtomicBool,
-    on_live: &'a mut dyn FnMut(&Live),
+    on_live: &'a mut (dyn FnMut(&Live) + Send),
     guard: Guard,
     interrupted: bool,
 }

@@ -114,13 +114,15 @@ fn locked<'m, T>(m: &'m Mutex<T>) -> Result<std::sync::MutexGuard<'m, T>> {
 }
 
 /// The asynchronous policy: an inference thread answers every frame from the most recently
-/// published weights (its own copy of the networks), and hands the newest learnable sample to
-/// the learner, which trains on this thread and publishes its weights every
-/// `stream.publish_every` steps. The learner's steps, saves and roll-backs are those of the
-/// synchronous policies; which frames it learns on depends on timing.
+/// published weights (its own copy of the networks, `net`), and hands the newest learnable sample to
+/// the learner, which trains on a thread of its own at `stream.learner_priority` (Linux) and
+/// publishes its weights every `stream.publish_every` steps. The learner's steps, saves and
+/// roll-backs are those of the synchronous policies; which frames it learns on depends on
+/// timing, and with it how fast the learner runs.
 pub(super) fn run_async(
     env: &mut Env,
     session: &mut OnlineSession,
+    net: Learner,
     rx: Receiver<(Item, Instant)>,
     outputs: &mut Outputs,
     run: &mut Run,
@@ -139,8 +141,6 @@ pub(super) fn run_async(
         let outputs = &mut *outputs;
         let inference = scope.spawn(move || -> Result<()> {
             let r = (|| -> Result<()> {
-                let device = crate::device::parse_device(&cfg.runtime.device)?;
-                let net = Learner::new(cfg, device)?;
                 loop {
                     if stop.load(Ordering::Relaxed) || quit.load(Ordering::Relaxed) {
                         break;
@@ -197,8 +197,21 @@ pub(super) fn run_async(
             wake.notify_one();
             r
         });
-        let learned = (|| -> Result<()> {
-            let mut ticker = Ticker::new(&locked(&shared)?.c);
+        // The learner trains on a thread of its own that lowers its priority before its first
+        // libtorch op, so that the OpenMP team it leads is created at that priority (libgomp's
+        // workers inherit their creator's scheduling policy and nice value) and inference, at
+        // the process's priority, gets the cores whenever a frame is waiting. It keeps the
+        // calling thread's libtorch thread count.
+        let threads = tch::get_num_threads();
+        let priority = sc.learner_priority;
+        let learner = std::thread::Builder::new().name("coudepth-learner".into()).spawn_scoped(scope, move || -> Result<()> {
+            tch::set_num_threads(threads);
+            if let Err(e) = crate::device::lower_this_thread_priority(priority) {
+                tracing::warn!(
+                    "the learner keeps the priority of inference (stream.learner_priority = \"{priority}\" not applied: {e}): learning steps slow depth down"
+                );
+            }
+            let mut ticker = Ticker::new(&locked(shared)?.c);
             let mut consecutive_refused = 0usize;
             let (mut since_save, mut since_publish) = (0usize, 0usize);
             loop {
@@ -207,7 +220,7 @@ pub(super) fn run_async(
                     break;
                 }
                 let next = {
-                    let mut m = locked(&mailbox)?;
+                    let mut m = locked(mailbox)?;
                     if m.is_none() {
                         if infer_done.load(Ordering::Relaxed) {
                             break;
@@ -221,7 +234,7 @@ pub(super) fn run_async(
                 };
                 let Some(s) = next else { continue };
                 let t1 = Instant::now();
-                let mut c = locked(&shared)?.c.clone();
+                let mut c = locked(shared)?.c.clone();
                 let (_, rolled_back) = learn_step(session, &s, &guard, &mut c, &mut consecutive_refused, sc.rollback_after)?;
                 let lms = t1.elapsed().as_secs_f64() * 1e3;
                 since_save += 1;
@@ -232,7 +245,7 @@ pub(super) fn run_async(
                     let _ = snap_tx.send(snapshot(&session.learner));
                     since_publish = 0;
                 }
-                let mut g = locked(&shared)?;
+                let mut g = locked(shared)?;
                 g.published += publish as u64;
                 g.learn_ms.push(lms);
                 (g.c.learned, g.c.refused_updates, g.c.rollbacks) = (c.learned, c.refused_updates, c.rollbacks);
@@ -250,14 +263,18 @@ pub(super) fn run_async(
                     let before = c.rollbacks;
                     save_or_roll_back(session, &mut c)?;
                     if c.rollbacks > before {
-                        locked(&shared)?.c.rollbacks += c.rollbacks - before;
+                        locked(shared)?.c.rollbacks += c.rollbacks - before;
                         let _ = snap_tx.send(snapshot(&session.learner));
                     }
                     since_save = 0;
                 }
             }
             Ok(())
-        })();
+        });
+        let learned = match learner {
+            Ok(h) => h.join().unwrap_or_else(|_| Err(Error::Training("the learner thread panicked".into()))),
+            Err(e) => Err(Error::Training(format!("could not start the learner thread: {e}"))),
+        };
         quit.store(true, Ordering::Relaxed);
         let inferred = inference.join().unwrap_or_else(|_| Err(Error::Training("the inference thread panicked".into())));
         learned.and(inferred)
