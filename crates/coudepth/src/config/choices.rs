@@ -317,11 +317,12 @@ choice!(
     LearnerPriority, "learner priority" {
         /// `SCHED_IDLE`: the learner runs only on a core nothing else wants, so inference runs
         /// at the speed it has alone; while other processes keep every core busy the learner
-        /// waits for them too.
+        /// waits for them too (the stream warns after 30 s without a step).
         Idle = "idle",
-        /// Nice 19: the learner yields to inference but keeps a small share of a busy core (on
+        /// Nice 19: the learner yields to inference and keeps a small share of a busy core (on
         /// the EEVDF scheduler of Linux ≥ 6.6 it may finish its time slice before a woken
-        /// inference thread runs, which slows inference by a third, measured).
+        /// inference thread runs, which slowed inference by about a third, measured; beside a
+        /// busy process it starved as `idle` did).
         Low = "low",
         /// The priority inference has: the two share the cores.
         Equal = "equal",

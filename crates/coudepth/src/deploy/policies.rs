@@ -2,6 +2,7 @@
 //! asynchronous (`async`).
 
 use super::*;
+use crate::config::LearnerPriority;
 
 /// The synchronous policies: one thread infers and learns in turn.
 pub(super) fn run_sync(
@@ -109,6 +110,41 @@ fn load_snapshot(learner: &Learner, snap: &[(String, tch::Tensor)]) -> Result<()
     })
 }
 
+/// How long a lowered-priority learner may go without finishing a step while samples wait for
+/// it before the stream says it is starved.
+const STARVED_AFTER: Duration = Duration::from_secs(30);
+
+/// Watches, from the inference thread, whether the async learner finishes steps: a learner at
+/// `stream.learner_priority` = idle or low runs only on CPU time nothing else wants, and other
+/// processes that keep every core busy stop it (measured: 0.02 steps/s beside a busy 2-thread
+/// process on 2 cores, against 0.70 at equal priority).
+struct Starvation {
+    learned: u64,
+    since: Instant,
+    warned: bool,
+}
+
+impl Starvation {
+    fn new(learned: u64, now: Instant) -> Starvation {
+        Starvation { learned, since: now, warned: false }
+    }
+
+    /// Whether to warn now: `learned` (the learner's step count) has not moved for
+    /// [`STARVED_AFTER`] while a sample was `waiting` for it. Once per starved spell: a step
+    /// ends the spell.
+    fn starved(&mut self, learned: u64, waiting: bool, now: Instant) -> bool {
+        if learned != self.learned {
+            *self = Starvation::new(learned, now);
+            return false;
+        }
+        if waiting && !self.warned && now.duration_since(self.since) >= STARVED_AFTER {
+            self.warned = true;
+            return true;
+        }
+        false
+    }
+}
+
 fn locked<'m, T>(m: &'m Mutex<T>) -> Result<std::sync::MutexGuard<'m, T>> {
     m.lock().map_err(|_| Error::Training("a stream thread panicked while holding the stream's state".into()))
 }
@@ -141,6 +177,7 @@ pub(super) fn run_async(
         let outputs = &mut *outputs;
         let inference = scope.spawn(move || -> Result<()> {
             let r = (|| -> Result<()> {
+                let mut starvation = Starvation::new(0, Instant::now());
                 loop {
                     if stop.load(Ordering::Relaxed) || quit.load(Ordering::Relaxed) {
                         break;
@@ -184,10 +221,21 @@ pub(super) fn run_async(
                     g.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
                     g.c.dropped = g.dropped0 + reader_dropped(reader);
                     g.frame_row(ready.index, &ready.name, "inferred", ims, &Default::default(), 0)?;
+                    let mut waiting = false;
                     if let Some(s) = ready.learn
                         && locked(mailbox)?.replace(s).is_some()
                     {
                         g.c.not_learned += 1;
+                        waiting = true;
+                    }
+                    if sc.learner_priority != LearnerPriority::Equal && starvation.starved(g.c.learned, waiting, Instant::now()) {
+                        tracing::warn!(
+                            "the learner has finished no step for {} s while frames waited for it: at stream.learner_priority = \"{}\" it \
+                             learns only on CPU time nothing else wants, and the cores are busy (other processes, or inference alone); \
+                             set stream.learner_priority = \"equal\" to share them",
+                            STARVED_AFTER.as_secs(),
+                            sc.learner_priority
+                        );
                     }
                     wake.notify_one();
                 }
@@ -279,4 +327,26 @@ pub(super) fn run_async(
         let inferred = inference.join().unwrap_or_else(|_| Err(Error::Training("the inference thread panicked".into())));
         learned.and(inferred)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_learner_is_called_starved_once_per_spell_without_steps_while_samples_wait() {
+        let t0 = Instant::now();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        let mut w = Starvation::new(3, t0);
+        // Not yet 30 s without a step, or nothing waiting: no warning.
+        assert!(!w.starved(3, true, at(29)));
+        assert!(!w.starved(3, false, at(31)));
+        // 31 s without a step and a sample waiting: one warning, not repeated.
+        assert!(w.starved(3, true, at(31)));
+        assert!(!w.starved(3, true, at(90)));
+        // A step ends the spell; the next spell is timed from that step.
+        assert!(!w.starved(4, true, at(91)));
+        assert!(!w.starved(4, true, at(120)));
+        assert!(w.starved(4, true, at(121)));
+    }
 }
