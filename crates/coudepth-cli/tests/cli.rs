@@ -501,6 +501,31 @@ fn bench_profiles_the_online_steps_and_times_them_under_contention() {
 }
 
 #[test]
+fn bench_streams_a_paced_recording_under_every_policy() {
+    // --stream: one row per policy, each with depth for every frame of a recording too short to
+    // fill the queue; the learning policies learn, a bare inference does not.
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("s.json");
+    let args = ["bench", "--stream", "--presets", "tiny", "--frames", "6", "--fps", "50", "--rounds", "1", "--json"];
+    let out = ok(&[&args[..], &[json.to_str().unwrap()]].concat());
+    assert!(out.contains("async, learner_priority = idle (default)"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v.as_array().unwrap();
+    let policies: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
+    assert_eq!(
+        policies,
+        ["infer-only (bare inference)", "latest", "async, learner_priority = equal", "async, learner_priority = idle (default)"]
+    );
+    for r in rows {
+        assert_eq!((r["inferred"].as_f64(), r["dropped"].as_f64()), (Some(6.0), Some(0.0)), "{r}");
+        let (p50, p99) = (r["latency_p50_ms"].as_f64().unwrap(), r["latency_p99_ms"].as_f64().unwrap());
+        assert!(p50 > 0.0 && p99 >= p50, "{r}");
+        let learned = r["learn_steps_per_s"].as_f64().unwrap() > 0.0;
+        assert_eq!(learned, r["policy"] != "infer-only (bare inference)", "{r}");
+    }
+}
+
+#[test]
 fn the_demo_starts_both_halves_from_the_shipped_weights() {
     // The demo's own experiments, shortened only where pre-training does not look (one online
     // seed, one sequence of two domains, one test sequence), so that the shipped weights apply;

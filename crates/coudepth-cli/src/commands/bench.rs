@@ -90,6 +90,19 @@ pub struct Args {
     /// Modes compared with the reference (comma-separated: stereo, sfm).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "stereo,sfm")]
     modes: Vec<Mode>,
+    /// `coudepth stream`'s policies on a rendered city recording paced like a camera (`--fps`,
+    /// `--frames`), stereo Prop. (the chosen presets, untrained networks: the timings do not
+    /// depend on the weights): infer-only (a bare inference), latest, async with the learner at
+    /// inference's priority, and async at the default `stream.learner_priority`; frames with
+    /// depth, drops, latency p50 / p99, learning steps/s, medians over alternated `--rounds`.
+    #[arg(long)]
+    stream: bool,
+    /// `--stream`: the camera's rate, frames per second.
+    #[arg(long, default_value_t = 5.0)]
+    fps: f64,
+    /// `--stream`: frames of the recording.
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
 }
 
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
@@ -590,6 +603,111 @@ fn contention(a: &Args) -> Result<()> {
     Ok(())
 }
 
+/// One `--stream` run: a fresh untrained stereo learner streams `seq` under `cfg.stream`.
+fn stream_once(cfg: &Config, seq: &std::path::Path, state: &std::path::Path) -> Result<coudepth::deploy::Summary> {
+    coudepth::rng::seed_torch(0);
+    let learner = Learner::new(cfg, tch::Device::Cpu)?;
+    let none: Vec<Sample> = Vec::new();
+    let mut session = coudepth::train::online::OnlineSession::open(cfg, learner, &none, (0.5, 0.01), state)?;
+    let spec = seq.to_string_lossy();
+    let source = coudepth::data::stream::open_source(&spec, true, cfg.data.width, cfg.data.height, None, None)?;
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let mut outputs = coudepth::deploy::Outputs::default();
+    Ok(coudepth::deploy::run_stream(cfg, &mut session, source, &mut outputs, &stop, None, &mut |_| {})?)
+}
+
+/// `--stream`: the stream policies' latency and learning rate on a paced recording.
+fn stream_latency(a: &Args) -> Result<()> {
+    use coudepth::config::{LearnerPriority, Method, Policy};
+    if !(a.fps > 0.0 && a.fps.is_finite()) || a.frames == 0 {
+        anyhow::bail!("--stream needs --fps > 0 and --frames ≥ 1");
+    }
+    let cpu = coudepth::device::CpuInfo::this_machine();
+    println!("CPU: {}; libtorch threads {}", cpu.line(), tch::get_num_threads());
+    println!(
+        "stereo Prop., a {}-frame city recording paced at {} fps, no replay set; medians over {} alternated round(s)\n",
+        a.frames,
+        a.fps,
+        a.rounds.max(1)
+    );
+    println!("| preset | policy | frames with depth | dropped | latency p50 / p99 ms | inference ms (median) | learning steps/s |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
+    let default_priority = coudepth::config::StreamConfig::default().learner_priority;
+    let mut results = Vec::new();
+    for p in &a.presets {
+        let mut cfg = sized(p.name(), a)?;
+        // The last row is async at the configured priority (`--set stream.learner_priority=…`).
+        let chosen = cfg.stream.learner_priority;
+        let runs = [
+            (Policy::InferOnly, chosen, "infer-only (bare inference)".to_string()),
+            (Policy::Latest, chosen, "latest".to_string()),
+            (Policy::Async, LearnerPriority::Equal, "async, learner_priority = equal".to_string()),
+            (
+                Policy::Async,
+                chosen,
+                format!("async, learner_priority = {chosen}{}", if chosen == default_priority { " (default)" } else { "" }),
+            ),
+        ];
+        cfg.mode = Mode::Stereo;
+        cfg.online.method = Method::Prop;
+        cfg.stream.fps = a.fps;
+        let (w, h) = (cfg.data.width, cfg.data.height);
+        let dir = tempfile::tempdir()?;
+        let seq_dir = dir.path().join("seq");
+        let seq = Sequence::new(Domain::parse("city")?, 1, a.frames);
+        let k = seq.rig.intrinsics(w, h);
+        let meta = coudepth::data::folder::SequenceMeta {
+            domain: "city".into(),
+            seed: 1,
+            frames: a.frames,
+            width: w,
+            height: h,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            baseline: seq.rig.baseline,
+            depth_scale: 256.0,
+        };
+        let mut writer = coudepth::data::folder::FolderWriter::create(&seq_dir, meta)?;
+        for i in 0..a.frames {
+            writer.write(i, &seq.stereo(i, w, h), seq.world_from_left(i))?;
+        }
+        writer.finish()?;
+        let mut all: Vec<Vec<coudepth::deploy::Summary>> = vec![Vec::new(); runs.len()];
+        for round in 0..a.rounds.max(1) {
+            for (k, (policy, priority, _)) in runs.iter().enumerate() {
+                cfg.stream.policy = *policy;
+                cfg.stream.learner_priority = *priority;
+                let state = dir.path().join(format!("state-{round}-{k}"));
+                all[k].push(stream_once(&cfg, &seq_dir, &state)?);
+            }
+        }
+        for ((_, _, label), sums) in runs.iter().zip(&all) {
+            let med = |f: &dyn Fn(&coudepth::deploy::Summary) -> f64| {
+                let mut v: Vec<f64> = sums.iter().map(f).collect();
+                coudepth::stats::median(&mut v)
+            };
+            let inferred = med(&|s| s.counters.inferred as f64);
+            let dropped = med(&|s| s.counters.dropped as f64);
+            let (p50, p99) = (med(&|s| s.latency_p50_ms), med(&|s| s.latency_p99_ms));
+            let (infer_ms, steps) = (med(&|s| s.infer_ms), med(&|s| s.learn_fps));
+            println!(
+                "| {} {h}x{w} | {label} | {inferred} / {} | {dropped} | {p50:.1} / {p99:.1} | {infer_ms:.1} | {steps:.2} |",
+                p.name(),
+                a.frames
+            );
+            results.push(json!({"preset": p.name(), "policy": label, "fps": a.fps, "frames": a.frames, "inferred": inferred,
+                "dropped": dropped, "latency_p50_ms": p50, "latency_p99_ms": p99, "infer_ms": infer_ms, "learn_steps_per_s": steps,
+                "rounds": sums.len(), "cpu": cpu}));
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&results)?)?;
+    }
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
     coudepth::device::set_threads(a.threads)?;
@@ -605,6 +723,9 @@ pub fn run(a: Args) -> Result<()> {
     }
     if a.contention {
         return contention(&a);
+    }
+    if a.stream {
+        return stream_latency(&a);
     }
     if a.profile {
         return profile(&a);
