@@ -655,20 +655,7 @@ fn stream_latency(a: &Args) -> Result<()> {
         let dir = tempfile::tempdir()?;
         let seq_dir = dir.path().join("seq");
         let seq = Sequence::new(Domain::parse("city")?, 1, a.frames);
-        let k = seq.rig.intrinsics(w, h);
-        let meta = coudepth::data::folder::SequenceMeta {
-            domain: "city".into(),
-            seed: 1,
-            frames: a.frames,
-            width: w,
-            height: h,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            baseline: seq.rig.baseline,
-            depth_scale: 256.0,
-        };
+        let meta = coudepth::data::folder::SequenceMeta::of_synthetic(&seq, w, h);
         let mut writer = coudepth::data::folder::FolderWriter::create(&seq_dir, meta)?;
         for i in 0..a.frames {
             writer.write(i, &seq.stereo(i, w, h), seq.world_from_left(i))?;

@@ -50,20 +50,7 @@ pub fn run(a: Args) -> Result<()> {
     let domain = Domain::parse(name)?;
     mkdir(out)?;
     let seq = Sequence::new(domain, a.seed, a.frames);
-    let k = seq.rig.intrinsics(a.width, a.height);
-    let meta = SequenceMeta {
-        domain: domain.name(),
-        seed: a.seed,
-        frames: a.frames,
-        width: a.width,
-        height: a.height,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-        baseline: seq.rig.baseline,
-        depth_scale: 256.0,
-    };
+    let meta = SequenceMeta::of_synthetic(&seq, a.width, a.height);
     let mut w = FolderWriter::create(out, meta)?;
     let pb = bar(a.frames as u64, "render");
     let mut sheet = Vec::new();

@@ -55,6 +55,26 @@ fn default_depth_scale() -> f32 {
 }
 
 impl SequenceMeta {
+    /// The `sequence.toml` of a synthetic sequence rendered at `width`×`height` pixels: its
+    /// domain, seed and length, the rig's intrinsics at that size and its baseline, depth PNGs
+    /// at metres · 256.
+    pub fn of_synthetic(seq: &super::synthetic::Sequence, width: u32, height: u32) -> SequenceMeta {
+        let k = seq.rig.intrinsics(width, height);
+        SequenceMeta {
+            domain: seq.domain.name(),
+            seed: seq.seed,
+            frames: seq.frames,
+            width,
+            height,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            baseline: seq.rig.baseline,
+            depth_scale: default_depth_scale(),
+        }
+    }
+
     /// The intrinsics.
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width, height: self.height }
