@@ -13,9 +13,8 @@
 //!   `stream.publish_every` steps (a copy sent whole: no torn weights). On Linux the learner runs
 //!   at a lower priority (`stream.learner_priority`, default `idle`), so it learns in the CPU
 //!   time inference leaves and a CPU that can infer at camera rate keeps that rate while it
-//!   learns. Use it
-//!   where depth must keep camera rate while learning goes on; which frames are learned on
-//!   depends on timing.
+//!   learns. Use it where depth must keep camera rate while learning goes on; which frames are
+//!   learned on depends on timing.
 //!
 //! An unpaced recording (a folder, `synthetic:`) is never dropped from: its reader waits for the
 //! learner under every policy, so every usable frame gets depth.

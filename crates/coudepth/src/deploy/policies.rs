@@ -150,8 +150,8 @@ fn locked<'m, T>(m: &'m Mutex<T>) -> Result<std::sync::MutexGuard<'m, T>> {
 }
 
 /// The asynchronous policy: an inference thread answers every frame from the most recently
-/// published weights (its own copy of the networks, `net`), and hands the newest learnable sample to
-/// the learner, which trains on a thread of its own at `stream.learner_priority` (Linux) and
+/// published weights (its own copy of the networks, `net`), and hands the newest learnable
+/// sample to the learner, which trains on a thread of its own at `stream.learner_priority` (Linux) and
 /// publishes its weights every `stream.publish_every` steps. The learner's steps, saves and
 /// roll-backs are those of the synchronous policies; which frames it learns on depends on
 /// timing, and with it how fast the learner runs.
