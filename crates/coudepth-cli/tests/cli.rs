@@ -520,6 +520,8 @@ fn bench_streams_a_paced_recording_under_every_policy() {
         assert_eq!((r["inferred"].as_f64(), r["dropped"].as_f64()), (Some(6.0), Some(0.0)), "{r}");
         let (p50, p99) = (r["latency_p50_ms"].as_f64().unwrap(), r["latency_p99_ms"].as_f64().unwrap());
         assert!(p50 > 0.0 && p99 >= p50, "{r}");
+        let bare = rows[0]["infer_ms"].as_f64().unwrap();
+        assert!((r["p99_over_bare"].as_f64().unwrap() - p99 / bare).abs() < 1e-9, "{r}");
         let learned = r["learn_steps_per_s"].as_f64().unwrap() > 0.0;
         assert_eq!(learned, r["policy"] != "infer-only (bare inference)", "{r}");
     }

@@ -630,8 +630,10 @@ fn stream_latency(a: &Args) -> Result<()> {
         a.fps,
         a.rounds.max(1)
     );
-    println!("| preset | policy | frames with depth | dropped | latency p50 / p99 ms | inference ms (median) | learning steps/s |");
-    println!("|---|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| preset | policy | frames with depth | dropped | latency p50 / p99 ms | p99 ÷ bare inference | inference ms (median) | learning steps/s |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
     let default_priority = coudepth::config::StreamConfig::default().learner_priority;
     let mut results = Vec::new();
     for p in &a.presets {
@@ -670,22 +672,27 @@ fn stream_latency(a: &Args) -> Result<()> {
                 all[k].push(stream_once(&cfg, &seq_dir, &state)?);
             }
         }
+        let med_of = |sums: &[coudepth::deploy::Summary], f: &dyn Fn(&coudepth::deploy::Summary) -> f64| {
+            let mut v: Vec<f64> = sums.iter().map(f).collect();
+            coudepth::stats::median(&mut v)
+        };
+        // The first run is infer-only: its median inference is the bare one.
+        let bare = med_of(&all[0], &|s| s.infer_ms);
         for ((_, _, label), sums) in runs.iter().zip(&all) {
-            let med = |f: &dyn Fn(&coudepth::deploy::Summary) -> f64| {
-                let mut v: Vec<f64> = sums.iter().map(f).collect();
-                coudepth::stats::median(&mut v)
-            };
+            let med = |f: &dyn Fn(&coudepth::deploy::Summary) -> f64| med_of(sums, f);
             let inferred = med(&|s| s.counters.inferred as f64);
             let dropped = med(&|s| s.counters.dropped as f64);
             let (p50, p99) = (med(&|s| s.latency_p50_ms), med(&|s| s.latency_p99_ms));
             let (infer_ms, steps) = (med(&|s| s.infer_ms), med(&|s| s.learn_fps));
             println!(
-                "| {} {h}x{w} | {label} | {inferred} / {} | {dropped} | {p50:.1} / {p99:.1} | {infer_ms:.1} | {steps:.2} |",
+                "| {} {h}x{w} | {label} | {inferred} / {} | {dropped} | {p50:.1} / {p99:.1} | {:.2} | {infer_ms:.1} | {steps:.2} |",
                 p.name(),
-                a.frames
+                a.frames,
+                p99 / bare
             );
             results.push(json!({"preset": p.name(), "policy": label, "fps": a.fps, "frames": a.frames, "inferred": inferred,
-                "dropped": dropped, "latency_p50_ms": p50, "latency_p99_ms": p99, "infer_ms": infer_ms, "learn_steps_per_s": steps,
+                "dropped": dropped, "latency_p50_ms": p50, "latency_p99_ms": p99, "p99_over_bare": p99 / bare, "infer_ms": infer_ms,
+                "learn_steps_per_s": steps,
                 "rounds": sums.len(), "cpu": cpu}));
         }
     }
