@@ -608,6 +608,8 @@ fn stream_once(cfg: &Config, seq: &std::path::Path, state: &std::path::Path) -> 
     coudepth::rng::seed_torch(0);
     let learner = Learner::new(cfg, tch::Device::Cpu)?;
     let none: Vec<Sample> = Vec::new();
+    // No pre-training frames to calibrate the loss tracker on: it starts at a loss of 0.5
+    // (variance 0.01), about an untrained network's, so the guard refuses no update.
     let mut session = coudepth::train::online::OnlineSession::open(cfg, learner, &none, (0.5, 0.01), state)?;
     let spec = seq.to_string_lossy();
     let source = coudepth::data::stream::open_source(&spec, true, cfg.data.width, cfg.data.height, None, None)?;
