@@ -603,10 +603,11 @@ fn contention(a: &Args) -> Result<()> {
     Ok(())
 }
 
-/// One `--stream` run: a fresh untrained stereo learner streams `seq` under `cfg.stream`.
+/// One `--stream` run: a fresh untrained stereo learner on `runtime.device` streams `seq` under
+/// `cfg.stream`.
 fn stream_once(cfg: &Config, seq: &std::path::Path, state: &std::path::Path) -> Result<coudepth::deploy::Summary> {
     coudepth::rng::seed_torch(0);
-    let learner = Learner::new(cfg, tch::Device::Cpu)?;
+    let learner = Learner::new(cfg, coudepth::device::parse_device(&cfg.runtime.device)?)?;
     let none: Vec<Sample> = Vec::new();
     // No pre-training frames to calibrate the loss tracker on: it starts at a loss of 0.5
     // (variance 0.01), about an untrained network's, so the guard refuses no update.
@@ -655,6 +656,8 @@ fn stream_latency(a: &Args) -> Result<()> {
         cfg.mode = Mode::Stereo;
         cfg.online.method = Method::Prop;
         cfg.stream.fps = a.fps;
+        // Both networks, the learner's and inference's, on `--device`.
+        cfg.runtime.device = a.device.clone();
         let (w, h) = (cfg.data.width, cfg.data.height);
         let dir = tempfile::tempdir()?;
         let seq_dir = dir.path().join("seq");
