@@ -259,6 +259,23 @@ fn stereo_benchmarks_in_the_middlebury_2014_and_kitti_2015_layouts() {
     let txt = ok(&[&base[..], &["--dataset", "middlebury", "--root", one.to_str().unwrap()]].concat());
     // Default input: the native 70x45 rounded to multiples of 32.
     assert!(txt.contains("Middlebury Motorcycle-perfect, left disparity at 70x45 (network input 64x64, 1 pair(s))"), "{txt}");
+    // With --adapt-every, a row after every 2 steps and the end; the JSON has them too.
+    let txt = ok(&[&base[..], &["--dataset", "middlebury", "--root", one.to_str().unwrap(), "--adapt-every", "2"]].concat());
+    let rows: Vec<&str> = txt.lines().filter(|l| l.starts_with("| after")).collect();
+    assert_eq!(rows.len(), 1, "{txt}");
+    let txt =
+        ok(&["eval", "--run", r, "--adapt-steps", "5", "--adapt-every", "2", "--dataset", "middlebury", "--root", one.to_str().unwrap()]);
+    let rows: Vec<&str> = txt.lines().filter(|l| l.starts_with("| after")).map(|l| l.split(" |").next().unwrap()).collect();
+    assert_eq!(rows, ["| after 2 steps", "| after 4 steps", "| after 5 steps"], "{txt}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();
+    assert_eq!(v["progress"].as_array().unwrap().len(), 1, "{v}");
+    assert_eq!(v["progress"][0]["errors"], v["after"], "{v}");
+    let o = coudepth(&["eval", "--run", r, "--adapt-every", "2"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("--adapt-every") && e.contains("synthetic"), "{e}");
+    let o = coudepth(&["eval", "--run", r, "--adapt-steps", "2"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("--adapt-steps") && e.contains("--dataset synthetic"), "{e}");
     let txt = ok(&[&base[..], &["--dataset", "middlebury", "--root", set.to_str().unwrap(), "--size", "96x64"]].concat());
     assert!(txt.contains("Middlebury Adirondack-perfect … (2 pairs)") && txt.contains("network input 96x64"), "{txt}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("middlebury.json")).unwrap()).unwrap();

@@ -80,6 +80,11 @@ pub struct Args {
     /// pre-trained networks as they are; with N > 0 both are printed).
     #[arg(long)]
     adapt_steps: Option<usize>,
+    /// Stereo benchmarks: also measure the errors after every N adaptation steps (a row each;
+    /// measuring does not change the adaptation), to see how far the adaptation has gone
+    /// in one run.
+    #[arg(long)]
+    adapt_every: Option<usize>,
     /// Stereo benchmarks: network input WxH (default: the native resolution rounded to
     /// multiples of 32).
     #[arg(long)]
@@ -304,6 +309,19 @@ fn real_frames(a: &Args) -> Result<()> {
 
 /// Runs the command.
 pub fn run(a: Args) -> Result<()> {
+    if a.adapt_every.is_some() && !matches!(a.dataset, EvalDataset::Middlebury | EvalDataset::Kitti2015) {
+        bail!(
+            "--adapt-every measures a stereo benchmark's adaptation (--dataset middlebury or kitti2015), not --dataset {}",
+            a.dataset.name()
+        );
+    }
+    if a.adapt_steps.is_some() && matches!(a.dataset, EvalDataset::Synthetic | EvalDataset::Kitti | EvalDataset::Vkitti | EvalDataset::Nyu)
+    {
+        bail!(
+            "--adapt-steps adapts on a stereo benchmark's pairs or on real frames (--dataset middlebury, kitti2015, kinect, iclnuim, kitti-frames); --dataset {} scores the run's networks as they are (`coudepth online` learns on a stream)",
+            a.dataset.name()
+        );
+    }
     if matches!(a.dataset, EvalDataset::Kinect | EvalDataset::Iclnuim | EvalDataset::KittiFrames) {
         return real_frames(&a);
     }
@@ -343,13 +361,16 @@ pub fn run(a: Args) -> Result<()> {
                 Some(s) => parse_size(s)?,
                 None => default_size(nw, nh),
             };
-            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps.unwrap_or(200), cfg.pretrain.lr)?;
+            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps.unwrap_or(200), cfg.pretrain.lr, a.adapt_every)?;
             println!("{}, left disparity at {nw}x{nh} (network input {w}x{h}, {} pair(s)):", r.benchmark, r.pairs);
             println!("| | EPE px | bad-1 | bad-2 | bad-3 | D1 | stereo loss |");
             println!("|---|---:|---:|---:|---:|---:|---:|");
-            for (what, e, l) in
-                [("no adaptation".to_string(), &r.before, r.loss_before), (format!("after {} steps", r.steps), &r.after, r.loss_after)]
-            {
+            let mut rows = vec![("no adaptation".to_string(), r.before, r.loss_before)];
+            if r.progress.is_empty() {
+                rows.push((format!("after {} steps", r.steps), r.after, r.loss_after));
+            }
+            rows.extend(r.progress.iter().map(|p| (format!("after {} steps", p.steps), p.errors, p.loss)));
+            for (what, e, l) in rows {
                 println!("| {what} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {l:.4} |", e.epe, e.bad1, e.bad2, e.bad3, e.d1);
             }
             if let Some(out) = &a.out {

@@ -298,11 +298,27 @@ pub struct AdaptReport {
     pub loss_before: f64,
     /// Mean stereo loss over the pairs, after.
     pub loss_after: f64,
+    /// The errors on the way (with `every`: after every `every` steps, the last at `steps`).
+    #[serde(default)]
+    pub progress: Vec<AdaptPoint>,
+}
+
+/// The errors after some of the adaptation steps.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct AdaptPoint {
+    /// Adaptation steps taken.
+    pub steps: usize,
+    /// Errors after them (pooled over the pairs' known pixels).
+    pub errors: DispErrors,
+    /// Mean stereo loss over the pairs after them.
+    pub loss: f64,
 }
 
 /// Adapts `learner` on the pairs for `steps` Adam steps (cycling through the pairs, alternating
 /// each pair and its mirrored, swapped twin so that both disparity grids are trained), at
-/// `height` × `width`, and measures the errors before and after.
+/// `height` × `width`, and measures the errors before and after; with `every = Some(k)` also
+/// after every k steps on the way (`progress`; measuring leaves the networks as they are, so
+/// the adaptation is the same with or without it).
 pub fn adapt_and_measure(
     learner: &StereoLearner,
     pairs: &[StereoPair],
@@ -310,8 +326,12 @@ pub fn adapt_and_measure(
     width: u32,
     steps: usize,
     lr: f64,
+    every: Option<usize>,
 ) -> Result<AdaptReport> {
     let first = pairs.first().ok_or_else(|| Error::Training("no stereo pair to adapt on".into()))?;
+    if every == Some(0) {
+        return Err(Error::config("--adapt-every", "must be at least 1 step"));
+    }
     let mut inputs = Vec::with_capacity(pairs.len());
     for p in pairs {
         let l = tensor::batch(&[&p.left.resized(width, height)], learner.device)?;
@@ -333,14 +353,22 @@ pub fn adapt_and_measure(
     };
     let (before, loss_before) = measure(learner)?;
     let mut opt = Adam::new(&learner.vs, lr, 0.9, 0.999);
+    let mut progress = Vec::new();
     for i in 0..steps {
         let (l, r) = &inputs[(i / 2) % inputs.len()];
         opt.zero_grad();
         let loss = if i % 2 == 0 { learner.loss(l, r) } else { learner.loss(&r.flip([3]), &l.flip([3])) };
         loss.total.backward();
         opt.step();
+        if every.is_some_and(|k| (i + 1) % k == 0 && i + 1 < steps) {
+            let (errors, loss) = measure(learner)?;
+            progress.push(AdaptPoint { steps: i + 1, errors, loss });
+        }
     }
     let (after, loss_after) = measure(learner)?;
+    if every.is_some() {
+        progress.push(AdaptPoint { steps, errors: after, loss: loss_after });
+    }
     let kind = match pairs.len() {
         1 => first.name.clone(),
         n => format!("{} … ({n} pairs)", first.name),
@@ -355,6 +383,7 @@ pub fn adapt_and_measure(
         steps,
         loss_before,
         loss_after,
+        progress,
     })
 }
 
@@ -366,6 +395,41 @@ mod tests {
         image::RgbImage::from_pixel(40, 30, image::Rgb([90, 60, 30])).save(dir.join("aloeL.jpg")).unwrap();
         image::RgbImage::from_pixel(right.0, right.1, image::Rgb([90, 60, 30])).save(dir.join("aloeR.jpg")).unwrap();
         image::GrayImage::from_pixel(40, 30, image::Luma([gt_value])).save(dir.join("aloeGT.png")).unwrap();
+    }
+
+    #[test]
+    fn progress_is_measured_on_the_way_and_leaves_the_adaptation_as_it_is() {
+        // A textured 96×64 pair whose right view is the left one shifted by 2 px.
+        let tex = |x: u32, y: u32| ((x * 37 + y * 101).wrapping_mul(2654435761) >> 9) as u8;
+        let view = |shift: u32| {
+            let mut f = Frame::new(96, 64);
+            for y in 0..64 {
+                for x in 0..96 {
+                    let v = tex(x + shift, y);
+                    let i = ((y * 96 + x) * 3) as usize;
+                    f.data[i..i + 3].copy_from_slice(&[v, v.wrapping_mul(3), v.wrapping_add(90)]);
+                }
+            }
+            f
+        };
+        let pair = StereoPair { name: "t".into(), left: view(0), right: view(2), gt: vec![2.0; 96 * 64], calib: None };
+        let cfg = crate::config::Config::tiny();
+        tch::manual_seed(3);
+        let plain = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+        let mut stepped = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+        stepped.vs.copy(&plain.vs).unwrap();
+        let p = adapt_and_measure(&plain, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, None).unwrap();
+        let s = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, Some(2)).unwrap();
+        assert!(p.progress.is_empty());
+        // After steps 2 and 4, and the last point is the end (5 steps).
+        assert_eq!(s.progress.iter().map(|x| x.steps).collect::<Vec<_>>(), vec![2, 4, 5]);
+        assert_eq!((s.progress[2].errors, s.progress[2].loss), (s.after, s.loss_after));
+        // Measuring on the way changes nothing: the same end, bit for bit.
+        assert_eq!((s.before, s.after, s.loss_after), (p.before, p.after, p.loss_after));
+        // The points are measurements of networks that moved.
+        assert!(s.progress[0].loss != s.loss_before && s.progress[0].loss != s.loss_after, "{s:?}");
+        let e = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, Some(0)).unwrap_err().to_string();
+        assert!(e.contains("--adapt-every"), "{e}");
     }
 
     #[test]
