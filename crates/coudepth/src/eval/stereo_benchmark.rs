@@ -362,6 +362,13 @@ pub fn adapt_and_measure(
         opt.step();
         if every.is_some_and(|k| (i + 1) % k == 0 && i + 1 < steps) {
             let (errors, loss) = measure(learner)?;
+            // A long adaptation (an hour at a native size on a CPU) shows its curve as it goes.
+            tracing::info!(
+                "adaptation: after {} of {steps} steps EPE {:.2} px, bad-3 {:.3}, stereo loss {loss:.4}",
+                i + 1,
+                errors.epe,
+                errors.bad3
+            );
             progress.push(AdaptPoint { steps: i + 1, errors, loss });
         }
     }
