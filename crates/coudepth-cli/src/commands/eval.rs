@@ -74,7 +74,8 @@ pub struct Args {
     /// Also evaluate an untrained network and a constant-depth baseline.
     #[arg(long)]
     baselines: bool,
-    /// Stereo benchmarks: adaptation steps on the pairs (default 200). Real-frame checks
+    /// Stereo benchmarks: adaptation steps on the pairs (default 200), Adam at the run's
+    /// `pretrain.lr` under its `pretrain.lr_schedule` (`--set` changes either). Real-frame checks
     /// (kinect, iclnuim, kitti-frames): online SfM steps on the sequence's own consecutive
     /// pairs before predicting, as `online`/`stream` learn from a camera (default 0: the
     /// pre-trained networks as they are; with N > 0 both are printed).
@@ -361,7 +362,16 @@ pub fn run(a: Args) -> Result<()> {
                 Some(s) => parse_size(s)?,
                 None => default_size(nw, nh),
             };
-            let r = adapt_and_measure(learner, &pairs, h, w, a.adapt_steps.unwrap_or(200), cfg.pretrain.lr, a.adapt_every)?;
+            let r = adapt_and_measure(
+                learner,
+                &pairs,
+                h,
+                w,
+                a.adapt_steps.unwrap_or(200),
+                cfg.pretrain.lr,
+                cfg.pretrain.lr_schedule,
+                a.adapt_every,
+            )?;
             println!("{}, left disparity at {nw}x{nh} (network input {w}x{h}, {} pair(s)):", r.benchmark, r.pairs);
             println!("| | EPE px | bad-1 | bad-2 | bad-3 | D1 | stereo loss |");
             println!("|---|---:|---:|---:|---:|---:|---:|");

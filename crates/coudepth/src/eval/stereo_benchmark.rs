@@ -11,10 +11,12 @@
 //!   `disp_occ_0/NNNNNN_10.png` (uint16, disparity · 256, 0 = unknown), under the root or its
 //!   `training/`.
 
+use crate::config::LrSchedule;
 use crate::data::io;
 use crate::data::sample::Frame;
 use crate::data::tensor;
 use crate::error::{Error, Result};
+use crate::train::pretrain::lr_at;
 use crate::train::{Adam, StereoLearner};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -314,9 +316,10 @@ pub struct AdaptPoint {
     pub loss: f64,
 }
 
-/// Adapts `learner` on the pairs for `steps` Adam steps (cycling through the pairs, alternating
-/// each pair and its mirrored, swapped twin so that both disparity grids are trained), at
-/// `height` × `width`, and measures the errors before and after; with `every = Some(k)` also
+/// Adapts `learner` on the pairs for `steps` Adam steps at rate `lr` under `schedule` (as
+/// pre-training's `lr_at`, over the `steps`), cycling through the pairs and alternating each pair
+/// and its mirrored, swapped twin so that both disparity grids are trained, at `height` ×
+/// `width`, and measures the errors before and after; with `every = Some(k)` also
 /// after every k steps on the way (`progress`; measuring leaves the networks as they are, so
 /// the adaptation is the same with or without it).
 pub fn adapt_and_measure(
@@ -326,6 +329,7 @@ pub fn adapt_and_measure(
     width: u32,
     steps: usize,
     lr: f64,
+    schedule: LrSchedule,
     every: Option<usize>,
 ) -> Result<AdaptReport> {
     let first = pairs.first().ok_or_else(|| Error::Training("no stereo pair to adapt on".into()))?;
@@ -356,6 +360,7 @@ pub fn adapt_and_measure(
     let mut progress = Vec::new();
     for i in 0..steps {
         let (l, r) = &inputs[(i / 2) % inputs.len()];
+        opt.lr = lr_at(schedule, lr, i, steps);
         opt.zero_grad();
         let loss = if i % 2 == 0 { learner.loss(l, r) } else { learner.loss(&r.flip([3]), &l.flip([3])) };
         loss.total.backward();
@@ -404,9 +409,8 @@ mod tests {
         image::GrayImage::from_pixel(40, 30, image::Luma([gt_value])).save(dir.join("aloeGT.png")).unwrap();
     }
 
-    #[test]
-    fn progress_is_measured_on_the_way_and_leaves_the_adaptation_as_it_is() {
-        // A textured 96×64 pair whose right view is the left one shifted by 2 px.
+    /// A textured 96×64 pair whose right view is the left one shifted by 2 px.
+    fn shifted_pair() -> StereoPair {
         let tex = |x: u32, y: u32| ((x * 37 + y * 101).wrapping_mul(2654435761) >> 9) as u8;
         let view = |shift: u32| {
             let mut f = Frame::new(96, 64);
@@ -419,14 +423,48 @@ mod tests {
             }
             f
         };
-        let pair = StereoPair { name: "t".into(), left: view(0), right: view(2), gt: vec![2.0; 96 * 64], calib: None };
+        StereoPair { name: "t".into(), left: view(0), right: view(2), gt: vec![2.0; 96 * 64], calib: None }
+    }
+
+    /// The trainable weights of a learner, flattened into one vector.
+    fn weights(l: &StereoLearner) -> tch::Tensor {
+        tch::Tensor::cat(&l.vs.trainable_variables().iter().map(|t| t.detach().flatten(0, -1)).collect::<Vec<_>>(), 0)
+    }
+
+    #[test]
+    fn the_step_schedule_takes_a_tenth_of_the_rate_in_the_last_quarter() {
+        // `step` over 4 steps runs steps 0–2 at `lr` and step 3 at `lr`/10. Adam's update is
+        // linear in the rate, and the first three steps are those of `constant`, so the last
+        // step moves the weights exactly a tenth as far as constant's last step.
+        let pair = shifted_pair();
+        let cfg = crate::config::Config::tiny();
+        tch::manual_seed(5);
+        let base = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+        let run = |steps: usize, schedule: LrSchedule| {
+            let mut l = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+            l.vs.copy(&base.vs).unwrap();
+            adapt_and_measure(&l, std::slice::from_ref(&pair), 64, 96, steps, 1e-3, schedule, None).unwrap();
+            weights(&l)
+        };
+        let w3 = run(3, LrSchedule::Constant);
+        let constant = run(4, LrSchedule::Constant) - &w3;
+        let step = run(4, LrSchedule::Step) - &w3;
+        let size = constant.norm().double_value(&[]);
+        assert!(size > 1e-4, "the last constant step moved the weights by only {size}");
+        let off = (&step - &constant * 0.1).norm().double_value(&[]);
+        assert!(off < 1e-3 * 0.1 * size, "step's last move is off a tenth of constant's by {off} (constant's {size})");
+    }
+
+    #[test]
+    fn progress_is_measured_on_the_way_and_leaves_the_adaptation_as_it_is() {
+        let pair = shifted_pair();
         let cfg = crate::config::Config::tiny();
         tch::manual_seed(3);
         let plain = StereoLearner::new(&cfg, Device::Cpu).unwrap();
         let mut stepped = StereoLearner::new(&cfg, Device::Cpu).unwrap();
         stepped.vs.copy(&plain.vs).unwrap();
-        let p = adapt_and_measure(&plain, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, None).unwrap();
-        let s = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, Some(2)).unwrap();
+        let p = adapt_and_measure(&plain, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, None).unwrap();
+        let s = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, Some(2)).unwrap();
         assert!(p.progress.is_empty());
         // After steps 2 and 4, and the last point is the end (5 steps).
         assert_eq!(s.progress.iter().map(|x| x.steps).collect::<Vec<_>>(), vec![2, 4, 5]);
@@ -435,7 +473,9 @@ mod tests {
         assert_eq!((s.before, s.after, s.loss_after), (p.before, p.after, p.loss_after));
         // The points are measurements of networks that moved.
         assert!(s.progress[0].loss != s.loss_before && s.progress[0].loss != s.loss_after, "{s:?}");
-        let e = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, Some(0)).unwrap_err().to_string();
+        let e = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, Some(0))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--adapt-every"), "{e}");
     }
 
