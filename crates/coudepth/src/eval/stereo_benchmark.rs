@@ -322,6 +322,7 @@ pub struct AdaptPoint {
 /// `width`, and measures the errors before and after; with `every = Some(k)` also
 /// after every k steps on the way (`progress`; measuring leaves the networks as they are, so
 /// the adaptation is the same with or without it).
+#[allow(clippy::too_many_arguments)]
 pub fn adapt_and_measure(
     learner: &StereoLearner,
     pairs: &[StereoPair],
