@@ -427,6 +427,13 @@ mod tests {
         StereoPair { name: "t".into(), left: view(0), right: view(2), gt: vec![2.0; 96 * 64], calib: None }
     }
 
+    /// A new learner with `base`'s weights.
+    fn copy_of(cfg: &crate::config::Config, base: &StereoLearner) -> StereoLearner {
+        let mut l = StereoLearner::new(cfg, Device::Cpu).unwrap();
+        l.vs.copy(&base.vs).unwrap();
+        l
+    }
+
     /// The trainable weights of a learner, flattened into one vector.
     fn weights(l: &StereoLearner) -> tch::Tensor {
         tch::Tensor::cat(&l.vs.trainable_variables().iter().map(|t| t.detach().flatten(0, -1)).collect::<Vec<_>>(), 0)
@@ -442,8 +449,7 @@ mod tests {
         tch::manual_seed(5);
         let base = StereoLearner::new(&cfg, Device::Cpu).unwrap();
         let run = |steps: usize, schedule: LrSchedule| {
-            let mut l = StereoLearner::new(&cfg, Device::Cpu).unwrap();
-            l.vs.copy(&base.vs).unwrap();
+            let l = copy_of(&cfg, &base);
             adapt_and_measure(&l, std::slice::from_ref(&pair), 64, 96, steps, 1e-3, schedule, None).unwrap();
             weights(&l)
         };
@@ -462,8 +468,7 @@ mod tests {
         let cfg = crate::config::Config::tiny();
         tch::manual_seed(3);
         let plain = StereoLearner::new(&cfg, Device::Cpu).unwrap();
-        let mut stepped = StereoLearner::new(&cfg, Device::Cpu).unwrap();
-        stepped.vs.copy(&plain.vs).unwrap();
+        let stepped = copy_of(&cfg, &plain);
         let p = adapt_and_measure(&plain, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, None).unwrap();
         let s = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, Some(2)).unwrap();
         assert!(p.progress.is_empty());
