@@ -75,7 +75,9 @@ pub struct Args {
     #[arg(long)]
     baselines: bool,
     /// Stereo benchmarks: adaptation steps on the pairs (default 200), Adam at the run's
-    /// `pretrain.lr` under its `pretrain.lr_schedule` (`--set` changes either). Real-frame checks
+    /// `pretrain.lr` under its `pretrain.lr_schedule` on the run's stereo loss (`--set` changes
+    /// any of them; `--set loss.stereo_occlusion_mask=true` leaves the pixels hidden in the
+    /// other view out of the photometric term, as a real pair's occlusions ask). Real-frame checks
     /// (kinect, iclnuim, kitti-frames): online SfM steps on the sequence's own consecutive
     /// pairs before predicting, as `online`/`stream` learn from a camera (default 0: the
     /// pre-trained networks as they are; with N > 0 both are printed).

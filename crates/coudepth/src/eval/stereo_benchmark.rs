@@ -463,6 +463,27 @@ mod tests {
     }
 
     #[test]
+    fn the_adaptation_trains_on_the_runs_loss_with_its_occlusion_mask() {
+        // Any disparity above 0 sends the right view's last columns outside the left image,
+        // so `loss.stereo_occlusion_mask` drops pixels and changes the gradient: an adaptation
+        // that ignored the run's loss settings would move the weights the same with it on.
+        let pair = shifted_pair();
+        let mut cfg = crate::config::Config::tiny();
+        tch::manual_seed(7);
+        let base = StereoLearner::new(&cfg, Device::Cpu).unwrap();
+        let plain = copy_of(&cfg, &base);
+        cfg.loss.stereo_occlusion_mask = true;
+        let masked = copy_of(&cfg, &base);
+        for l in [&plain, &masked] {
+            adapt_and_measure(l, std::slice::from_ref(&pair), 64, 96, 1, 1e-3, LrSchedule::Constant, None).unwrap();
+        }
+        let moved = (weights(&plain) - weights(&base)).norm().double_value(&[]);
+        let apart = (weights(&masked) - weights(&plain)).norm().double_value(&[]);
+        assert!(moved > 1e-4, "one step moved the weights by only {moved}");
+        assert!(apart > 1e-3 * moved, "the mask changed the step by {apart} only (the step itself {moved})");
+    }
+
+    #[test]
     fn progress_is_measured_on_the_way_and_leaves_the_adaptation_as_it_is() {
         let pair = shifted_pair();
         let cfg = crate::config::Config::tiny();
