@@ -434,6 +434,11 @@ mod tests {
         l
     }
 
+    /// `steps` adaptation steps of `l` on `pair` at its 96×64 size, Adam at 1e-3.
+    fn adapt(l: &StereoLearner, pair: &StereoPair, steps: usize, schedule: LrSchedule, every: Option<usize>) -> Result<AdaptReport> {
+        adapt_and_measure(l, std::slice::from_ref(pair), 64, 96, steps, 1e-3, schedule, every)
+    }
+
     /// The trainable weights of a learner, flattened into one vector.
     fn weights(l: &StereoLearner) -> tch::Tensor {
         tch::Tensor::cat(&l.vs.trainable_variables().iter().map(|t| t.detach().flatten(0, -1)).collect::<Vec<_>>(), 0)
@@ -450,7 +455,7 @@ mod tests {
         let base = StereoLearner::new(&cfg, Device::Cpu).unwrap();
         let run = |steps: usize, schedule: LrSchedule| {
             let l = copy_of(&cfg, &base);
-            adapt_and_measure(&l, std::slice::from_ref(&pair), 64, 96, steps, 1e-3, schedule, None).unwrap();
+            adapt(&l, &pair, steps, schedule, None).unwrap();
             weights(&l)
         };
         let w3 = run(3, LrSchedule::Constant);
@@ -475,7 +480,7 @@ mod tests {
         cfg.loss.stereo_occlusion_mask = true;
         let masked = copy_of(&cfg, &base);
         for l in [&plain, &masked] {
-            adapt_and_measure(l, std::slice::from_ref(&pair), 64, 96, 1, 1e-3, LrSchedule::Constant, None).unwrap();
+            adapt(l, &pair, 1, LrSchedule::Constant, None).unwrap();
         }
         let moved = (weights(&plain) - weights(&base)).norm().double_value(&[]);
         let apart = (weights(&masked) - weights(&plain)).norm().double_value(&[]);
@@ -490,8 +495,8 @@ mod tests {
         tch::manual_seed(3);
         let plain = StereoLearner::new(&cfg, Device::Cpu).unwrap();
         let stepped = copy_of(&cfg, &plain);
-        let p = adapt_and_measure(&plain, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, None).unwrap();
-        let s = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, Some(2)).unwrap();
+        let p = adapt(&plain, &pair, 5, LrSchedule::Constant, None).unwrap();
+        let s = adapt(&stepped, &pair, 5, LrSchedule::Constant, Some(2)).unwrap();
         assert!(p.progress.is_empty());
         // After steps 2 and 4, and the last point is the end (5 steps).
         assert_eq!(s.progress.iter().map(|x| x.steps).collect::<Vec<_>>(), vec![2, 4, 5]);
@@ -500,9 +505,7 @@ mod tests {
         assert_eq!((s.before, s.after, s.loss_after), (p.before, p.after, p.loss_after));
         // The points are measurements of networks that moved.
         assert!(s.progress[0].loss != s.loss_before && s.progress[0].loss != s.loss_after, "{s:?}");
-        let e = adapt_and_measure(&stepped, std::slice::from_ref(&pair), 64, 96, 5, 1e-3, LrSchedule::Constant, Some(0))
-            .unwrap_err()
-            .to_string();
+        let e = adapt(&stepped, &pair, 5, LrSchedule::Constant, Some(0)).unwrap_err().to_string();
         assert!(e.contains("--adapt-every"), "{e}");
     }
 
