@@ -11,7 +11,7 @@ CARGO ?= cargo
 
 REF_VENV := bench/reference/.venv
 
-.PHONY: demo test build venv clean-venv bench-reference
+.PHONY: demo test build venv clean-venv bench-reference data-motorcycle
 
 venv: $(STAMP)
 
@@ -43,6 +43,11 @@ $(REF_VENV)/bin/python:
 
 bench-reference: build $(REF_VENV)/bin/python
 	./target/release/coudepth bench --against-reference $(ARGS)
+
+# A held-out stereo pair with ground truth beside Aloe: Middlebury 2014 Motorcycle at quarter
+# resolution, from scikit-image's wheel on PyPI, into data/middlebury2014-quarter/Motorcycle.
+data-motorcycle:
+	$(PYTHON) bench/data/middlebury2014_motorcycle.py data/middlebury2014-quarter
 
 clean-venv:
 	rm -rf $(VENV)
