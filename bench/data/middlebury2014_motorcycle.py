@@ -53,20 +53,17 @@ def read_npy_f32(raw: bytes):
     return rows, cols, values
 
 
-def write_pfm(path: str, rows: int, cols: int, values) -> int:
+def write_pfm(path: str, rows: int, cols: int, values) -> None:
     """Writes a one-channel little-endian PFM (rows bottom to top); NaN (unknown) becomes +inf,
-    Middlebury's mark for a pixel without ground truth. Returns the number of known pixels."""
-    known = 0
+    Middlebury's mark for a pixel without ground truth."""
     out = io.BytesIO()
     out.write(f"Pf\n{cols} {rows}\n-1.0\n".encode("ascii"))
     for r in range(rows - 1, -1, -1):
         row = values[r * cols : (r + 1) * cols]
         row = [v if math.isfinite(v) else math.inf for v in row]
-        known += sum(1 for v in row if math.isfinite(v))
         out.write(struct.pack(f"<{cols}f", *row))
     with open(path, "wb") as f:
         f.write(out.getvalue())
-    return known
 
 
 def main() -> None:
@@ -93,8 +90,9 @@ def main() -> None:
                 else:
                     with zipfile.ZipFile(io.BytesIO(raw)) as npz:
                         rows, cols, values = read_npy_f32(npz.read("arr_0.npy"))
-    known = write_pfm(os.path.join(scene, "disp0.pfm"), rows, cols, values)
+    write_pfm(os.path.join(scene, "disp0.pfm"), rows, cols, values)
     finite = [v for v in values if math.isfinite(v)]
+    known = len(finite)
     with open(os.path.join(scene, "calib.txt"), "w") as f:
         f.write(f"cam0=[{F} 0 {CX}; 0 {F} {CY}; 0 0 1]\n")
         f.write(f"cam1=[{F} 0 {CX + DOFFS:.3f}; 0 {F} {CY}; 0 0 1]\n")
