@@ -584,8 +584,9 @@ fn the_demo_starts_both_halves_from_the_shipped_weights() {
     }
 }
 
-/// `eval --dataset kitti-frames --adapt-steps N` learns online on the real frames before it
-/// warps them again, and says so; the loss on the pairs falls (skipped without ../shared/data).
+/// `eval --dataset kitti-frames` compares the predicted warp with no motion at the network's
+/// input size; with `--adapt-steps N` it learns online on the real frames before it warps them
+/// again, and says so; the loss on the pairs falls (skipped without ../shared/data).
 #[test]
 fn real_frames_can_be_adapted_to_before_the_warp_check() {
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/slambook2_kitti");
@@ -597,6 +598,17 @@ fn real_frames_can_be_adapted_to_before_the_warp_check() {
     let run = dir.path().join("sfm");
     let r = run.to_str().unwrap();
     ok(&["pretrain", "--mode", "sfm", "--out", r, "--set", "pretrain.epochs=0"]);
+    // Zero-shot, the predicted warp (at the network's 96×64) is compared with no motion at
+    // 96×64, where resizing has smoothed the frames, not with no motion at the native size.
+    let zero = dir.path().join("zero");
+    let md = ok(&["eval", "--dataset", "kitti-frames", "--root", root.to_str().unwrap(), "--run", r, "--out", zero.to_str().unwrap()]);
+    assert!(md.contains("| no motion at 96x64 | predicted depth + pose + K at 96x64 |"), "{md}");
+    assert!(md.lines().any(|l| l.starts_with("better than no motion at 96x64: ") && l.ends_with(" of 4 pairs")), "{md}");
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(zero.join("kitti-frames.json")).unwrap()).unwrap();
+    for row in rows.as_array().unwrap() {
+        let (native, small) = (row["no_motion"].as_f64().unwrap(), row["no_motion_at_input"].as_f64().unwrap());
+        assert!(small < native, "{row}");
+    }
     let out = dir.path().join("frames");
     let args = ["eval", "--dataset", "kitti-frames", "--root", root.to_str().unwrap(), "--run", r, "--adapt-steps", "30"];
     let md = ok(&[&args[..], &["--out", out.to_str().unwrap(), "--set", "online.lr=1e-3"]].concat());

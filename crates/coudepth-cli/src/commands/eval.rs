@@ -245,6 +245,7 @@ fn real_frames(a: &Args) -> Result<()> {
                     gt: None,
                     no_motion: no_motion_error(&frames[i], &frames[i + 1]),
                     predicted: None,
+                    no_motion_at_input: None,
                     gt_coverage: None,
                 })
                 .collect();
@@ -256,41 +257,51 @@ fn real_frames(a: &Args) -> Result<()> {
         bail!("--adapt-steps on real frames adapts an SfM run's networks: give --run SFM_RUN");
     }
     // Predicted errors: the pre-trained networks, then (with --adapt-steps) the adapted ones.
-    // (errors after adapting, no-motion errors at the network's input size, loss before, after).
-    let mut adapted: Option<(Vec<f64>, Vec<f64>, f64, f64)> = None;
+    // The predicted warps are measured at the network's input size, where resizing has smoothed
+    // the frames: no motion is compared at that size too (`still`), with or without adapting.
+    let mut still: Vec<f64> = Vec::new();
+    // (errors after adapting, loss before, after).
+    let mut adapted: Option<(Vec<f64>, f64, f64)> = None;
     if let (Some((l, w, h)), Some((cfg, _))) = (sfm, &learner) {
         for (i, r) in rows.iter_mut().enumerate() {
             r.predicted = Some(predicted_error(l, &frames[i], &frames[i + 1], w, h)?);
+            let s = no_motion_error(&frames[i].resized(w, h), &frames[i + 1].resized(w, h));
+            r.no_motion_at_input = Some(s);
+            still.push(s);
         }
         if steps > 0 {
             let (before, after) = adapt_on_frames(l, &frames, (w, h), steps, cfg.online.lr, cfg.loss.sfm_smooth_online)?;
             let errs = (0..rows.len()).map(|i| predicted_error(l, &frames[i], &frames[i + 1], w, h)).collect::<Result<Vec<_>, _>>()?;
-            // The predicted warps are measured at the network's input size, where resizing has
-            // smoothed the frames: no motion is compared at that size too.
-            let still = (0..rows.len()).map(|i| no_motion_error(&frames[i].resized(w, h), &frames[i + 1].resized(w, h))).collect();
-            adapted = Some((errs, still, before, after));
+            adapted = Some((errs, before, after));
         }
     }
     println!("Photometric error of warping frame j into frame i (mean |I_i - warp(I_j)|, 0..255), {}:", a.dataset.name());
     let f = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-    match &adapted {
-        None => {
-            println!("| pair | GT depth + pose | coverage | no motion | predicted depth + pose + K |");
-            println!("|---|---:|---:|---:|---:|");
+    let better = |v: &dyn Fn(usize) -> Option<f64>| (0..still.len()).filter(|&i| v(i).is_some_and(|p| p < still[i])).count();
+    match (sfm, &adapted) {
+        (None, _) => {
+            println!("| pair | GT depth + pose | coverage | no motion |");
+            println!("|---|---:|---:|---:|");
             for r in &rows {
-                println!("| {} | {} | {} | {:.2} | {} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+                println!("| {} | {} | {} | {:.2} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion);
             }
         }
-        Some((errs, still, before, after)) => {
-            let (w, h) = sfm.map(|s| (s.1, s.2)).unwrap_or_default();
+        (Some((_, w, h)), None) => {
+            println!("| pair | GT depth + pose | coverage | no motion | no motion at {w}x{h} | predicted depth + pose + K at {w}x{h} |");
+            println!("|---|---:|---:|---:|---:|---:|");
+            for (r, s) in rows.iter().zip(&still) {
+                println!("| {} | {} | {} | {:.2} | {s:.2} | {} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
+            }
+            println!("better than no motion at {w}x{h}: {} of {} pairs", better(&|i| rows[i].predicted), rows.len());
+        }
+        (Some((_, w, h)), Some((errs, before, after))) => {
             println!(
                 "| pair | GT depth + pose | coverage | no motion | no motion at {w}x{h} | predicted depth + pose + K at {w}x{h} | after {steps} online steps on these frames |"
             );
             println!("|---|---:|---:|---:|---:|---:|---:|");
-            for ((r, e), s) in rows.iter().zip(errs).zip(still) {
+            for ((r, e), s) in rows.iter().zip(errs).zip(&still) {
                 println!("| {} | {} | {} | {:.2} | {s:.2} | {} | {e:.2} |", r.pair, f(r.gt), f(r.gt_coverage), r.no_motion, f(r.predicted));
             }
-            let better = |v: &dyn Fn(usize) -> Option<f64>| (0..rows.len()).filter(|&i| v(i).is_some_and(|p| p < still[i])).count();
             println!(
                 "better than no motion at {w}x{h}: {} of {} pairs before, {} after; SfM loss on the pairs {before:.4} -> {after:.4}",
                 better(&|i| rows[i].predicted),
@@ -302,7 +313,7 @@ fn real_frames(a: &Args) -> Result<()> {
     if let Some(out) = &a.out {
         mkdir(out)?;
         std::fs::write(out.join(format!("{}.json", a.dataset.name())), serde_json::to_string_pretty(&rows)?)?;
-        if let Some((errs, _, before, after)) = &adapted {
+        if let Some((errs, before, after)) = &adapted {
             let v = serde_json::json!({ "steps": steps, "predicted_after": errs, "loss_before": before, "loss_after": after });
             std::fs::write(out.join(format!("{}_adapted.json", a.dataset.name())), serde_json::to_string_pretty(&v)?)?;
         }

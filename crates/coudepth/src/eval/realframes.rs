@@ -26,8 +26,12 @@ pub struct PairErrors {
     pub gt: Option<f64>,
     /// With no motion (the reference as it is).
     pub no_motion: f64,
-    /// With predicted depth, pose and intrinsics (None without a network).
+    /// With predicted depth, pose and intrinsics, at the network's input size (None without a
+    /// network).
     pub predicted: Option<f64>,
+    /// With no motion at the network's input size, the frames resized as for the prediction:
+    /// the error `predicted` is to be compared with (None without a network).
+    pub no_motion_at_input: Option<f64>,
     /// Fraction of pixels used by the ground-truth warp.
     pub gt_coverage: Option<f64>,
 }
@@ -194,15 +198,19 @@ impl RgbdSequence {
         for i in 0..self.color.len().saturating_sub(1) {
             let ref_from_target = self.poses[i + 1].inverse().compose(&self.poses[i]);
             let (e, cov) = warp_error(&self.color[i], &self.color[i + 1], &self.depth[i], &self.k, &ref_from_target);
-            let predicted = match learner {
-                Some((l, w, h)) => Some(predicted_error(l, &self.color[i], &self.color[i + 1], w, h)?),
-                None => None,
+            let (predicted, no_motion_at_input) = match learner {
+                Some((l, w, h)) => (
+                    Some(predicted_error(l, &self.color[i], &self.color[i + 1], w, h)?),
+                    Some(no_motion_error(&self.color[i].resized(w, h), &self.color[i + 1].resized(w, h))),
+                ),
+                None => (None, None),
             };
             out.push(PairErrors {
                 pair: format!("{}->{}", i + 2, i + 1),
                 gt: Some(e),
                 no_motion: no_motion_error(&self.color[i], &self.color[i + 1]),
                 predicted,
+                no_motion_at_input,
                 gt_coverage: Some(cov),
             });
         }
