@@ -7,8 +7,8 @@ pub(crate) use choices::choice;
 use crate::error::{Error, Result};
 pub use choices::{
     Contention, Crop, Dataset, FrameCodec, Group, IndoorPairs, IntrinsicsModel, LearnerPriority, LrSchedule, Method, Mixing, Mode, Motion,
-    Network, OnlineBatchNorm, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, SfmScale, SmoothEdges, StereoInput,
-    Texture, TrackerInit, TrackerSource,
+    Network, OnlineBatchNorm, Policy, Precision, PretrainGroups, RegUpdate, ReplayPool, ReplayStepDt, ReversePose, SfmScale, SmoothEdges,
+    StereoInput, Texture, TrackerInit, TrackerSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -280,6 +280,10 @@ pub struct ModelConfig {
     /// Wang et al. 2018's normalisation).
     #[serde(default = "default_sfm_scale")]
     pub sfm_scale: SfmScale,
+    /// SfM: where the reverse pose comes from (`network`, the default: a second, independent
+    /// pass, METHOD.md §1.2; `inverse`: the forward pose inverted).
+    #[serde(default = "default_reverse_pose")]
+    pub reverse_pose: ReversePose,
 }
 
 fn default_translation_scale() -> f64 {
@@ -288,6 +292,10 @@ fn default_translation_scale() -> f64 {
 
 fn default_sfm_scale() -> SfmScale {
     SfmScale::Free
+}
+
+fn default_reverse_pose() -> ReversePose {
+    ReversePose::Network
 }
 
 fn default_intrinsics_model() -> IntrinsicsModel {
@@ -626,6 +634,7 @@ impl Config {
                 focal_init: None,
                 pose_translation_scale: 0.01,
                 sfm_scale: SfmScale::Free,
+                reverse_pose: ReversePose::Network,
             },
             loss: LossConfig {
                 l1_weight: 0.15,

@@ -461,6 +461,22 @@ choice!(
 );
 
 choice!(
+    /// Where the SfM loss's reverse pose `t_from_t1` comes from (`model.reverse_pose`).
+    ReversePose, "SfM reverse pose" {
+        /// A second pass of the pose network on (t+1, t), independent of the first (METHOD.md
+        /// §1.2, SC-SfMLearner; the default). K is the mean of the two passes' intrinsics.
+        Network = "network",
+        /// The inverse of the forward pass's `t1_from_t`: `[Rᵀ | −Rᵀ·t]` (monodepth2 feeds the
+        /// frames in temporal order once and inverts the transform for the other direction).
+        /// The two warping directions then cannot disagree about the motion: a pose network
+        /// that gives the same translation whichever frame comes first (the demo's SfM network
+        /// does, outdoors) cannot satisfy both. One pass instead of two; K is the forward
+        /// pass's.
+        Inverse = "inverse",
+    }
+);
+
+choice!(
     /// What the stereo disparity network sees (`model.stereo_input`).
     StereoInput, "stereo network input" {
         /// concat(left, right), 6 channels: the paper's network (METHOD.md §1.1).

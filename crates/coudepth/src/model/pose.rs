@@ -114,6 +114,15 @@ pub fn intrinsics_matrix(fx: &Tensor, fy: &Tensor, cx: &Tensor, cy: &Tensor) -> 
     Tensor::stack(&[fx, &z, cx, &z, fy, cy, &z, &z, &o], 1).view([-1, 3, 3])
 }
 
+/// The inverse of rigid transforms `b_from_a` (N×3×4 `[R | t]`, R a rotation): `a_from_b` =
+/// `[Rᵀ | −Rᵀ·t]`, N×3×4, in the same translation units. Differentiable.
+pub fn inverse_pose(b_from_a: &Tensor) -> Tensor {
+    let r_t = b_from_a.narrow(2, 0, 3).transpose(1, 2);
+    let t = b_from_a.narrow(2, 3, 1);
+    let t_inv = -r_t.matmul(&t);
+    Tensor::cat(&[r_t, t_inv], 2)
+}
+
 /// N×6 (tx, ty, tz, a0, a1, a2) → N×3×4 `[R | t]` with `R = Rx(a0)·Ry(a1)·Rz(a2)`.
 pub fn pose_matrix(pose6: &Tensor) -> Tensor {
     let t = pose6.narrow(1, 0, 3).unsqueeze(2);
@@ -142,6 +151,31 @@ mod tests {
         for i in 0..3 {
             for j in 0..4 {
                 assert!((m.double_value(&[0, i, j]) - want[(i * 4 + j) as usize]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn inverse_pose_undoes_the_transform_on_points() {
+        // Two transforms; the inverse maps b_from_a(p) back to p, and matches the CPU inverse.
+        let poses = [Pose::from_euler([0.05, -0.4, 0.7], [0.1, -0.2, 0.3]), Pose::from_euler([-0.3, 0.2, 0.01], [-4.0, 0.5, 2.0])];
+        let m = Tensor::stack(&poses.iter().map(|p| Tensor::from_slice(&p.to_3x4()).view([3, 4])).collect::<Vec<_>>(), 0);
+        let inv = inverse_pose(&m);
+        assert_eq!(inv.size(), vec![2, 3, 4]);
+        for (n, p) in poses.iter().enumerate() {
+            let want = p.inverse().to_3x4();
+            for i in 0..3 {
+                for j in 0..4 {
+                    assert!((inv.double_value(&[n as i64, i, j]) - want[(i * 4 + j) as usize]).abs() < 1e-12);
+                }
+            }
+            let x = [1.5, -0.7, 6.0];
+            let y = p.apply(x);
+            let back = (0..3).map(|i| {
+                (0..3).map(|k| inv.double_value(&[n as i64, i, k]) * y[k as usize]).sum::<f64>() + inv.double_value(&[n as i64, i, 3])
+            });
+            for (b, want) in back.zip(x) {
+                assert!((b - want).abs() < 1e-12, "{b} against {want}");
             }
         }
     }

@@ -3,7 +3,7 @@
 //! [`Learner`], which holds either, so that pre-training, online learning and evaluation are
 //! written once.
 
-use crate::config::{Config, LossConfig, Mode, SfmScale};
+use crate::config::{Config, LossConfig, Mode, ReversePose, SfmScale};
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
@@ -105,6 +105,8 @@ pub struct SfmLearner {
     pub learn_pose: bool,
     /// How the warps take the depth network's scale (`model.sfm_scale`).
     pub scale: SfmScale,
+    /// Where the reverse pose comes from (`model.reverse_pose`).
+    pub reverse_pose: ReversePose,
     /// Loss weights.
     pub loss_cfg: LossConfig,
     /// Device.
@@ -146,6 +148,7 @@ impl SfmLearner {
             learn_intrinsics: m.learn_intrinsics,
             learn_pose: m.learn_pose,
             scale: m.sfm_scale,
+            reverse_pose: m.reverse_pose,
             loss_cfg: cfg.loss.clone(),
             device,
             geometry_scale: 1.0,
@@ -167,13 +170,24 @@ impl SfmLearner {
         }
     }
 
-    /// Runs the pose network both ways: `(t1_from_t, t_from_t1, K)` with K the mean of the two
-    /// predicted intrinsics (N×3×3, pixels).
+    /// The pair's poses and intrinsics for normalised frames `t`, `t1` (N×3×H×W):
+    /// `(t1_from_t, t_from_t1, K)`, poses N×3×4 in the depth network's units, K N×3×3 pixels.
+    /// By `model.reverse_pose`: the pose network run both ways, K the mean of the two predicted
+    /// intrinsics (`network`); or run once on (t, t+1), `t_from_t1` the inverse of its pose and
+    /// K its intrinsics (`inverse`).
     pub fn poses(&self, t: &Tensor, t1: &Tensor, train: bool) -> (Tensor, Tensor, Tensor) {
         let f = self.pose.forward_t(t, t1, train);
-        let r = self.pose.forward_t(t1, t, train);
-        let k = (&f.k + &r.k) / 2.0;
-        (f.b_from_a, r.b_from_a, k)
+        match self.reverse_pose {
+            ReversePose::Network => {
+                let r = self.pose.forward_t(t1, t, train);
+                let k = (&f.k + &r.k) / 2.0;
+                (f.b_from_a, r.b_from_a, k)
+            }
+            ReversePose::Inverse => {
+                let r = crate::model::pose::inverse_pose(&f.b_from_a);
+                (f.b_from_a, r, f.k)
+            }
+        }
     }
 
     /// The SfM loss of a batch (single-scale, METHOD.md; over the depth decoder's four scales
@@ -563,6 +577,45 @@ mod tests {
         v.t_from_t1 = None;
         let e = known.loss(&[&Sample::Video(v)], 0.001).err().unwrap().to_string();
         assert!(e.contains("model.learn_pose"), "{e}");
+    }
+
+    /// `model.reverse_pose = "inverse"`: the forward pose is the network's, as with two passes;
+    /// the reverse pose composes with it to the identity (it does not with the independent
+    /// second pass of an untrained network), K is the forward pass's, and the pose network gets
+    /// a gradient through both.
+    #[test]
+    fn the_inverse_reverse_pose_undoes_the_forward_pose() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("rooms").unwrap(), 1, 4);
+        let s = Sample::Video(seq.video(1, 96, 64));
+        let Sample::Video(v) = &s else { unreachable!() };
+        let a = tensor::batch(&[&v.t], Device::Cpu).unwrap();
+        let b = tensor::batch(&[&v.t1], Device::Cpu).unwrap();
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        let Learner::Sfm(two) = Learner::new(&cfg, Device::Cpu).unwrap() else { unreachable!() };
+        cfg.model.reverse_pose = ReversePose::Inverse;
+        let Learner::Sfm(mut one) = Learner::new(&cfg, Device::Cpu).unwrap() else { unreachable!() };
+        one.vs.copy(&two.vs).unwrap();
+        let (f2, r2, _) = tch::no_grad(|| two.poses(&a, &b, false));
+        let (f1, r1, k1) = tch::no_grad(|| one.poses(&a, &b, false));
+        let k_forward = tch::no_grad(|| one.pose.forward_t(&a, &b, false)).k;
+        assert!((&f1 - &f2).abs().max().double_value(&[]) < 1e-7);
+        assert!((&k1 - &k_forward).abs().max().double_value(&[]) < 1e-7);
+        // [R | t] ∘ [R' | t'] = [R·R' | R·t' + t]: the identity for r1 ∘ f1, not for r2 ∘ f1.
+        let compose = |outer: &Tensor, inner: &Tensor| {
+            let (ro, to) = (outer.narrow(2, 0, 3), outer.narrow(2, 3, 1));
+            Tensor::cat(&[ro.matmul(&inner.narrow(2, 0, 3)), ro.matmul(&inner.narrow(2, 3, 1)) + to], 2)
+        };
+        let eye =
+            Tensor::cat(&[Tensor::eye(3, (Kind::Float, Device::Cpu)), Tensor::zeros([3, 1], (Kind::Float, Device::Cpu))], 1).unsqueeze(0);
+        let off = |m: &Tensor| (m - &eye).abs().max().double_value(&[]);
+        assert!(off(&compose(&r1, &f1)) < 1e-6, "{}", off(&compose(&r1, &f1)));
+        assert!(off(&compose(&r2, &f1)) > 1e-5, "{}", off(&compose(&r2, &f1)));
+        let one = Learner::Sfm(one);
+        let (loss, _) = one.loss(&[&s], 0.001).unwrap();
+        loss.backward();
+        let grads = one.vs().variables().into_iter().filter(|(n, t)| n.starts_with("pose.") && t.grad().defined()).count();
+        assert!(grads > 10, "{grads}");
     }
 
     /// The multi-scale loss, stereo and SfM, trains the depth decoder's scale 1–3 heads (their
