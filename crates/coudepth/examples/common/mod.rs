@@ -1,5 +1,7 @@
-//! Shared by the SfM diagnostics (`intrinsics_gt_depth`, `sfm_errors`): a test pair with its
+//! Shared by the SfM diagnostics (`intrinsics_gt_depth`, `sfm_errors`, `sfm_pose_errors`): a test pair with its
 //! exact geometry, as the SfM loss (METHOD.md §2.3) takes it, and the loss at any depth.
+// Each diagnostic includes this module and uses a part of it.
+#![allow(dead_code)]
 
 use coudepth::data::{DepthMap, VideoSample, tensor};
 use coudepth::geometry::warp::{k_tensor, pose_tensor};
