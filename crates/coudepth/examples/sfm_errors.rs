@@ -24,25 +24,14 @@ use coudepth::data::sample::Sample;
 use coudepth::data::tensor;
 use coudepth::eval::protocol_for;
 use coudepth::eval::suite::TestSet;
-use coudepth::train::{Learner, RunDir};
+use coudepth::train::Learner;
 use tch::{Device, Kind};
 
 mod common;
-use common::{ExactPair, inverse_depth};
-
-/// Mean and population standard deviation (0, 0 when empty).
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    coudepth::stats::mean_var(v).map(|(m, var)| (m, var.sqrt())).unwrap_or((0.0, 0.0))
-}
+use common::{ExactPair, inverse_depth, mean_std};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let run = RunDir::new(args.first().ok_or("usage: sfm_errors RUN [key=value ...]")?);
-    let mut cfg = run.config()?;
-    for s in &args[1..] {
-        cfg.set(s)?;
-    }
-    let learner = run.learner(&cfg)?;
+    let (cfg, learner) = common::sfm_run_from_args("usage: sfm_errors RUN [key=value ...]")?;
     let Learner::Sfm(l) = &learner else { return Err("an SfM run".into()) };
     for g in [cfg.data.other_group, cfg.data.online_group] {
         let set = TestSet::load(&cfg, g)?;
@@ -111,9 +100,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .ok_or("no pre-training ground truth")?;
         let layout = coudepth::eval::evaluate(&set.samples, &p, false, &mut |_| Ok(map.clone()))?;
         println!("  mean-map baseline (eval --baselines' \"mean map\") {:.4}", layout.mean.abs_rel);
-        let train = coudepth::data::groups::split_samples(&cfg, g, Split::Pretrain)?;
-        let step = (train.len() / set.samples.len().max(1)).max(1);
-        let train: Vec<Sample> = train.into_iter().step_by(step).take(set.samples.len()).collect();
+        let train = common::pretraining_sample(&cfg, g, set.samples.len())?;
         for (name, pairs) in [("test", &set.samples), ("pre-training", &train)] {
             let e = exact_losses(&cfg, l, pairs, &map)?;
             println!(

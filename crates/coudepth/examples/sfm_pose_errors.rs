@@ -18,15 +18,11 @@ use coudepth::data::sample::Sample;
 use coudepth::data::tensor;
 use coudepth::eval::suite::TestSet;
 use coudepth::geometry::Pose;
-use coudepth::train::{Learner, RunDir};
+use coudepth::train::Learner;
 use tch::{Device, Kind};
 
 mod common;
-
-/// Mean and population standard deviation (0, 0 when empty).
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    coudepth::stats::mean_var(v).map(|(m, var)| (m, var.sqrt())).unwrap_or((0.0, 0.0))
-}
+use common::mean_std;
 
 /// Angle of a rotation matrix, degrees: acos((trace − 1) / 2).
 fn angle_deg(r: &[[f64; 3]; 3]) -> f64 {
@@ -51,19 +47,11 @@ fn median(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let run = RunDir::new(args.first().ok_or("usage: sfm_pose_errors RUN [key=value ...]")?);
-    let mut cfg = run.config()?;
-    for s in &args[1..] {
-        cfg.set(s)?;
-    }
-    let learner = run.learner(&cfg)?;
+    let (cfg, learner) = common::sfm_run_from_args("usage: sfm_pose_errors RUN [key=value ...]")?;
     let Learner::Sfm(l) = &learner else { return Err("an SfM run".into()) };
     for g in [cfg.data.other_group, cfg.data.online_group] {
         let test = TestSet::load(&cfg, g)?.samples;
-        let train = coudepth::data::groups::split_samples(&cfg, g, coudepth::data::splits::Split::Pretrain)?;
-        let step = (train.len() / test.len().max(1)).max(1);
-        let train: Vec<Sample> = train.into_iter().step_by(step).take(test.len()).collect();
+        let train = common::pretraining_sample(&cfg, g, test.len())?;
         for (split, samples) in [("test", test), ("pre-training", train)] {
             let (mut rot_true, mut rot_pred, mut rot_err, mut dir_err, mut ln_ratio) = (vec![], vec![], vec![], vec![], vec![]);
             // Loss (total, mask fraction) summed over pairs: the network's depth, poses and K; the

@@ -3,8 +3,11 @@
 // Each diagnostic includes this module and uses a part of it.
 #![allow(dead_code)]
 
+use coudepth::data::sample::Sample;
+use coudepth::data::splits::{Group, Split};
 use coudepth::data::{DepthMap, VideoSample, tensor};
 use coudepth::geometry::warp::{k_tensor, pose_tensor};
+use coudepth::train::{Learner, RunDir};
 use tch::{Device, Kind, Tensor};
 
 /// Inverse depth 1×1×H×W of a ground-truth map (metres clamped to 0.1–80), in units of
@@ -48,4 +51,32 @@ impl ExactPair {
         });
         l.total.double_value(&[])
     }
+}
+
+/// Mean and population standard deviation (0, 0 when empty).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    coudepth::stats::mean_var(v).map(|(m, var)| (m, var.sqrt())).unwrap_or((0.0, 0.0))
+}
+
+/// The SfM run named by the first command-line argument, with the `key=value` arguments after
+/// it applied to its config; `usage` is the error when the run is missing or not SfM.
+pub fn sfm_run_from_args(usage: &str) -> Result<(coudepth::Config, Learner), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let run = RunDir::new(args.first().ok_or(usage)?);
+    let mut cfg = run.config()?;
+    for s in &args[1..] {
+        cfg.set(s)?;
+    }
+    let learner = run.learner(&cfg)?;
+    if !matches!(learner, Learner::Sfm(_)) {
+        return Err(format!("{usage}: an SfM run").into());
+    }
+    Ok((cfg, learner))
+}
+
+/// `n` of group `g`'s pre-training samples, evenly spread over its pre-training split.
+pub fn pretraining_sample(cfg: &coudepth::Config, g: Group, n: usize) -> coudepth::Result<Vec<Sample>> {
+    let train = coudepth::data::groups::split_samples(cfg, g, Split::Pretrain)?;
+    let step = (train.len() / n.max(1)).max(1);
+    Ok(train.into_iter().step_by(step).take(n).collect())
 }
