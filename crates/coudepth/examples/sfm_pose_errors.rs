@@ -15,29 +15,23 @@
 //!
 //! `cargo run --release -p coudepth --example sfm_pose_errors -- RUN [key=value ...]`
 use coudepth::data::sample::Sample;
-use coudepth::data::tensor;
 use coudepth::eval::suite::TestSet;
 use coudepth::geometry::Pose;
+use coudepth::geometry::pose::dot;
 use coudepth::train::Learner;
-use tch::{Device, Kind};
+use tch::Kind;
 
 mod common;
 use common::mean_std;
 
-/// Angle of a rotation matrix, degrees: acos((trace − 1) / 2).
-fn angle_deg(r: &[[f64; 3]; 3]) -> f64 {
-    ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
-}
-
 /// Angle between two vectors, degrees (0 when either is zero).
 fn between_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
-    let dot: f64 = (0..3).map(|i| a[i] * b[i]).sum();
     let (na, nb) = (norm(a), norm(b));
-    if na == 0.0 || nb == 0.0 { 0.0 } else { (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees() }
+    if na == 0.0 || nb == 0.0 { 0.0 } else { (dot(a, b) / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees() }
 }
 
 fn norm(a: [f64; 3]) -> f64 {
-    a.iter().map(|x| x * x).sum::<f64>().sqrt()
+    dot(a, a).sqrt()
 }
 
 /// Median of the finite values of `v` (NaN when none).
@@ -62,25 +56,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let Sample::Video(v) = s else { continue };
                 let (Some(t_from_t1), Some(gt)) = (v.t_from_t1, v.depth_t.as_ref()) else { continue };
                 let truth = t_from_t1.inverse();
-                let a = tensor::batch(&[&v.t], Device::Cpu)?;
-                let b = tensor::batch(&[&v.t1], Device::Cpu)?;
-                let (f, r, k) = tch::no_grad(|| l.poses(&a, &b, false));
-                let m: Vec<f64> = Vec::<f64>::try_from(f.to_kind(Kind::Double).flatten(0, -1))?;
-                let pred = Pose { r: [[m[0], m[1], m[2]], [m[4], m[5], m[6]], [m[8], m[9], m[10]]], t: [m[3], m[7], m[11]] };
-                // R_predᵀ · R_true: the rotation left over after undoing the prediction.
-                let mut left = [[0.0; 3]; 3];
-                for (i, row) in left.iter_mut().enumerate() {
-                    for (j, x) in row.iter_mut().enumerate() {
-                        *x = (0..3).map(|k| pred.r[k][i] * truth.r[k][j]).sum();
-                    }
-                }
-                rot_true.push(angle_deg(&truth.r));
-                rot_pred.push(angle_deg(&pred.r));
-                rot_err.push(angle_deg(&left));
-                dir_err.push(between_deg(pred.t, truth.t));
-                let (d0, d1) = tch::no_grad(|| (l.disparity(&a, false), l.disparity(&b, false)));
-                let negate = |m: &tch::Tensor| tch::Tensor::cat(&[m.narrow(2, 0, 3), -m.narrow(2, 3, 1)], 2);
                 let e = common::ExactPair::of(v)?.ok_or("a pair without exact geometry")?;
+                let (a, b) = (&e.a, &e.b);
+                let (f, r, k) = tch::no_grad(|| l.poses(a, b, false));
+                let m: Vec<f64> = Vec::<f64>::try_from(f.to_kind(Kind::Double).flatten(0, -1))?;
+                let pred = Pose::from_3x4(&m.try_into().map_err(|_| "a pose that is not 3×4")?);
+                rot_true.push(truth.rotation_angle().to_degrees());
+                rot_pred.push(pred.rotation_angle().to_degrees());
+                // R_predᵀ · R_true: the rotation left over after undoing the prediction.
+                rot_err.push(pred.inverse().compose(&truth).rotation_angle().to_degrees());
+                dir_err.push(between_deg(pred.t, truth.t));
+                let (d0, d1) = tch::no_grad(|| (l.disparity(a, false), l.disparity(b, false)));
+                let negate = |m: &tch::Tensor| tch::Tensor::cat(&[m.narrow(2, 0, 3), -m.narrow(2, 3, 1)], 2);
                 let metric = |d: &tch::Tensor, truth: &tch::Tensor| d * (truth.median() / d.median());
                 let cases = [
                     (d0.shallow_clone(), d1.shallow_clone(), k.shallow_clone(), f.shallow_clone(), r.shallow_clone()),
@@ -101,7 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     ),
                 ];
                 for (sum, (i0, i1, k, f, r)) in losses.iter_mut().zip(cases.iter()) {
-                    let lo = tch::no_grad(|| coudepth::loss::sfm::sfm_loss(&a, &b, i0, i1, k, f, r, &cfg.loss, 0.0, false, 1.0));
+                    let lo = tch::no_grad(|| coudepth::loss::sfm::sfm_loss(a, b, i0, i1, k, f, r, &cfg.loss, 0.0, false, 1.0));
                     sum[0] += lo.total.double_value(&[]);
                     sum[1] += lo.mask_fraction;
                 }
