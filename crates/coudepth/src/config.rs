@@ -423,9 +423,11 @@ pub struct PretrainConfig {
     /// of the steps).
     #[serde(default = "default_lr_schedule")]
     pub lr_schedule: LrSchedule,
-    /// Stereo only: probability that a training pair is mirrored and its views swapped
-    /// (`flip(right)` becomes the left view, `flip(left)` the right one: a valid rectified
-    /// pair of a mirrored world), drawn per sample from the run's seed. 0 = off.
+    /// Probability that a training sample is left–right mirrored, drawn per sample from the
+    /// run's seed. Stereo: the views are swapped too (`flip(right)` becomes the left view,
+    /// `flip(left)` the right one: a valid rectified pair of a mirrored world). SfM: both
+    /// frames mirrored, frame order kept, and the learned K's principal point mirrored for
+    /// that pair (`cx → W − 1 − cx`). 0 = off.
     #[serde(default)]
     pub flip_probability: f64,
 }

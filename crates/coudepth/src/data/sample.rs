@@ -147,6 +147,25 @@ pub struct VideoSample {
     pub id: String,
 }
 
+impl VideoSample {
+    /// The pair of the left–right mirrored world: both frames and depth maps mirrored, the
+    /// principal point mirrored (`cx → W − 1 − cx`, integer pixel centres) and the motion
+    /// mirrored ([`Pose::mirrored`]); the frame order stays. SfM training augmentation
+    /// (monodepth2 flips its monocular training frames).
+    pub fn mirrored(&self) -> VideoSample {
+        VideoSample {
+            t: self.t.mirrored(),
+            t1: self.t1.mirrored(),
+            depth_t: self.depth_t.as_ref().map(DepthMap::mirrored),
+            depth_t1: self.depth_t1.as_ref().map(DepthMap::mirrored),
+            k: self.k.map(|k| Intrinsics { cx: k.width as f64 - 1.0 - k.cx, ..k }),
+            t_from_t1: self.t_from_t1.as_ref().map(Pose::mirrored),
+            domain: self.domain.clone(),
+            id: format!("{} (mirrored)", self.id),
+        }
+    }
+}
+
 /// A training or test sample of either mode.
 #[derive(Clone, Debug)]
 pub enum Sample {
@@ -254,5 +273,48 @@ mod tests {
         assert!(unswapped > 2.0 * swapped, "the unswapped mirror must not match: {unswapped} vs {swapped}");
         assert_eq!(m.k.cx, 191.0 - s.k.cx);
         assert_eq!(m.mirrored().left, s.left);
+    }
+
+    #[test]
+    fn a_mirrored_video_pair_warps_with_the_mirrored_motion() {
+        // Warp frame t into frame t+1 pixel by pixel (nearest lookup) with the pair's own depth,
+        // K and motion: the mirrored pair must match as well as the original does with its
+        // mirrored K and motion, and must not with the unmirrored motion — so a wrong sign in
+        // any of the mirrored x terms shows. A shaken camera over 4 frames, so the motion has
+        // sideways and yaw parts to get wrong.
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 3, 8).with_shake(0.05);
+        let v = seq.video_pair(1, 5, 96, 64);
+        let err = |p: &VideoSample, t1_from_t: Pose| {
+            let (k, depth) = (p.k.unwrap(), p.depth_t.as_ref().unwrap());
+            let (mut sum, mut n) = (0.0, 0usize);
+            for y in 0..p.t.height {
+                for x in 0..p.t.width {
+                    let z = depth.get(x, y);
+                    if !DepthMap::valid(z) {
+                        continue;
+                    }
+                    let q = t1_from_t.apply(k.backproject(x as f64, y as f64, z as f64));
+                    let Some([u, w]) = k.project(q) else { continue };
+                    let (u, w) = (u.round(), w.round());
+                    if u < 0.0 || w < 0.0 || u >= p.t.width as f64 || w >= p.t.height as f64 {
+                        continue;
+                    }
+                    let (a, b) = (p.t.get(x, y), p.t1.get(u as u32, w as u32));
+                    sum += (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0;
+                    n += 1;
+                }
+            }
+            sum / n as f64
+        };
+        let m = v.mirrored();
+        let pose = v.t_from_t1.unwrap();
+        let original = err(&v, pose.inverse());
+        let mirrored = err(&m, m.t_from_t1.unwrap().inverse());
+        let unmirrored_motion = err(&m, pose.inverse());
+        assert!(mirrored < 1.2 * original + 0.5, "mirrored pair: {mirrored} vs original {original}");
+        assert!(unmirrored_motion > 1.5 * mirrored, "the unmirrored motion must not match: {unmirrored_motion} vs {mirrored}");
+        assert_eq!(m.k.unwrap().cx, 95.0 - v.k.unwrap().cx);
+        assert_eq!(m.mirrored().t, v.t);
+        assert_eq!(m.mirrored().t_from_t1, v.t_from_t1);
     }
 }

@@ -105,6 +105,17 @@ impl Pose {
         Pose { r: rt, t: [-t[0], -t[1], -t[2]] }
     }
 
+    /// The same motion in the left–right mirrored world: with `S = diag(−1, 1, 1)` (x → −x in
+    /// both frames, which is what mirroring the images does to camera coordinates), `S·R·S` and
+    /// `S·t`. A point `p` mapped by `self` to `q` is, mirrored, mapped to `q` mirrored.
+    pub fn mirrored(&self) -> Pose {
+        let r = &self.r;
+        Pose {
+            r: [[r[0][0], -r[0][1], -r[0][2]], [-r[1][0], r[1][1], r[1][2]], [-r[2][0], r[2][1], r[2][2]]],
+            t: [-self.t[0], self.t[1], self.t[2]],
+        }
+    }
+
     /// Row-major 4×4 matrix.
     pub fn matrix4(&self) -> [[f64; 4]; 4] {
         let r = &self.r;
@@ -218,6 +229,29 @@ mod tests {
         for i in 0..3 {
             assert!(close(ab[i], a_b[i]));
         }
+    }
+
+    #[test]
+    fn the_mirrored_pose_maps_mirrored_points() {
+        // Rotation of +30° about y (a left turn seen from above) with a translation.
+        let p = Pose::from_euler([0.0, 30f64.to_radians(), 0.0], [1.0, 2.0, 3.0]);
+        let m = p.mirrored();
+        // Hand-computed: Ry(-30°) and t = (-1, 2, 3) — the mirrored world turns the other way.
+        let expect = Pose::from_euler([0.0, -30f64.to_radians(), 0.0], [-1.0, 2.0, 3.0]);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!(close(m.r[i][j], expect.r[i][j]), "r[{i}][{j}] {} vs {}", m.r[i][j], expect.r[i][j]);
+            }
+            assert!(close(m.t[i], expect.t[i]));
+        }
+        // On a point of a general pose: mirror(p(x)) = p'(mirror(x)).
+        let g = Pose::from_euler([0.2, -0.4, 0.7], [0.3, -1.1, 2.5]);
+        let x = [0.5, -0.25, 4.0];
+        let q = g.apply(x);
+        let q2 = g.mirrored().apply([-x[0], x[1], x[2]]);
+        assert!(close(q2[0], -q[0]) && close(q2[1], q[1]) && close(q2[2], q[2]), "{q:?} vs {q2:?}");
+        // Mirroring twice is the identity.
+        assert_eq!(g.mirrored().mirrored(), g);
     }
 
     #[test]

@@ -92,6 +92,21 @@ pub fn k_tensor(k: &crate::geometry::Intrinsics, kind: Kind) -> Tensor {
     Tensor::from_slice(&flat).view([3, 3]).to_kind(kind)
 }
 
+/// Intrinsics `k` (N×3×3, pixels of a W = `width` image) with the principal point of each
+/// sample whose `mirrored` entry (N booleans) is true moved to its left–right mirror,
+/// `cx → W − 1 − cx` (integer pixel centres, as [`crate::data::VideoSample::mirrored`]); fx,
+/// fy, cy unchanged. Differentiable in `k`: a learned K serves a mirrored pair as the camera
+/// that sees the mirrored world.
+pub fn mirrored_intrinsics(k: &Tensor, mirrored: &Tensor, width: i64) -> Tensor {
+    let n = k.size()[0];
+    let cx = k.select(1, 0).select(1, 2);
+    let new_cx = (-&cx + (width - 1) as f64).where_self(&mirrored.to_device(k.device()), &cx);
+    // Only entry (0, 2) changes: add (new_cx − cx) there.
+    let at_cx =
+        Tensor::from_slice(&[0.0f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).view([1, 3, 3]).to_kind(k.kind()).to_device(k.device());
+    k + (new_cx - cx).view([n, 1, 1]) * at_cx
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,5 +201,26 @@ mod tests {
         let v = Tensor::arange(h, (Kind::Double, tch::Device::Cpu)).view([1, h, 1]).expand([1, h, w], false);
         let out = sample_at_pixels(&im, &Tensor::stack(&[u, v], 3));
         assert!((out - &im).abs().max().double_value(&[]) < 1e-12);
+    }
+
+    #[test]
+    fn mirrored_intrinsics_move_only_the_flagged_principal_points() {
+        use crate::geometry::Intrinsics;
+        let a = Intrinsics { fx: 50.0, fy: 60.0, cx: 40.0, cy: 30.0, width: 96, height: 64 };
+        let b = Intrinsics { fx: 55.0, fy: 65.0, cx: 47.5, cy: 31.5, width: 96, height: 64 };
+        let k = Tensor::stack(&[k_tensor(&a, Kind::Double), k_tensor(&b, Kind::Double)], 0).set_requires_grad(true);
+        let m = mirrored_intrinsics(&k, &Tensor::from_slice(&[true, false]), 96);
+        // By hand: 95 − 40 = 55 for the mirrored one; the centred one's 47.5 would stay 47.5 anyway.
+        let expect = [[50.0, 0.0, 55.0, 0.0, 60.0, 30.0, 0.0, 0.0, 1.0], [55.0, 0.0, 47.5, 0.0, 65.0, 31.5, 0.0, 0.0, 1.0]];
+        for (i, e) in expect.iter().enumerate() {
+            let got = Vec::<f64>::try_from(m.get(i as i64).flatten(0, -1)).unwrap();
+            assert_eq!(&got[..], &e[..], "sample {i}");
+        }
+        // d cx' / d cx = −1 where mirrored, +1 where not; the other entries pass through.
+        m.select(1, 0).select(1, 2).sum(Kind::Double).backward();
+        let g = Vec::<f64>::try_from(k.grad().flatten(0, -1)).unwrap();
+        assert_eq!(g[2], -1.0);
+        assert_eq!(g[9 + 2], 1.0);
+        assert_eq!(g.iter().map(|x| x.abs()).sum::<f64>(), 2.0);
     }
 }

@@ -7,7 +7,7 @@ use crate::config::{Config, LossConfig, Mode, ReversePose, SfmScale};
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
-use crate::geometry::warp::{k_tensor, pose_tensor};
+use crate::geometry::warp::{k_tensor, mirrored_intrinsics, pose_tensor};
 use crate::loss::sfm::sfm_loss_multiscale;
 use crate::loss::stereo::{StereoLoss, stereo_loss_multiscale};
 use crate::model::pose::PoseNet;
@@ -194,16 +194,22 @@ impl SfmLearner {
     /// with `loss.multi_scale`, [`sfm_loss_multiscale`]). `k_known` (N×3×3) replaces the
     /// learned intrinsics when `learn_intrinsics` is off; `pose_known` (`t1_from_t`,
     /// `t_from_t1`, each N×3×4, metres) replaces the predicted poses when `learn_pose` is off;
-    /// `smooth_weight` is β_s.
+    /// `smooth_weight` is β_s. `mirrored` (N booleans, or `None` for none) marks the pairs that
+    /// are left–right mirrored ([`crate::data::VideoSample::mirrored`], `pretrain.flip_probability`):
+    /// their learned K is the camera's with the principal point mirrored
+    /// ([`mirrored_intrinsics`]); a known K is taken as it is (the sample's own is already
+    /// mirrored).
     /// With the networks in training (`train`: batch statistics, BN running statistics
     /// updated) or inference mode (running statistics, nothing updated: for measuring a loss
     /// without changing the networks).
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_t(
         &self,
         t: &Tensor,
         t1: &Tensor,
         k_known: Option<&Tensor>,
         pose_known: Option<(&Tensor, &Tensor)>,
+        mirrored: Option<&Tensor>,
         smooth_weight: f64,
         train: bool,
     ) -> Result<SfmForward> {
@@ -235,6 +241,10 @@ impl SfmLearner {
             (learn_pose, learn_k) => {
                 let (f, r, k_pred) = self.poses(t, t1, train);
                 let (f, r) = if learn_pose { (f, r) } else { known_pose()? };
+                let k_pred = match mirrored {
+                    Some(m) => mirrored_intrinsics(&k_pred, m, t.size()[3]),
+                    None => k_pred,
+                };
                 (f, r, if learn_k { k_pred } else { known_k()? })
             }
         };
@@ -375,6 +385,17 @@ impl Learner {
     /// [`Self::loss`] with BN in training mode (`train`) or inference mode (the running
     /// statistics normalise and stay as they are: `online.batch_norm = "frozen"`).
     pub fn loss_t(&self, batch: &[&Sample], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
+        self.loss_mirrored(batch, &[], sfm_smooth, train)
+    }
+
+    /// [`Self::loss_t`] for a batch in which `mirrored[i]` says whether sample i is a
+    /// left–right mirrored one (pre-training's flip augmentation; empty: none is). Only SfM's
+    /// learned intrinsics need to know ([`SfmLearner::forward_t`]); a mirrored stereo pair is
+    /// a valid pair as it is.
+    pub fn loss_mirrored(&self, batch: &[&Sample], mirrored: &[bool], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
+        if !mirrored.is_empty() && mirrored.len() != batch.len() {
+            return Err(Error::Training(format!("{} mirrored flags for a batch of {}", mirrored.len(), batch.len())));
+        }
         match self {
             Learner::Stereo(l) => {
                 let lf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.left) } else { None }, "stereo")?;
@@ -409,18 +430,26 @@ impl Learner {
                     (Tensor::cat(&f, 0).to_device(l.device), Tensor::cat(&r, 0).to_device(l.device))
                 });
                 let ta = tensor::batch(&a, l.device)?;
+                let flags = mirrored.iter().any(|&m| m).then(|| Tensor::from_slice(mirrored));
                 let f = l.forward_t(
                     &ta,
                     &tensor::batch(&b, l.device)?,
                     k_known.as_ref(),
                     pose_known.as_ref().map(|(f, r)| (f, r)),
+                    flags.as_ref(),
                     sfm_smooth,
                     train,
                 )?;
-                // The intrinsics in use (batch mean) as fractions of the image size.
+                // The intrinsics in use (batch mean) as fractions of the image size, those of
+                // mirrored pairs mirrored back (the camera's own K, not the mirrored world's).
                 let (h, w) = (ta.size()[2] as f64, ta.size()[3] as f64);
+                let k_camera = match &flags {
+                    Some(m) => tch::no_grad(|| mirrored_intrinsics(&f.k, m, ta.size()[3])),
+                    None => f.k.shallow_clone(),
+                };
                 // One read (a device sync on GPUs) for all nine entries.
-                let km = Vec::<f64>::try_from(tch::no_grad(|| f.k.to_kind(Kind::Double).mean_dim(0, false, Kind::Double).flatten(0, -1)))?;
+                let km =
+                    Vec::<f64>::try_from(tch::no_grad(|| k_camera.to_kind(Kind::Double).mean_dim(0, false, Kind::Double).flatten(0, -1)))?;
                 let terms = vec![
                     ("photometric", f.loss.photo.double_value(&[])),
                     ("geometry", f.loss.geom.double_value(&[])),
@@ -616,6 +645,44 @@ mod tests {
         loss.backward();
         let grads = one.vs().variables().into_iter().filter(|(n, t)| n.starts_with("pose.") && t.grad().defined()).count();
         assert!(grads > 10, "{grads}");
+    }
+
+    /// A mirrored pair (`pretrain.flip_probability`) is warped with the learned camera K's
+    /// principal point mirrored, `cx → W − 1 − cx`, the others with K as it is; a flag list
+    /// of the wrong length is refused.
+    #[test]
+    fn a_mirrored_pair_gets_the_learned_k_mirrored() {
+        let mut cfg = Config::tiny();
+        cfg.mode = Mode::Sfm;
+        cfg.model.intrinsics_model = crate::config::IntrinsicsModel::Camera;
+        let l = Learner::new(&cfg, Device::Cpu).unwrap();
+        // Move the camera's principal point off the centre (it starts at the centre, where
+        // mirroring changes nothing).
+        let vars = l.vs().variables();
+        let camera = vars.iter().find(|(n, _)| n.ends_with("camera_k")).map(|(_, t)| t.shallow_clone()).unwrap();
+        tch::no_grad(|| camera.get(2).fill_(0.3));
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 1, 4);
+        let v = seq.video(1, 96, 64).mirrored();
+        let a = tensor::batch(&[&v.t, &v.t], Device::Cpu).unwrap();
+        let b = tensor::batch(&[&v.t1, &v.t1], Device::Cpu).unwrap();
+        let Learner::Sfm(sfm) = &l else { unreachable!() };
+        let flags = Tensor::from_slice(&[true, false]);
+        let f = tch::no_grad(|| sfm.forward_t(&a, &b, None, None, Some(&flags), 0.001, false)).unwrap();
+        let (cx_m, cx) = (f.k.double_value(&[0, 0, 2]), f.k.double_value(&[1, 0, 2]));
+        assert!(cx > 48.0, "the camera's cx should be off the centre: {cx}");
+        assert!((cx_m - (95.0 - cx)).abs() < 1e-4, "{cx_m} vs 95 − {cx}");
+        for (i, j) in [(0, 0), (1, 1), (1, 2)] {
+            assert_eq!(f.k.double_value(&[0, i, j]), f.k.double_value(&[1, i, j]), "K[{i}][{j}]");
+        }
+        let s = Sample::Video(v);
+        assert!(l.loss_mirrored(&[&s, &s], &[true], 0.001, true).is_err());
+        let (with, terms_with) = l.loss_mirrored(&[&s], &[true], 0.001, true).unwrap();
+        let (without, terms_without) = l.loss_mirrored(&[&s], &[false], 0.001, true).unwrap();
+        assert_ne!(with.double_value(&[]), without.double_value(&[]));
+        // The logged intrinsics are the camera's either way.
+        let cx_w = |t: &Terms| t.iter().find(|(n, _)| *n == "cx_w").unwrap().1;
+        assert!((cx_w(&terms_with) - cx_w(&terms_without)).abs() < 1e-6, "{terms_with:?} vs {terms_without:?}");
+        assert!((cx_w(&terms_without) - (cx + 0.5) / 96.0).abs() < 1e-6);
     }
 
     /// The multi-scale loss, stereo and SfM, trains the depth decoder's scale 1–3 heads (their

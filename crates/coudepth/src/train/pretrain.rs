@@ -15,7 +15,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-/// The RNG stream of the stereo flip augmentation (`pretrain.flip_probability`).
+/// The RNG stream of the flip augmentation (`pretrain.flip_probability`).
 const FLIP_STREAM: u64 = 0xF11F_0000_0000;
 
 /// The learning rate of (0-based) step `step` of `total` under `schedule` with base rate `lr`:
@@ -233,15 +233,18 @@ pub fn pretrain(
             let t0 = Instant::now();
             let mut owned: Vec<Sample> =
                 chunk.iter().map(|&(g, i)| if g == 0 { a.sample(i) } else { b.sample(i) }).collect::<Result<_>>()?;
+            let mut mirrored = vec![false; owned.len()];
             if cfg.pretrain.flip_probability > 0.0 {
                 // Drawn from (seed, step), not from a running stream, so a resumed run flips
                 // exactly the samples the uninterrupted one would have.
                 let mut flips = SeededRng::derive(cfg.seed, FLIP_STREAM ^ state.step as u64);
-                for s in owned.iter_mut() {
+                for (s, m) in owned.iter_mut().zip(mirrored.iter_mut()) {
                     if flips.chance(cfg.pretrain.flip_probability) {
-                        if let Sample::Stereo(x) = s {
-                            *s = Sample::Stereo(x.mirrored());
-                        }
+                        *m = true;
+                        *s = match s {
+                            Sample::Stereo(x) => Sample::Stereo(x.mirrored()),
+                            Sample::Video(x) => Sample::Video(x.mirrored()),
+                        };
                     }
                 }
             }
@@ -249,7 +252,7 @@ pub fn pretrain(
             opt.zero_grad();
             let warmup = cfg.loss.sfm_geometry_warmup;
             learner.set_geometry_scale(if warmup == 0 { 1.0 } else { (state.step as f64 / warmup as f64).min(1.0) });
-            let (loss, terms) = learner.loss(&batch, cfg.loss.sfm_smooth_pretrain)?;
+            let (loss, terms) = learner.loss_mirrored(&batch, &mirrored, cfg.loss.sfm_smooth_pretrain, true)?;
             let lv = loss.double_value(&[]);
             if !lv.is_finite() {
                 return Err(Error::Training(format!("non-finite loss at pre-training step {} ({terms:?})", state.step)));
@@ -377,11 +380,19 @@ mod tests {
         // flips logs different losses (the flips happened). All three start from one saved
         // initial network (a zero-epoch run, copied), so that tests seeding libtorch's global
         // RNG in parallel cannot change the start.
+        // Both modes: SfM mirrors its pairs too (`VideoSample::mirrored`).
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            resumed_flips_agree(mode);
+        }
+    }
+
+    fn resumed_flips_agree(mode: Mode) {
         let losses = |dir: &Path| -> Vec<String> {
             let text = std::fs::read_to_string(dir.join("pretrain.csv")).unwrap();
             text.lines().skip(1).map(|l| l.split(',').take(5).collect::<Vec<_>>().join(",")).collect()
         };
         let mut cfg = Config::tiny();
+        cfg.mode = mode;
         cfg.data.frames_per_sequence = 5;
         cfg.data.pretrain_sequences = 1;
         cfg.pretrain.batch_size = 2;
@@ -407,11 +418,11 @@ mod tests {
         pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
         cfg.pretrain.epochs = 2;
         pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
-        assert_eq!(losses(whole.path()).len(), 16);
-        assert_eq!(losses(whole.path()), losses(split.path()));
+        assert_eq!(losses(whole.path()).len(), 16, "{mode:?}");
+        assert_eq!(losses(whole.path()), losses(split.path()), "{mode:?}");
         cfg.pretrain.flip_probability = 0.0;
         pretrain(&cfg, plain.path(), None, &mut |_| {}).unwrap();
-        assert_ne!(losses(whole.path()), losses(plain.path()));
+        assert_ne!(losses(whole.path()), losses(plain.path()), "{mode:?}");
     }
 
     #[test]
