@@ -430,6 +430,12 @@ pub struct PretrainConfig {
     /// that pair (`cx → W − 1 − cx`). 0 = off.
     #[serde(default)]
     pub flip_probability: f64,
+    /// Seed of the networks' initial weights (libtorch's generator) when it should differ
+    /// from the top-level `seed`, which also builds the world and orders the samples: several
+    /// pre-trainings on one world, to tell a setting's effect from the spread of one training
+    /// path. Unset (default): the top-level `seed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_seed: Option<u64>,
 }
 
 fn default_stereo_input() -> StereoInput {
@@ -582,6 +588,11 @@ fn default_contention() -> Contention {
 }
 
 impl Config {
+    /// The seed of the networks' initial weights: `pretrain.init_seed`, else `seed`.
+    pub fn init_seed(&self) -> u64 {
+        self.pretrain.init_seed.unwrap_or(self.seed)
+    }
+
     /// The paper's setting: 256×320, ResNet18 + monodepth2 decoder.
     pub fn paper() -> Config {
         Config {
@@ -661,6 +672,7 @@ impl Config {
                 checkpoint_every: 0,
                 lr_schedule: LrSchedule::Constant,
                 flip_probability: 0.0,
+                init_seed: None,
             },
             online: OnlineConfig {
                 method: Method::Prop,
@@ -1021,6 +1033,20 @@ fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str, added: &mut V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_initial_weights_follow_init_seed_else_the_seed() {
+        let mut c = Config::tiny();
+        c.seed = 7;
+        assert_eq!(c.init_seed(), 7);
+        let text = toml::to_string(&c).unwrap();
+        assert!(!text.contains("init_seed"), "unset stays out of the file");
+        c.pretrain.init_seed = Some(11);
+        assert_eq!(c.init_seed(), 11);
+        assert_eq!(c.seed, 7);
+        let back: Config = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.init_seed(), 11);
+    }
 
     #[test]
     fn presets_validate_and_round_trip() {

@@ -323,11 +323,11 @@ impl Learner {
             Mode::Sfm => Learner::Sfm(SfmLearner::new(cfg, device)?),
         })
     }
-    /// The networks as pre-training starts them: libtorch's generator seeded with `cfg.seed`,
-    /// then [`Learner::new`]. Pre-training builds its learner here, so the evaluation's
+    /// The networks as pre-training starts them: libtorch's generator seeded with
+    /// [`Config::init_seed`] (`pretrain.init_seed`, else `cfg.seed`), then [`Learner::new`]. Pre-training builds its learner here, so the evaluation's
     /// "untrained" row is the very initialisation a run started from (its intrinsics "before").
     pub fn initial(cfg: &Config, device: Device) -> Result<Self> {
-        crate::rng::seed_torch(cfg.seed);
+        crate::rng::seed_torch(cfg.init_seed());
         Learner::new(cfg, device)
     }
     /// The parameters.

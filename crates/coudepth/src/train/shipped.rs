@@ -173,7 +173,11 @@ mod tests {
         assert!(DEMO_STEREO.differences(&cfg).unwrap().is_empty());
         cfg.data.width = 96;
         cfg.pretrain.epochs = 13;
-        assert_eq!(DEMO_STEREO.differences(&cfg).unwrap(), vec!["data.width".to_string(), "pretrain.epochs".to_string()]);
+        cfg.pretrain.init_seed = Some(cfg.seed + 1);
+        assert_eq!(
+            DEMO_STEREO.differences(&cfg).unwrap(),
+            vec!["data.width".to_string(), "pretrain.epochs".to_string(), "pretrain.init_seed".to_string()]
+        );
         let d = tempfile::tempdir().unwrap();
         assert!(DEMO_STEREO.install(&cfg, d.path()).is_err());
         assert!(!d.path().join("checkpoint").exists());
