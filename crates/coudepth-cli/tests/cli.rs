@@ -458,7 +458,8 @@ fn online_command_streams_the_online_split_in_order() {
 
 #[test]
 fn bench_profiles_the_online_steps_and_times_them_under_contention() {
-    // --profile: every phase of both modes, each timed (regulariser: a difference, so ≥ −noise).
+    // --profile: every phase of both modes, each timed (the regulariser and the stereo loss are
+    // differences of two timings, so only finite: on a busy machine one can come out below 0).
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("p.json");
     let out = ok(&["bench", "--profile", "--presets", "tiny", "--reps", "1", "--threads", "2", "--json", json.to_str().unwrap()]);
@@ -476,9 +477,19 @@ fn bench_profiles_the_online_steps_and_times_them_under_contention() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let rows = v.as_array().unwrap();
     assert_eq!(rows.len(), (7 + 2) + (6 + 1), "{out}");
-    for r in rows.iter().filter(|r| !r["phase"].as_str().unwrap().starts_with("regulariser")) {
-        assert!(r["median_ms"].as_f64().is_some_and(|x| x > 0.0), "{r}");
+    let difference = |r: &serde_json::Value| {
+        let phase = r["phase"].as_str().unwrap();
+        phase.starts_with("regulariser") || phase.starts_with("loss (L1")
+    };
+    for r in rows {
+        let ms = r["median_ms"].as_f64();
+        if difference(r) {
+            assert!(ms.is_some_and(f64::is_finite), "{r}");
+        } else {
+            assert!(ms.is_some_and(|x| x > 0.0), "{r}");
+        }
     }
+    assert_eq!(rows.iter().filter(|r| difference(r)).count(), 3, "{out}");
     // --set reaches the timed networks (here the input size, printed as H x W), and an unknown
     // key is refused, naming it.
     let out = ok(&["bench", "--profile", "--presets", "tiny", "--reps", "1", "--set", "data.height=96", "--set", "data.width=128"]);
