@@ -111,14 +111,12 @@ impl StereoSample {
     /// swapped and mirrored likewise and the principal point mirrored (`cx → W − 1 − cx` under
     /// the integer-pixel-centre convention). Stereo training augmentation (monodepth's flip).
     pub fn mirrored(&self) -> StereoSample {
-        let mut k = self.k;
-        k.cx = self.k.width as f64 - 1.0 - self.k.cx;
         StereoSample {
             left: self.right.mirrored(),
             right: self.left.mirrored(),
             depth_left: self.depth_right.as_ref().map(DepthMap::mirrored),
             depth_right: self.depth_left.as_ref().map(DepthMap::mirrored),
-            k,
+            k: self.k.mirrored(),
             baseline: self.baseline,
             domain: self.domain.clone(),
             id: format!("{} (mirrored)", self.id),
@@ -158,7 +156,7 @@ impl VideoSample {
             t1: self.t1.mirrored(),
             depth_t: self.depth_t.as_ref().map(DepthMap::mirrored),
             depth_t1: self.depth_t1.as_ref().map(DepthMap::mirrored),
-            k: self.k.map(|k| Intrinsics { cx: k.width as f64 - 1.0 - k.cx, ..k }),
+            k: self.k.as_ref().map(Intrinsics::mirrored),
             t_from_t1: self.t_from_t1.as_ref().map(Pose::mirrored),
             domain: self.domain.clone(),
             id: format!("{} (mirrored)", self.id),
@@ -176,6 +174,14 @@ pub enum Sample {
 }
 
 impl Sample {
+    /// The sample of the left–right mirrored world ([`StereoSample::mirrored`],
+    /// [`VideoSample::mirrored`]): pre-training's flip augmentation.
+    pub fn mirrored(&self) -> Sample {
+        match self {
+            Sample::Stereo(x) => Sample::Stereo(x.mirrored()),
+            Sample::Video(x) => Sample::Video(x.mirrored()),
+        }
+    }
     /// Domain / scene label.
     pub fn domain(&self) -> &str {
         match self {

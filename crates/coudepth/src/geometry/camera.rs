@@ -36,6 +36,12 @@ impl Intrinsics {
         }
     }
 
+    /// The camera of the left–right mirrored image: `cx → W − 1 − cx` (pixel centres at
+    /// integer coordinates), fx, fy, cy unchanged.
+    pub fn mirrored(&self) -> Self {
+        Intrinsics { cx: self.width as f64 - 1.0 - self.cx, ..*self }
+    }
+
     /// K for the same camera after resizing the image to `width` × `height`:
     /// with `sx = W_new / W_old`, `fx' = fx·sx` and `cx' = (cx + 0.5)·sx − 0.5` (pixel centres at
     /// integer coordinates, image edges preserved); likewise along y.

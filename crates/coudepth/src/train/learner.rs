@@ -660,7 +660,7 @@ mod tests {
         // mirroring changes nothing).
         let vars = l.vs().variables();
         let camera = vars.iter().find(|(n, _)| n.ends_with("camera_k")).map(|(_, t)| t.shallow_clone()).unwrap();
-        tch::no_grad(|| camera.get(2).fill_(0.3));
+        let _ = tch::no_grad(|| camera.get(2).fill_(0.3));
         let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 1, 4);
         let v = seq.video(1, 96, 64).mirrored();
         let a = tensor::batch(&[&v.t, &v.t], Device::Cpu).unwrap();

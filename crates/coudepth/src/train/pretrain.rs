@@ -241,10 +241,7 @@ pub fn pretrain(
                 for (s, m) in owned.iter_mut().zip(mirrored.iter_mut()) {
                     if flips.chance(cfg.pretrain.flip_probability) {
                         *m = true;
-                        *s = match s {
-                            Sample::Stereo(x) => Sample::Stereo(x.mirrored()),
-                            Sample::Video(x) => Sample::Video(x.mirrored()),
-                        };
+                        *s = s.mirrored();
                     }
                 }
             }
