@@ -430,6 +430,12 @@ pub struct PretrainConfig {
     /// that pair (`cx → W − 1 − cx`). 0 = off.
     #[serde(default)]
     pub flip_probability: f64,
+    /// Probability that a training sample's network input is colour-jittered (monodepth2's
+    /// augmentation: brightness, contrast and saturation ×[0.8, 1.2), hue ±0.1 turn, one draw
+    /// per sample for all its images, [`crate::data::augment::ColourJitter`]), drawn from the
+    /// run's seed and step. The loss still compares the un-jittered images. 0 = off.
+    #[serde(default)]
+    pub colour_jitter_probability: f64,
     /// Seed of the networks' initial weights (libtorch's generator) when it should differ
     /// from the top-level `seed`, which also builds the world and orders the samples: several
     /// pre-trainings on one world, to tell a setting's effect from the spread of one training
@@ -672,6 +678,7 @@ impl Config {
                 checkpoint_every: 0,
                 lr_schedule: LrSchedule::Constant,
                 flip_probability: 0.0,
+                colour_jitter_probability: 0.0,
                 init_seed: None,
             },
             online: OnlineConfig {
@@ -883,8 +890,13 @@ impl Config {
         if self.loss.multi_scale && self.model.network != Network::Resnet18 {
             return Err(Error::config("loss.multi_scale", "is built for the resnet18 network's decoder only"));
         }
-        if !(0.0..=1.0).contains(&self.pretrain.flip_probability) {
-            return Err(Error::config("pretrain.flip_probability", format!("must be in [0, 1], got {}", self.pretrain.flip_probability)));
+        for (k, p) in [
+            ("pretrain.flip_probability", self.pretrain.flip_probability),
+            ("pretrain.colour_jitter_probability", self.pretrain.colour_jitter_probability),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(Error::config(k, format!("must be in [0, 1], got {p}")));
+            }
         }
         let o = &self.online;
         for (k, v) in [("pretrain.lr", self.pretrain.lr), ("online.lr", o.lr)] {
@@ -1033,6 +1045,31 @@ fn merge(base: &mut toml::Value, over: &toml::Value, prefix: &str, added: &mut V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn augmentation_probabilities_outside_zero_to_one_are_refused_by_name() {
+        for (key, set) in [
+            ("pretrain.flip_probability", (|c: &mut Config, p| c.pretrain.flip_probability = p) as fn(&mut Config, f64)),
+            ("pretrain.colour_jitter_probability", |c: &mut Config, p| c.pretrain.colour_jitter_probability = p),
+        ] {
+            for p in [0.0, 0.5, 1.0] {
+                let mut c = Config::tiny();
+                set(&mut c, p);
+                assert!(c.validate().is_ok(), "{key} = {p}");
+            }
+            for p in [-0.1, 1.5, f64::NAN] {
+                let mut c = Config::tiny();
+                set(&mut c, p);
+                let e = c.validate().unwrap_err().to_string();
+                assert!(e.contains(key), "{key} = {p}: {e}");
+            }
+        }
+        // Absent from an older config file: off.
+        let mut text = toml::to_string(&Config::tiny()).unwrap();
+        text = text.lines().filter(|l| !l.starts_with("colour_jitter_probability")).collect::<Vec<_>>().join("\n");
+        let back: Config = toml::from_str(&text).unwrap();
+        assert_eq!(back.pretrain.colour_jitter_probability, 0.0);
+    }
 
     #[test]
     fn the_initial_weights_follow_init_seed_else_the_seed() {

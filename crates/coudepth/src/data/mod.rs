@@ -1,5 +1,6 @@
 //! Data: samples, the synthetic world, image/depth I/O, on-disk layouts, streams and splits.
 
+pub mod augment;
 pub mod folder;
 pub mod groups;
 pub mod io;

@@ -119,7 +119,7 @@ pub fn adapt_on_frames(l: &SfmLearner, frames: &[Frame], size: (u32, u32), steps
     let mean_loss = || -> Result<f64> {
         let mut sum = 0.0;
         for i in 0..x.len() - 1 {
-            sum += tch::no_grad(|| l.forward_t(&x[i], &x[i + 1], None, None, None, smooth, false))?.loss.total.double_value(&[]);
+            sum += tch::no_grad(|| l.forward_t(&x[i], &x[i + 1], None, None, None, None, smooth, false))?.loss.total.double_value(&[]);
         }
         Ok(sum / (x.len() - 1) as f64)
     };
@@ -128,7 +128,7 @@ pub fn adapt_on_frames(l: &SfmLearner, frames: &[Frame], size: (u32, u32), steps
     for s in 0..steps {
         let i = s % (x.len() - 1);
         opt.zero_grad();
-        l.forward_t(&x[i], &x[i + 1], None, None, None, smooth, true)?.loss.total.backward();
+        l.forward_t(&x[i], &x[i + 1], None, None, None, None, smooth, true)?.loss.total.backward();
         opt.step();
     }
     Ok((before, mean_loss()?))

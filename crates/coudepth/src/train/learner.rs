@@ -4,6 +4,7 @@
 //! written once.
 
 use crate::config::{Config, LossConfig, Mode, ReversePose, SfmScale};
+use crate::data::augment::{ColourJitter, colour_jittered};
 use crate::data::sample::{DepthMap, Frame, Sample, StereoSample, VideoSample};
 use crate::data::tensor;
 use crate::error::{Error, Result};
@@ -68,11 +69,19 @@ impl StereoLearner {
     /// updated) or inference mode (running statistics, nothing updated; gradients still reach
     /// every weight, γ and β included). `left`, `right`: N×3×H×W, normalised.
     pub fn loss_t(&self, left: &Tensor, right: &Tensor, train: bool) -> StereoLoss {
+        self.loss_inputs_t(left, right, None, train)
+    }
+
+    /// [`Self::loss_t`] with the network fed `inputs` (left, right; N×3×H×W, normalised: the
+    /// colour-jittered views of pre-training's augmentation) instead of the views the loss
+    /// compares (`None`: the same).
+    pub fn loss_inputs_t(&self, left: &Tensor, right: &Tensor, inputs: Option<(&Tensor, &Tensor)>, train: bool) -> StereoLoss {
+        let (il, ir) = inputs.unwrap_or((left, right));
         let disps = if self.loss_cfg.multi_scale {
-            let x = Tensor::cat(&[left, right], 1);
+            let x = Tensor::cat(&[il, ir], 1);
             self.net.forward_scales_t(&x, train).iter().map(|s| stereo_disparity(s, self.max_disp)).collect()
         } else {
-            vec![self.disparity(left, right, train)]
+            vec![self.disparity(il, ir, train)]
         };
         stereo_loss_multiscale(left, right, &disps, &self.loss_cfg)
     }
@@ -198,7 +207,9 @@ impl SfmLearner {
     /// are left–right mirrored ([`crate::data::VideoSample::mirrored`], `pretrain.flip_probability`):
     /// their learned K is the camera's with the principal point mirrored
     /// ([`mirrored_intrinsics`]); a known K is taken as it is (the sample's own is already
-    /// mirrored).
+    /// mirrored). `inputs` (N×3×H×W each, normalised), when given, are what the depth and
+    /// pose networks see in place of `t`, `t1` (the colour-jittered frames of pre-training's
+    /// augmentation); the loss still compares `t` and `t1`.
     /// With the networks in training (`train`: batch statistics, BN running statistics
     /// updated) or inference mode (running statistics, nothing updated: for measuring a loss
     /// without changing the networks).
@@ -207,16 +218,18 @@ impl SfmLearner {
         &self,
         t: &Tensor,
         t1: &Tensor,
+        inputs: Option<(&Tensor, &Tensor)>,
         k_known: Option<&Tensor>,
         pose_known: Option<(&Tensor, &Tensor)>,
         mirrored: Option<&Tensor>,
         smooth_weight: f64,
         train: bool,
     ) -> Result<SfmForward> {
+        let (it, it1) = inputs.unwrap_or((t, t1));
         let (disps_t, disps_t1): (Vec<Tensor>, Vec<Tensor>) = self
-            .disparities(t, train)
+            .disparities(it, train)
             .into_iter()
-            .zip(self.disparities(t1, train))
+            .zip(self.disparities(it1, train))
             .map(|(a, b)| match self.scale {
                 SfmScale::Free => (a, b),
                 SfmScale::PairMean => pair_mean_normalised(&a, &b),
@@ -239,7 +252,7 @@ impl SfmLearner {
                 (a, b, known_k()?)
             }
             (learn_pose, learn_k) => {
-                let (f, r, k_pred) = self.poses(t, t1, train);
+                let (f, r, k_pred) = self.poses(it, it1, train);
                 let (f, r) = if learn_pose { (f, r) } else { known_pose()? };
                 let k_pred = match mirrored {
                     Some(m) => mirrored_intrinsics(&k_pred, m, t.size()[3]),
@@ -393,14 +406,38 @@ impl Learner {
     /// learned intrinsics need to know ([`SfmLearner::forward_t`]); a mirrored stereo pair is
     /// a valid pair as it is.
     pub fn loss_mirrored(&self, batch: &[&Sample], mirrored: &[bool], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
+        self.loss_augmented(batch, mirrored, &[], sfm_smooth, train)
+    }
+
+    /// [`Self::loss_mirrored`] with `colour[i]` the colour jitter of sample i's network input
+    /// (pre-training's `pretrain.colour_jitter_probability`; `None` or an empty slice: none),
+    /// the same for both images of the sample. The networks see the jittered images; the loss
+    /// compares the sample's own.
+    pub fn loss_augmented(
+        &self,
+        batch: &[&Sample],
+        mirrored: &[bool],
+        colour: &[Option<ColourJitter>],
+        sfm_smooth: f64,
+        train: bool,
+    ) -> Result<(Tensor, Terms)> {
         if !mirrored.is_empty() && mirrored.len() != batch.len() {
             return Err(Error::Training(format!("{} mirrored flags for a batch of {}", mirrored.len(), batch.len())));
         }
+        if !colour.is_empty() && colour.len() != batch.len() {
+            return Err(Error::Training(format!("{} colour jitters for a batch of {}", colour.len(), batch.len())));
+        }
+        // The networks' inputs: the images jittered, when any sample is.
+        let jittered = |a: &Tensor, b: &Tensor| -> Result<Option<(Tensor, Tensor)>> {
+            if colour.iter().any(Option::is_some) { Ok(Some((colour_jittered(a, colour)?, colour_jittered(b, colour)?))) } else { Ok(None) }
+        };
         match self {
             Learner::Stereo(l) => {
                 let lf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.left) } else { None }, "stereo")?;
                 let rf = frames(batch, |s| if let Sample::Stereo(x) = s { Some(&x.right) } else { None }, "stereo")?;
-                let loss = l.loss_t(&tensor::batch(&lf, l.device)?, &tensor::batch(&rf, l.device)?, train);
+                let (lt, rt) = (tensor::batch(&lf, l.device)?, tensor::batch(&rf, l.device)?);
+                let inputs = jittered(&lt, &rt)?;
+                let loss = l.loss_inputs_t(&lt, &rt, inputs.as_ref().map(|(a, b)| (a, b)), train);
                 let terms = vec![("photometric", loss.photometric.double_value(&[])), ("smoothness", loss.smoothness.double_value(&[]))];
                 Ok((loss.total, terms))
             }
@@ -429,11 +466,13 @@ impl Learner {
                     let (f, r): (Vec<Tensor>, Vec<Tensor>) = v.into_iter().unzip();
                     (Tensor::cat(&f, 0).to_device(l.device), Tensor::cat(&r, 0).to_device(l.device))
                 });
-                let ta = tensor::batch(&a, l.device)?;
+                let (ta, tb) = (tensor::batch(&a, l.device)?, tensor::batch(&b, l.device)?);
+                let inputs = jittered(&ta, &tb)?;
                 let flags = mirrored.iter().any(|&m| m).then(|| Tensor::from_slice(mirrored));
                 let f = l.forward_t(
                     &ta,
-                    &tensor::batch(&b, l.device)?,
+                    &tb,
+                    inputs.as_ref().map(|(a, b)| (a, b)),
                     k_known.as_ref(),
                     pose_known.as_ref().map(|(f, r)| (f, r)),
                     flags.as_ref(),
@@ -667,7 +706,7 @@ mod tests {
         let b = tensor::batch(&[&v.t1, &v.t1], Device::Cpu).unwrap();
         let Learner::Sfm(sfm) = &l else { unreachable!() };
         let flags = Tensor::from_slice(&[true, false]);
-        let f = tch::no_grad(|| sfm.forward_t(&a, &b, None, None, Some(&flags), 0.001, false)).unwrap();
+        let f = tch::no_grad(|| sfm.forward_t(&a, &b, None, None, None, Some(&flags), 0.001, false)).unwrap();
         let (cx_m, cx) = (f.k.double_value(&[0, 0, 2]), f.k.double_value(&[1, 0, 2]));
         assert!(cx > 48.0, "the camera's cx should be off the centre: {cx}");
         assert!((cx_m - (95.0 - cx)).abs() < 1e-4, "{cx_m} vs 95 − {cx}");
@@ -683,6 +722,74 @@ mod tests {
         let cx_w = |t: &Terms| t.iter().find(|(n, _)| *n == "cx_w").unwrap().1;
         assert!((cx_w(&terms_with) - cx_w(&terms_without)).abs() < 1e-6, "{terms_with:?} vs {terms_without:?}");
         assert!((cx_w(&terms_without) - (cx + 0.5) / 96.0).abs() < 1e-6);
+    }
+
+    /// Colour jitter changes what the networks see, not what the loss compares: the
+    /// augmented loss is the loss of the original images at the disparity (and pose) predicted
+    /// from the jittered ones, built here from the pieces (the same ops: equal to the bit in
+    /// every try; an untrained network's loss moves by 5e-5 to 1e-2 with the jitter, whence
+    /// the 1e-6 guards); no jitter is the plain loss. (The
+    /// identity jitter moves the input by float rounding only, `data::augment`'s tests; SfM's
+    /// auto-mask turns that into ~1e-4 of an untrained network's loss, so it is not compared here.)
+    #[test]
+    fn the_networks_see_the_jittered_images_and_the_loss_compares_the_originals() {
+        let seq = crate::data::synthetic::Sequence::new(crate::data::synthetic::Domain::parse("city").unwrap(), 3, 4);
+        let j = ColourJitter { brightness: 1.15, contrast: 0.85, saturation: 1.2, hue: 0.08 };
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            let mut cfg = Config::tiny();
+            cfg.mode = mode;
+            let l = Learner::new(&cfg, Device::Cpu).unwrap();
+            let s = match mode {
+                Mode::Stereo => Sample::Stereo(seq.stereo(1, 96, 64)),
+                Mode::Sfm => Sample::Video(seq.video(1, 96, 64)),
+            };
+            let (a, b) = match &s {
+                Sample::Stereo(x) => (&x.left, &x.right),
+                Sample::Video(x) => (&x.t, &x.t1),
+            };
+            let (ta, tb) = (tensor::batch(&[a], Device::Cpu).unwrap(), tensor::batch(&[b], Device::Cpu).unwrap());
+            let (ja, jb) = (colour_jittered(&ta, &[Some(j)]).unwrap(), colour_jittered(&tb, &[Some(j)]).unwrap());
+            // By hand: originals compared at the jittered images' prediction, and (for the
+            // difference) the jittered images compared at their own.
+            let (by_hand, on_jittered) = tch::no_grad(|| match &l {
+                Learner::Stereo(st) => {
+                    let d = vec![st.disparity(&ja, &jb, false)];
+                    let own = stereo_loss_multiscale(&ja, &jb, &d, &st.loss_cfg).total.double_value(&[]);
+                    (stereo_loss_multiscale(&ta, &tb, &d, &st.loss_cfg).total.double_value(&[]), own)
+                }
+                Learner::Sfm(sf) => {
+                    let (it, it1) = (sf.disparity(&ja, false), sf.disparity(&jb, false));
+                    let (f, r, k) = sf.poses(&ja, &jb, false);
+                    let loss = |x: &Tensor, y: &Tensor| {
+                        sfm_loss_multiscale(
+                            x,
+                            y,
+                            &[it.shallow_clone()],
+                            &[it1.shallow_clone()],
+                            &k,
+                            &f,
+                            &r,
+                            &sf.loss_cfg,
+                            0.001,
+                            sf.loss_cfg.sfm_smooth_on_depth,
+                            1.0,
+                        )
+                        .total
+                        .double_value(&[])
+                    };
+                    (loss(&ta, &tb), loss(&ja, &jb))
+                }
+            });
+            let total =
+                |c: &[Option<ColourJitter>]| tch::no_grad(|| l.loss_augmented(&[&s], &[], c, 0.001, false)).unwrap().0.double_value(&[]);
+            let augmented = total(&[Some(j)]);
+            assert!((augmented - by_hand).abs() < 1e-9, "{mode:?}: {augmented} vs {by_hand}");
+            assert!((augmented - on_jittered).abs() > 1e-6, "{mode:?}: the loss must compare the originals ({augmented} vs {on_jittered})");
+            let plain = total(&[]);
+            assert!((augmented - plain).abs() > 1e-6, "{mode:?}: the jitter must reach the networks ({augmented} vs {plain})");
+            assert_eq!(total(&[None]), plain, "{mode:?}");
+            assert!(l.loss_augmented(&[&s], &[], &[None, None], 0.001, false).is_err(), "one jitter per sample");
+        }
     }
 
     /// The multi-scale loss, stereo and SfM, trains the depth decoder's scale 1–3 heads (their

@@ -6,6 +6,7 @@ use super::checkpoint::{self, State};
 use super::learner::Learner;
 use crate::config::{Config, LrSchedule, Mode};
 use crate::continual::LossTracker;
+use crate::data::augment::ColourJitter;
 use crate::data::sample::Sample;
 use crate::data::sets::SampleSet;
 use crate::data::splits::{self, Group, Split, World};
@@ -17,6 +18,8 @@ use std::time::Instant;
 
 /// The RNG stream of the flip augmentation (`pretrain.flip_probability`).
 const FLIP_STREAM: u64 = 0xF11F_0000_0000;
+/// The RNG stream of the colour augmentation (`pretrain.colour_jitter_probability`).
+const COLOUR_STREAM: u64 = 0xC010_0000_0000;
 
 /// The learning rate of (0-based) step `step` of `total` under `schedule` with base rate `lr`:
 /// `step` keeps `lr` for the first ⌈0.75·total⌉ steps and uses `lr`/10 after them.
@@ -245,11 +248,19 @@ pub fn pretrain(
                     }
                 }
             }
+            let mut colour = Vec::new();
+            if cfg.pretrain.colour_jitter_probability > 0.0 {
+                // Per (seed, step) like the flips: a resumed run jitters what the uninterrupted one would.
+                let mut draws = SeededRng::derive(cfg.seed, COLOUR_STREAM ^ state.step as u64);
+                colour = (0..owned.len())
+                    .map(|_| draws.chance(cfg.pretrain.colour_jitter_probability).then(|| ColourJitter::draw(&mut draws)))
+                    .collect();
+            }
             let batch: Vec<&Sample> = owned.iter().collect();
             opt.zero_grad();
             let warmup = cfg.loss.sfm_geometry_warmup;
             learner.set_geometry_scale(if warmup == 0 { 1.0 } else { (state.step as f64 / warmup as f64).min(1.0) });
-            let (loss, terms) = learner.loss_mirrored(&batch, &mirrored, cfg.loss.sfm_smooth_pretrain, true)?;
+            let (loss, terms) = learner.loss_augmented(&batch, &mirrored, &colour, cfg.loss.sfm_smooth_pretrain, true)?;
             let lv = loss.double_value(&[]);
             if !lv.is_finite() {
                 return Err(Error::Training(format!("non-finite loss at pre-training step {} ({terms:?})", state.step)));
@@ -379,11 +390,21 @@ mod tests {
         // RNG in parallel cannot change the start.
         // Both modes: SfM mirrors its pairs too (`VideoSample::mirrored`).
         for mode in [Mode::Stereo, Mode::Sfm] {
-            resumed_flips_agree(mode);
+            resumed_augmentation_agrees(mode, |c, p| c.pretrain.flip_probability = p);
         }
     }
 
-    fn resumed_flips_agree(mode: Mode) {
+    #[test]
+    fn a_resumed_colour_jitter_run_jitters_what_the_uninterrupted_one_jitters() {
+        // As the flips: colour jitter drawn from (seed, step), both modes.
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            resumed_augmentation_agrees(mode, |c, p| c.pretrain.colour_jitter_probability = p);
+        }
+    }
+
+    /// Whole, resumed and un-augmented runs of `mode` with an augmentation whose probability
+    /// `set` sets.
+    fn resumed_augmentation_agrees(mode: Mode, set: fn(&mut Config, f64)) {
         let losses = |dir: &Path| -> Vec<String> {
             let text = std::fs::read_to_string(dir.join("pretrain.csv")).unwrap();
             text.lines().skip(1).map(|l| l.split(',').take(5).collect::<Vec<_>>().join(",")).collect()
@@ -393,7 +414,7 @@ mod tests {
         cfg.data.frames_per_sequence = 5;
         cfg.data.pretrain_sequences = 1;
         cfg.pretrain.batch_size = 2;
-        cfg.pretrain.flip_probability = 0.5;
+        set(&mut cfg, 0.5);
         cfg.runtime.under_contention = crate::config::Contention::Keep;
         cfg.pretrain.epochs = 0;
         let init = tempfile::tempdir().unwrap();
@@ -417,7 +438,7 @@ mod tests {
         pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
         assert_eq!(losses(whole.path()).len(), 16, "{mode:?}");
         assert_eq!(losses(whole.path()), losses(split.path()), "{mode:?}");
-        cfg.pretrain.flip_probability = 0.0;
+        set(&mut cfg, 0.0);
         pretrain(&cfg, plain.path(), None, &mut |_| {}).unwrap();
         assert_ne!(losses(whole.path()), losses(plain.path()), "{mode:?}");
     }
