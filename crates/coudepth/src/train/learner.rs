@@ -398,21 +398,16 @@ impl Learner {
     /// [`Self::loss`] with BN in training mode (`train`) or inference mode (the running
     /// statistics normalise and stay as they are: `online.batch_norm = "frozen"`).
     pub fn loss_t(&self, batch: &[&Sample], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
-        self.loss_mirrored(batch, &[], sfm_smooth, train)
+        self.loss_augmented(batch, &[], &[], sfm_smooth, train)
     }
 
-    /// [`Self::loss_t`] for a batch in which `mirrored[i]` says whether sample i is a
-    /// left–right mirrored one (pre-training's flip augmentation; empty: none is). Only SfM's
-    /// learned intrinsics need to know ([`SfmLearner::forward_t`]); a mirrored stereo pair is
-    /// a valid pair as it is.
-    pub fn loss_mirrored(&self, batch: &[&Sample], mirrored: &[bool], sfm_smooth: f64, train: bool) -> Result<(Tensor, Terms)> {
-        self.loss_augmented(batch, mirrored, &[], sfm_smooth, train)
-    }
-
-    /// [`Self::loss_mirrored`] with `colour[i]` the colour jitter of sample i's network input
-    /// (pre-training's `pretrain.colour_jitter_probability`; `None` or an empty slice: none),
-    /// the same for both images of the sample. The networks see the jittered images; the loss
-    /// compares the sample's own.
+    /// [`Self::loss_t`] for an augmented batch (pre-training's): `mirrored[i]` says whether
+    /// sample i is a left–right mirrored one (`pretrain.flip_probability`; empty: none is; only
+    /// SfM's learned intrinsics need to know, [`SfmLearner::forward_t`]; a mirrored stereo pair
+    /// is a valid pair as it is), and `colour[i]` is the colour jitter of sample i's network
+    /// input (`pretrain.colour_jitter_probability`; `None` or an empty slice: none), the same
+    /// for both images of the sample. The networks see the jittered images; the loss compares
+    /// the sample's own.
     pub fn loss_augmented(
         &self,
         batch: &[&Sample],
@@ -714,9 +709,9 @@ mod tests {
             assert_eq!(f.k.double_value(&[0, i, j]), f.k.double_value(&[1, i, j]), "K[{i}][{j}]");
         }
         let s = Sample::Video(v);
-        assert!(l.loss_mirrored(&[&s, &s], &[true], 0.001, true).is_err());
-        let (with, terms_with) = l.loss_mirrored(&[&s], &[true], 0.001, true).unwrap();
-        let (without, terms_without) = l.loss_mirrored(&[&s], &[false], 0.001, true).unwrap();
+        assert!(l.loss_augmented(&[&s, &s], &[true], &[], 0.001, true).is_err());
+        let (with, terms_with) = l.loss_augmented(&[&s], &[true], &[], 0.001, true).unwrap();
+        let (without, terms_without) = l.loss_augmented(&[&s], &[false], &[], 0.001, true).unwrap();
         assert_ne!(with.double_value(&[]), without.double_value(&[]));
         // The logged intrinsics are the camera's either way.
         let cx_w = |t: &Terms| t.iter().find(|(n, _)| *n == "cx_w").unwrap().1;
