@@ -3,7 +3,7 @@
 //! (`weights/demo-stereo/`) gives metric AbsRel ≤ 0.15 outdoors, far below a constant depth, the
 //! untrained network and the mean depth map of the pre-training frames (what image position
 //! alone tells); the SfM network (`weights/demo-sfm/`, learned pose and K) gives median-scaled
-//! AbsRel ≤ 0.7× the constant's outdoors and indoors (0.54× and 0.66×), below the mean map
+//! AbsRel ≤ 0.7× the constant's outdoors and indoors (0.53× and 0.60×), below the mean map
 //! and the untrained network on both.
 
 use coudepth::config::Group;
@@ -38,9 +38,9 @@ fn the_shipped_stereo_network_beats_0_15_outdoors_and_every_baseline() {
 #[test]
 fn the_shipped_sfm_network_learns_depth_beyond_the_layout_outdoors_and_indoors() {
     let scores = evaluate(DEMO_SFM, &[Group::Outdoor, Group::Indoor]);
-    // Issue 17, must-show 2: 0.7× the constant on both. Measured when shipped (AMX Xeon):
-    // outdoor 0.2748 against 0.5079 (0.541×), indoor 0.1760 against 0.2669 (0.659×); mean map
-    // 0.3427 / 0.2200, untrained 0.6043 / 0.3062. Other CPU classes move the third decimal.
+    // Issue 17, must-show 2: 0.7× the constant on both. Measured when shipped (AMD EPYC):
+    // outdoor 0.2701 against 0.5079 (0.532×), indoor 0.1597 against 0.2669 (0.598×); mean map
+    // 0.3479 / 0.2124, untrained 0.6043 / 0.3062. Other CPU classes move the third decimal.
     for group in ["outdoor", "indoor"] {
         let abs_rel = |row: &str| scores(row, group);
         let (shipped, constant, untrained, mean_map) = (abs_rel("shipped"), abs_rel("constant"), abs_rel("untrained"), abs_rel("mean map"));

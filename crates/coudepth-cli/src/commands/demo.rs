@@ -25,7 +25,7 @@ pub struct Args {
     only: Option<coudepth::Mode>,
     /// Pre-train both networks here instead of starting from the weights shipped in
     /// `weights/demo-stereo/` and `weights/demo-sfm/` (which this produced; on 2 CPU cores
-    /// 15–28 min more for stereo, 871 s and 1678 s measured on two days, and about 20 min for
+    /// 15–28 min more for stereo, 871 s and 1678 s measured on two days, and about 25 min for
     /// SfM).
     #[arg(long)]
     from_scratch: bool,
@@ -89,7 +89,7 @@ fn shipped_start(mode: coudepth::Mode, spec: &Spec, out: &std::path::Path, from_
     use coudepth::train::shipped::{DEMO_SFM, DEMO_STEREO};
     let (shipped, what, minutes) = match mode {
         coudepth::Mode::Stereo => (DEMO_STEREO, "Stereo", "15–28 min"),
-        coudepth::Mode::Sfm => (DEMO_SFM, "SfM", "about 20 min"),
+        coudepth::Mode::Sfm => (DEMO_SFM, "SfM", "about 25 min"),
     };
     let name = mode.name();
     let pre = out.join("pretrain");
