@@ -177,6 +177,8 @@ pub fn run(spec: &Spec, out: &Path, on_event: &mut dyn FnMut(Event)) -> Result<O
     on_event(Event::Evaluating("pretrained"));
     let sets = test_sets(&cfg)?;
     let none = eval_pair(&cfg, &learner, &sets)?;
+    crate::eval::suite::warn_if_collapsed("pretrained", cfg.data.online_group.name(), &none.0);
+    crate::eval::suite::warn_if_collapsed("pretrained", cfg.data.other_group.name(), &none.1);
     on_event(Event::Evaluating("baselines"));
     let mut baselines = Vec::new();
     for (name, row) in crate::eval::suite::baseline_rows(&cfg, &sets, learner.device())? {

@@ -27,6 +27,36 @@ pub struct EvalResult {
     /// ground-truth pixel inside the protocol's range and crop (e.g. an empty scan).
     #[serde(default)]
     pub dropped: usize,
+    /// How much the depth varies within a frame, prediction against truth (0 / 0 in results
+    /// written before it was measured).
+    #[serde(default)]
+    pub spread: Spread,
+}
+
+/// The within-frame spread of depth, [`metrics::log_std`] of each frame's scored pixels,
+/// averaged over the frames: what tells a network that predicts one depth for every pixel (a
+/// collapsed one, whose metrics are those of a constant depth) from one that predicts a scene.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Mean per-frame std of ln(predicted depth), after the protocol's scaling and clamping.
+    pub pred: f64,
+    /// Mean per-frame std of ln(ground-truth depth) on the same pixels.
+    pub gt: f64,
+}
+
+/// A prediction whose within-frame spread is under this fraction of the truth's counts as
+/// collapsed to a constant depth ([`EvalResult::collapsed`]). The SfM networks that collapsed
+/// in this project's pre-trainings had 0.000 against the truth's 0.318; a network that only
+/// flattens the scene (0.099 against 0.318, README "What flattens SfM depth") is not flagged.
+pub const COLLAPSED_SPREAD: f64 = 0.1;
+
+impl EvalResult {
+    /// Whether the predictor gave (nearly) one depth for every pixel of a frame: its mean
+    /// within-frame spread under [`COLLAPSED_SPREAD`] × the truth's. False when the truth's
+    /// spread is unknown (0).
+    pub fn collapsed(&self) -> bool {
+        self.spread.gt > 0.0 && self.spread.pred < COLLAPSED_SPREAD * self.spread.gt
+    }
 }
 
 /// The protocol for a test group under `cfg` (outdoor caps 80 m with the Garg crop, indoor
@@ -52,6 +82,7 @@ pub fn evaluate(
     let mut all = Vec::new();
     let mut by_domain: BTreeMap<String, Vec<Metrics>> = BTreeMap::new();
     let mut dropped = 0;
+    let mut spread_sum = Spread::default();
     for s in samples {
         let Some(gt) = s.gt(stereo_left) else {
             tracing::debug!("{}: no ground truth, left out of the evaluation", s.id());
@@ -59,7 +90,12 @@ pub fn evaluate(
             continue;
         };
         let pred = predict(s)?;
-        if let Some((m, _)) = metrics::frame_metrics(&pred, gt, protocol) {
+        if let Some(m) = metrics::frame_pairs(&pred, gt, protocol).and_then(|(d, g, _)| {
+            let m = Metrics::compute(&d, &g)?;
+            spread_sum.pred += metrics::log_std(&d);
+            spread_sum.gt += metrics::log_std(&g);
+            Some(m)
+        }) {
             all.push(m);
             by_domain.entry(s.domain().to_string()).or_default().push(m);
         } else {
@@ -72,6 +108,7 @@ pub fn evaluate(
         per_domain: by_domain.into_iter().filter_map(|(k, v)| Metrics::mean(&v).map(|m| (k, m))).collect(),
         frames: all.len(),
         dropped,
+        spread: Spread { pred: spread_sum.pred / all.len().max(1) as f64, gt: spread_sum.gt / all.len().max(1) as f64 },
     })
 }
 
@@ -205,6 +242,37 @@ mod tests {
         assert!((m.data[0] - 2.0).abs() < 1e-5 && (m.data[1] - 8.0).abs() < 1e-4, "{:?}", m.data);
         // No valid depth anywhere: no baseline.
         assert!(mean_depth_map(&[with_depth([0.0, 0.0])], false, 80.0).is_none());
+    }
+
+    #[test]
+    fn a_constant_prediction_is_collapsed_and_the_truth_is_not() {
+        // Two frames, truths (2 m, 8 m) and (1 m, 1 m): their ln spreads are ln 2 and 0, so
+        // the truth's mean spread is ln(2)/2. Median-scaled as SfM is scored.
+        let frames = [with_depth([2.0, 8.0]), with_depth([1.0, 1.0])];
+        let p = Protocol { min_depth: 1e-3, max_depth: 80.0, garg_crop: false, median_scaling: true, clamp: true };
+        let constant = evaluate(&frames, &p, false, &mut |_| Ok(DepthMap { width: 2, height: 1, data: vec![5.0, 5.0] })).unwrap();
+        assert!((constant.spread.gt - 2f64.ln() / 2.0).abs() < 1e-6, "{:?}", constant.spread);
+        assert!(constant.spread.pred.abs() < 1e-12 && constant.collapsed(), "{:?}", constant.spread);
+        // The truth itself (at any scale) spreads as the truth does.
+        let truth = evaluate(&frames, &p, false, &mut |s| {
+            let g = s.gt(false).cloned().unwrap();
+            Ok(DepthMap { data: g.data.iter().map(|d| 3.0 * d).collect(), ..g })
+        })
+        .unwrap();
+        assert!((truth.spread.pred - truth.spread.gt).abs() < 1e-6 && !truth.collapsed(), "{:?}", truth.spread);
+        // A prediction at 0.2 × the truth's spread (depth = g^0.2) is flat, not collapsed;
+        // at 0.05 × it is collapsed.
+        for (power, want) in [(0.2f32, false), (0.05, true)] {
+            let r = evaluate(&frames, &p, false, &mut |s| {
+                let g = s.gt(false).cloned().unwrap();
+                Ok(DepthMap { data: g.data.iter().map(|d| d.powf(power)).collect(), ..g })
+            })
+            .unwrap();
+            assert!((r.spread.pred - power as f64 * r.spread.gt).abs() < 1e-6, "{power}: {:?}", r.spread);
+            assert_eq!(r.collapsed(), want, "{power}: {:?}", r.spread);
+        }
+        // Results written before the spread was measured (0 / 0) are not called collapsed.
+        assert!(!EvalResult::default().collapsed());
     }
 
     #[test]

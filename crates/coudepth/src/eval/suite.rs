@@ -58,9 +58,25 @@ pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], base
         suite.rows.extend(baseline_rows(cfg, sets, device)?);
     }
     for (name, l) in learners {
-        suite.rows.push((name.to_string(), eval_rows(cfg, l, sets)?));
+        let row = eval_rows(cfg, l, sets)?;
+        for (set, r) in &row {
+            warn_if_collapsed(name, set, r);
+        }
+        suite.rows.push((name.to_string(), row));
     }
     Ok(suite)
+}
+
+/// Logs a warning when the network `name` has collapsed to a constant depth on test set `set`
+/// ([`EvalResult::collapsed`]): its metrics there are then a constant depth's.
+pub fn warn_if_collapsed(name: &str, set: &str, r: &EvalResult) {
+    if r.collapsed() {
+        tracing::warn!(
+            "`{name}` predicts one depth for every pixel on the `{set}` test set (within-frame std of ln depth {:.3} against the truth's {:.3}): the network has collapsed to a constant depth",
+            r.spread.pred,
+            r.spread.gt
+        );
+    }
 }
 
 /// Pre-training frames the mean-map baseline averages, evenly spaced over the split (the

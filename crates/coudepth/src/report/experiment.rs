@@ -71,6 +71,24 @@ pub fn write_comparison(spec_name: &str, outcomes: &[(String, &Outcome)], out: &
     Ok(md)
 }
 
+/// A line for each of the TDP and NDP test sets (`none` = the pre-trained model's results on
+/// them, in that order) on which the pre-trained model has collapsed to a constant depth
+/// ([`crate::eval::EvalResult::collapsed`]): every method starts from it, so the set's numbers
+/// are a constant depth's before online learning, and what follows is not forgetting of a scene.
+pub fn pretrained_collapse_lines(none: &(crate::eval::EvalResult, crate::eval::EvalResult)) -> String {
+    let mut md = String::new();
+    for (set, r) in [("TDP", &none.0), ("NDP", &none.1)] {
+        if r.collapsed() {
+            let _ = write!(
+                md,
+                "**The pre-trained model predicts one depth for every pixel of a {set} frame** (within-frame std of ln depth {:.3} against the truth's {:.3}): it has collapsed to a constant depth there, so every method starts from a constant on that set, and its {set} numbers do not measure forgetting of a learned scene.\n\n",
+                r.spread.pred, r.spread.gt
+            );
+        }
+    }
+    md
+}
+
 /// Writes the report of `o` (run in `out` with config `cfg`) and returns its markdown.
 pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
     let sp = &o.spec;
@@ -108,6 +126,7 @@ pub fn write(o: &Outcome, cfg: &Config, out: &Path) -> Result<String> {
             rows.push((format!("{name} (baseline)"), t.mean, Metrics::default(), n.mean, Metrics::default(), 1));
         }
     }
+    md.push_str(&pretrained_collapse_lines(&o.none));
     md.push_str("## TDP\n\n");
     md.push_str(&metric_table(&rows.iter().map(|r| (r.0.clone(), r.1, r.2, r.5)).collect::<Vec<_>>()));
     md.push_str("\n## NDP\n\n");
@@ -422,4 +441,19 @@ fn novelty_sections(o: &Outcome, out: &Path, md: &mut String) {
 /// (under coin mixing every one of its frames can be a replay step).
 fn mean_or_dash(x: f64) -> String {
     if x.is_finite() { format!("{x:.4}") } else { "–".to_string() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{EvalResult, Spread};
+
+    #[test]
+    fn a_pretrained_model_collapsed_on_one_set_is_named_for_that_set_only() {
+        let r = |pred: f64| EvalResult { frames: 40, spread: Spread { pred, gt: 0.3 }, ..Default::default() };
+        let md = pretrained_collapse_lines(&(r(0.0), r(0.25)));
+        assert!(md.contains("a TDP frame** (within-frame std of ln depth 0.000 against the truth's 0.300)"), "{md}");
+        assert!(!md.contains("NDP"), "{md}");
+        assert_eq!(pretrained_collapse_lines(&(r(0.1), r(0.25))), "");
+    }
 }

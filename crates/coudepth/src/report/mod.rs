@@ -79,6 +79,7 @@ pub fn suite_markdown(suite: &Suite, title: &str) -> String {
         out.push_str(&format!("### test set `{set}` ({frames} frames{left_out})\n\n"));
         out.push_str(&metrics_table(&rows));
         out.push('\n');
+        out.push_str(&collapse_lines(suite, set));
         let domains: Vec<String> =
             suite.rows.first().and_then(|r| r.1.get(set)).map(|r| r.per_domain.keys().cloned().collect()).unwrap_or_default();
         out.push_str("AbsRel per domain:\n\n");
@@ -94,6 +95,22 @@ pub fn suite_markdown(suite: &Suite, title: &str) -> String {
             .collect();
         out.push_str(&domain_table(&domains, &rows));
         out.push('\n');
+    }
+    out
+}
+
+/// For each predictor of `suite` but the constant baseline that has collapsed on test set
+/// `set` ([`crate::eval::EvalResult::collapsed`]), a line saying so, with its within-frame
+/// spread against the truth's: its metrics there are a constant depth's, whatever they are.
+pub fn collapse_lines(suite: &Suite, set: &str) -> String {
+    let mut out = String::new();
+    for (name, results) in suite.rows.iter().filter(|(n, _)| n != "constant") {
+        if let Some(r) = results.get(set).filter(|r| r.collapsed()) {
+            out.push_str(&format!(
+                "**`{name}` predicts one depth for every pixel of a frame here** (within-frame std of ln depth {:.3} against the truth's {:.3}): it has collapsed to a constant depth, so its metrics on this set are a constant's, not a scene's.\n\n",
+                r.spread.pred, r.spread.gt
+            ));
+        }
     }
     out
 }
@@ -153,5 +170,19 @@ mod tests {
         let t = metrics_table(&[("a".into(), a), ("b".into(), b)]);
         assert!(t.contains("| a | **0.1000** |"), "{t}");
         assert!(t.contains("**0.9500**"), "{t}");
+    }
+
+    #[test]
+    fn a_collapsed_predictor_is_named_under_its_test_set() {
+        use crate::eval::{EvalResult, Spread};
+        let result = |pred: f64| EvalResult { frames: 2, spread: Spread { pred, gt: 0.318 }, ..Default::default() };
+        let row = |name: &str, pred: f64| (name.to_string(), std::iter::once(("indoor".to_string(), result(pred))).collect());
+        // The constant baseline is constant by construction and is never named; a network at
+        // 0.31× the truth's spread is flat, not collapsed.
+        let suite = Suite { rows: vec![row("constant", 0.0), row("untrained", 0.099), row("pretrained", 0.0)] };
+        let md = suite_markdown(&suite, "t");
+        assert!(md.contains("**`pretrained` predicts one depth for every pixel of a frame here** (within-frame std of ln depth 0.000 against the truth's 0.318)"), "{md}");
+        assert!(!md.contains("`constant` predicts") && !md.contains("`untrained` predicts"), "{md}");
+        assert_eq!(collapse_lines(&suite, "outdoor"), "");
     }
 }
