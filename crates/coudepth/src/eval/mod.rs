@@ -45,9 +45,10 @@ pub struct Spread {
 }
 
 /// A prediction whose within-frame spread is under this fraction of the truth's counts as
-/// collapsed to a constant depth ([`EvalResult::collapsed`]). The SfM networks that collapsed
-/// in this project's pre-trainings had 0.000 against the truth's 0.318; a network that only
-/// flattens the scene (0.099 against 0.318, README "What flattens SfM depth") is not flagged.
+/// collapsed to a constant depth ([`EvalResult::collapsed`]). The SfM network that collapsed
+/// indoors (README, "Three initialisations of each pose setting") has 0.000 against the
+/// truth's 0.318, the working ones 0.16–0.19; a network that only flattens the scene (0.099
+/// against 0.318, README "What flattens SfM depth") is not flagged.
 pub const COLLAPSED_SPREAD: f64 = 0.1;
 
 impl EvalResult {
