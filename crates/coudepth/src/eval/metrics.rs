@@ -164,12 +164,8 @@ pub fn frame_pairs(pred: &DepthMap, gt: &DepthMap, p: &Protocol) -> Option<(Vec<
 /// global scale, so a median-scaled prediction and its ground truth compare directly: a depth
 /// map that is one constant has 0, a scene from 2 m to 8 m about 0.4.
 pub fn log_std(depths: &[f64]) -> f64 {
-    let n = depths.len();
-    if n < 2 {
-        return 0.0;
-    }
-    let mean = depths.iter().map(|d| d.ln()).sum::<f64>() / n as f64;
-    (depths.iter().map(|d| (d.ln() - mean).powi(2)).sum::<f64>() / n as f64).sqrt()
+    let ln: Vec<f64> = depths.iter().map(|d| d.ln()).collect();
+    crate::stats::mean_var(&ln).map_or(0.0, |(_, var)| var.sqrt())
 }
 
 #[cfg(test)]

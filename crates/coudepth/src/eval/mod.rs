@@ -51,6 +51,13 @@ pub struct Spread {
 /// against 0.318, README "What flattens SfM depth") is not flagged.
 pub const COLLAPSED_SPREAD: f64 = 0.1;
 
+impl std::fmt::Display for Spread {
+    /// "within-frame std of ln depth 0.000 against the truth's 0.318".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "within-frame std of ln depth {:.3} against the truth's {:.3}", self.pred, self.gt)
+    }
+}
+
 impl EvalResult {
     /// Whether the predictor gave (nearly) one depth for every pixel of a frame: its mean
     /// within-frame spread under [`COLLAPSED_SPREAD`] × the truth's. False when the truth's

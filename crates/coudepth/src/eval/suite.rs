@@ -72,9 +72,8 @@ pub fn suite(cfg: &Config, learners: &[(&str, &Learner)], sets: &[TestSet], base
 pub fn warn_if_collapsed(name: &str, set: &str, r: &EvalResult) {
     if r.collapsed() {
         tracing::warn!(
-            "`{name}` predicts one depth for every pixel on the `{set}` test set (within-frame std of ln depth {:.3} against the truth's {:.3}): the network has collapsed to a constant depth",
-            r.spread.pred,
-            r.spread.gt
+            "`{name}` predicts one depth for every pixel on the `{set}` test set ({}): the network has collapsed to a constant depth",
+            r.spread
         );
     }
 }

@@ -81,8 +81,8 @@ pub fn pretrained_collapse_lines(none: &(crate::eval::EvalResult, crate::eval::E
         if r.collapsed() {
             let _ = write!(
                 md,
-                "**The pre-trained model predicts one depth for every pixel of a {set} frame** (within-frame std of ln depth {:.3} against the truth's {:.3}): it has collapsed to a constant depth there, so every method starts from a constant on that set, and its {set} numbers do not measure forgetting of a learned scene.\n\n",
-                r.spread.pred, r.spread.gt
+                "**The pre-trained model predicts one depth for every pixel of a {set} frame** ({}): it has collapsed to a constant depth there, so every method starts from a constant on that set, and its {set} numbers do not measure forgetting of a learned scene.\n\n",
+                r.spread
             );
         }
     }

@@ -107,8 +107,8 @@ pub fn collapse_lines(suite: &Suite, set: &str) -> String {
     for (name, results) in suite.rows.iter().filter(|(n, _)| n != "constant") {
         if let Some(r) = results.get(set).filter(|r| r.collapsed()) {
             out.push_str(&format!(
-                "**`{name}` predicts one depth for every pixel of a frame here** (within-frame std of ln depth {:.3} against the truth's {:.3}): it has collapsed to a constant depth, so its metrics on this set are a constant's, not a scene's.\n\n",
-                r.spread.pred, r.spread.gt
+                "**`{name}` predicts one depth for every pixel of a frame here** ({}): it has collapsed to a constant depth, so its metrics on this set are a constant's, not a scene's.\n\n",
+                r.spread
             ));
         }
     }
