@@ -1,5 +1,6 @@
 //! Self-supervised pre-training: shuffled epochs over the pre-training split of two dataset
-//! groups interleaved 50/50, Adam, a per-step CSV, checkpoints, exact resume.
+//! groups interleaved 50/50, Adam, a per-step CSV, checkpoints, exact resume, and after every
+//! epoch a check that the network has not collapsed to one depth for either group.
 
 use super::adam::Adam;
 use super::checkpoint::{self, State};
@@ -20,6 +21,43 @@ use std::time::Instant;
 const FLIP_STREAM: u64 = 0xF11F_0000_0000;
 /// The RNG stream of the colour augmentation (`pretrain.colour_jitter_probability`).
 const COLOUR_STREAM: u64 = 0xC010_0000_0000;
+
+/// How many frames of each pre-training group the collapse check predicts after every epoch
+/// ([`prediction_spread`]), evenly spaced through the group's set.
+pub const SPREAD_FRAMES: usize = 8;
+
+/// A network whose predicted depth varies within a frame by less than this (std of ln depth,
+/// the mean over [`SPREAD_FRAMES`] frames of a group) has collapsed to one depth for that
+/// group, and pre-training warns. It needs no ground truth, so it holds on a user's own video
+/// too: a frame that is all one depth would be a camera pressed against a flat wall. On the
+/// demo's world, the SfM network that collapsed indoors (README, "Three initialisations of each
+/// pose setting") is at 0.0001 there, the working SfM networks at 0.16–0.19 indoors and
+/// 0.45–0.48 outdoors, the truth at 0.32 and 0.70 (`eval`'s spreads on the test sets).
+pub const PRETRAIN_COLLAPSED_SPREAD: f64 = 0.02;
+
+/// The mean within-frame spread of `learner`'s depth (std of ln depth over each frame's
+/// finite positive pixels, [`crate::eval::metrics::log_std`]; scale-free, so unscaled SfM depth
+/// serves) over up to `frames` samples of `set` at indices ⌊k·count/frames⌋, in inference mode
+/// (nothing of the networks changes). `None` for an empty set.
+pub fn prediction_spread(learner: &Learner, set: &dyn SampleSet, frames: usize) -> Result<Option<f64>> {
+    let n = set.count();
+    let frames = frames.min(n);
+    if frames == 0 {
+        return Ok(None);
+    }
+    let mut sum = 0.0;
+    for k in 0..frames {
+        sum += depth_map_spread(&learner.predict_depth(&set.sample(k * n / frames)?, true)?);
+    }
+    Ok(Some(sum / frames as f64))
+}
+
+/// The std of ln depth over a depth map's finite positive pixels (metres or any unit; 0 when
+/// fewer than one is valid).
+pub fn depth_map_spread(d: &crate::data::sample::DepthMap) -> f64 {
+    let valid: Vec<f64> = d.data.iter().filter(|v| v.is_finite() && **v > 0.0).map(|&v| f64::from(v)).collect();
+    crate::eval::metrics::log_std(&valid)
+}
 
 /// The learning rate of (0-based) step `step` of `total` under `schedule` with base rate `lr`:
 /// `step` keeps `lr` for the first ⌈0.75·total⌉ steps and uses `lr`/10 after them.
@@ -138,7 +176,7 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
 const PRETRAIN_LOSS_RATE: f64 = 0.1;
 
 /// Pre-trains the networks of `cfg.mode` on the pre-training splits of `data.online_group` and
-/// `data.other_group` (or of the other group only, `data.pretrain_groups = "other"`), writing `run_dir/{config.toml, pretrain.csv, checkpoint/}`. Resumes from
+/// `data.other_group` (or of the other group only, `data.pretrain_groups = "other"`), writing `run_dir/{config.toml, pretrain.csv, pretrain_spread.csv, checkpoint/}` (the spread: [`prediction_spread`] of each group after each epoch, with a warning under [`PRETRAIN_COLLAPSED_SPREAD`]). Resumes from
 /// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
 /// `data` supplies the two groups' samples instead of rendering them.
 pub fn pretrain(
@@ -225,6 +263,13 @@ pub fn pretrain(
         Mode::Sfm => "step,epoch,loss,photometric,geometry,smoothness,mask,fx_w,fy_h,cx_w,cy_h,step_ms",
     };
     let mut csv = super::open_csv(&csv_path, header, if fresh { None } else { Some(usize::MAX) })?;
+    // After every epoch: does the network still predict a scene for each group, or one depth?
+    let spread_path = run_dir.join("pretrain_spread.csv");
+    let groups = crate::data::groups::pretrain_groups(cfg);
+    let spread_keep = if fresh { None } else { Some(state.epoch * groups.len()) };
+    let mut spread_csv = super::open_csv(&spread_path, "epoch,group,spread", spread_keep)?;
+    // The epoch since which each group has been collapsed, if it is (a resumed run warns anew).
+    let mut collapsed: Vec<Option<usize>> = vec![None; groups.len()];
     let mut first_running = state.step == 0;
     let mut governor = crate::device::ThreadGovernor::new(cfg.runtime.under_contention);
     while state.epoch < cfg.pretrain.epochs {
@@ -294,6 +339,28 @@ pub fn pretrain(
         state.rng_epoch_start = rng;
         state.finished = state.epoch >= cfg.pretrain.epochs;
         checkpoint::save(&ck, learner.vs(), &opt, &state)?;
+        for ((g, set), since) in groups.iter().zip([&*a, &*b]).zip(collapsed.iter_mut()) {
+            let Some(spread) = prediction_spread(&learner, set, SPREAD_FRAMES)? else { continue };
+            writeln!(spread_csv, "{},{g},{spread:.6}", state.epoch).map_err(|e| Error::io(&spread_path, e))?;
+            let e = state.epoch;
+            let what = format!("within-frame std of ln depth {spread:.4}, under {PRETRAIN_COLLAPSED_SPREAD}");
+            // Warned when a group collapses and when the run ends collapsed, not every epoch.
+            match (spread < PRETRAIN_COLLAPSED_SPREAD, *since) {
+                (true, first) if state.finished => tracing::warn!(
+                    "pre-training ended with the network collapsed to a constant depth on the {g} group's frames ({what}, since epoch {}): another pretrain.init_seed or a lower pretrain.lr may learn ({})",
+                    first.unwrap_or(e),
+                    spread_path.display()
+                ),
+                (true, None) => tracing::warn!(
+                    "pre-training epoch {e}: the network predicts nearly one depth for every pixel of the {g} group's frames ({what}): collapsed to a constant depth there for now; later epochs may recover it"
+                ),
+                (false, Some(_)) => {
+                    tracing::info!("pre-training epoch {e}: the {g} frames' depth varies again (within-frame std of ln depth {spread:.3})")
+                }
+                _ => tracing::debug!("pre-training epoch {e}: {g} frames' within-frame std of ln depth {spread:.3}"),
+            }
+            *since = if spread < PRETRAIN_COLLAPSED_SPREAD { since.or(Some(e)) } else { None };
+        }
     }
     if !checkpoint::exists(&ck, "state.json") {
         // Zero epochs: the initial network is the checkpoint.
@@ -438,9 +505,58 @@ mod tests {
         pretrain(&cfg, split.path(), None, &mut |_| {}).unwrap();
         assert_eq!(losses(whole.path()).len(), 16, "{mode:?}");
         assert_eq!(losses(whole.path()), losses(split.path()), "{mode:?}");
+        // The collapse check's log: a row per (epoch, group), the same after a resume.
+        let spreads = |dir: &Path| std::fs::read_to_string(dir.join("pretrain_spread.csv")).unwrap();
+        let rows: Vec<String> = spreads(whole.path()).lines().map(|l| l.rsplit_once(',').map_or(l, |(k, _)| k).to_string()).collect();
+        let (on, other) = (cfg.data.online_group, cfg.data.other_group);
+        assert_eq!(
+            rows,
+            ["epoch,group".to_string(), format!("1,{on}"), format!("1,{other}"), format!("2,{on}"), format!("2,{other}")],
+            "{mode:?}"
+        );
+        assert_eq!(spreads(whole.path()), spreads(split.path()), "{mode:?}");
         set(&mut cfg, 0.0);
         pretrain(&cfg, plain.path(), None, &mut |_| {}).unwrap();
         assert_ne!(losses(whole.path()), losses(plain.path()), "{mode:?}");
+    }
+
+    #[test]
+    fn a_depth_maps_spread_is_the_std_of_ln_depth_over_its_valid_pixels() {
+        // ln of (1, e, e²) is (0, 1, 2): population std √(2/3); NaN, 0 and −1 are not depths.
+        let e = std::f32::consts::E;
+        let d = crate::data::sample::DepthMap { width: 3, height: 2, data: vec![1.0, e, e * e, f32::NAN, 0.0, -1.0] };
+        assert!((depth_map_spread(&d) - (2.0f64 / 3.0).sqrt()).abs() < 1e-6, "{}", depth_map_spread(&d));
+        // One depth everywhere, at any scale: 0.
+        let flat = crate::data::sample::DepthMap { width: 2, height: 2, data: vec![7.5; 4] };
+        assert!(depth_map_spread(&flat).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_network_with_its_disparity_head_zeroed_has_no_spread() {
+        // With dispconv_0's weights and bias at 0 the disparity is sigmoid(0) at every pixel, so
+        // the depth is one value: spread 0, under the collapse threshold, in both modes. The
+        // untouched network predicts a varying depth. An empty set has no spread.
+        for mode in [Mode::Stereo, Mode::Sfm] {
+            let mut cfg = few_steps(mode);
+            cfg.data.frames_per_sequence = 3;
+            let set: Vec<Sample> = crate::data::groups::split_set(&cfg, cfg.data.online_group, Split::Pretrain)
+                .and_then(|s| (0..s.count()).map(|i| s.sample(i)).collect())
+                .unwrap();
+            let learner = Learner::new(&cfg, tch::Device::Cpu).unwrap();
+            let before = prediction_spread(&learner, &set, SPREAD_FRAMES).unwrap().unwrap();
+            assert!(before > 1e-4, "{mode:?}: {before}");
+            let mut zeroed = 0;
+            for (name, t) in learner.vs().variables() {
+                if name.contains("dispconv_0") {
+                    let _ = tch::no_grad(|| t.shallow_clone().zero_());
+                    zeroed += 1;
+                }
+            }
+            assert!(zeroed >= 2, "{mode:?}: {zeroed} dispconv_0 tensors");
+            let after = prediction_spread(&learner, &set, SPREAD_FRAMES).unwrap().unwrap();
+            assert!(after < 1e-6 && after < PRETRAIN_COLLAPSED_SPREAD, "{mode:?}: {after}");
+            assert!(prediction_spread(&learner, &Vec::<Sample>::new(), SPREAD_FRAMES).unwrap().is_none());
+        }
     }
 
     #[test]
