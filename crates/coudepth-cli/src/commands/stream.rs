@@ -200,7 +200,7 @@ pub fn run(a: Args) -> Result<()> {
     let c = &summary.counters;
     let text = format!(
         "stream ({}, {}): {} {} in {:.1} s — input {:.2} fps, inference {:.2} fps (median {:.1} ms; latency p50 {:.1} ms, p99 {:.1} ms), learning {:.2} fps (median {:.1} ms{}); \
-         totals: {} handled, {} inferred, {} learning steps, {} not learned, {} dropped, {} skipped, {} refused, {} rollbacks; \
+         totals: {} handled, {} inferred, {} learning steps, {} not learned, {} dropped, {} skipped, {} refused, {} rollbacks, {} with one depth; \
          replay {} frames; state in {}",
         cfg.online.method,
         cfg.stream.policy,
@@ -223,6 +223,7 @@ pub fn run(a: Args) -> Result<()> {
         c.skipped_frames,
         c.refused_updates,
         c.rollbacks,
+        c.one_depth_frames,
         session.store.len(),
         a.state.display()
     );

@@ -62,6 +62,15 @@ pub struct DepthMap {
     pub data: Vec<f32>,
 }
 
+/// A predicted frame whose [`DepthMap::log_spread`] is under this is nearly one depth. Where
+/// there is no ground truth to compare with (pre-training's check after every epoch, a
+/// deployed stream), a network whose frames are all under it has collapsed; a real frame that
+/// is all one depth would be a camera pressed against a flat wall. On the demo's world the SfM
+/// network that collapsed indoors (README, "Three initialisations of each pose setting") is at
+/// 0.0001, the working SfM networks at 0.16–0.19 indoors and 0.45–0.48 outdoors, the truth at
+/// 0.32 and 0.70 (`eval`'s spreads on the test sets).
+pub const NEARLY_ONE_DEPTH: f64 = 0.02;
+
 impl DepthMap {
     /// An all-invalid map.
     pub fn new(width: u32, height: u32) -> Self {
@@ -74,6 +83,13 @@ impl DepthMap {
     /// Whether a depth value is valid (finite and > 0).
     pub fn valid(d: f32) -> bool {
         d.is_finite() && d > 0.0
+    }
+    /// [`crate::stats::log_std`] of the map's valid pixels (0 when none is): how much one
+    /// frame's depth varies, dimensionless and unchanged by a global scale, with no ground
+    /// truth needed. A predicted frame under [`NEARLY_ONE_DEPTH`] is nearly one depth.
+    pub fn log_spread(&self) -> f64 {
+        let valid: Vec<f64> = self.data.iter().filter(|d| DepthMap::valid(**d)).map(|&d| f64::from(d)).collect();
+        crate::stats::log_std(&valid)
     }
     /// The map mirrored left–right (column `u` becomes column `W − 1 − u`).
     pub fn mirrored(&self) -> DepthMap {
@@ -228,6 +244,17 @@ impl Sample {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_depth_maps_log_spread_is_the_std_of_ln_depth_over_its_valid_pixels() {
+        // ln of (1, e, e²) is (0, 1, 2): population std √(2/3); NaN, 0 and −1 are not depths.
+        let e = std::f32::consts::E;
+        let d = DepthMap { width: 3, height: 2, data: vec![1.0, e, e * e, f32::NAN, 0.0, -1.0] };
+        assert!((d.log_spread() - (2.0f64 / 3.0).sqrt()).abs() < 1e-6, "{}", d.log_spread());
+        // One depth everywhere, at any scale: 0; no valid pixel: 0.
+        assert!(DepthMap { width: 2, height: 2, data: vec![7.5; 4] }.log_spread().abs() < 1e-12);
+        assert_eq!(DepthMap { width: 1, height: 1, data: vec![f32::NAN] }.log_spread(), 0.0);
+    }
 
     #[test]
     fn mirroring_reverses_each_row_by_hand() {

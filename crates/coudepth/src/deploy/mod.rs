@@ -19,6 +19,9 @@
 //! An unpaced recording (a folder, `synthetic:`) is never dropped from: its reader waits for the
 //! learner under every policy, so every usable frame gets depth.
 //!
+//! A frame whose predicted depth is nearly one value is counted, and
+//! [`ONE_DEPTH_WARN_AFTER`] of them in a row are warned about: the network has collapsed.
+//!
 //! Unusable frames are skipped with a warning naming them and counted. Updates whose loss is
 //! non-finite or above the guard (μ + k·σ of the loss tracker and above an absolute cap) are
 //! refused; after `rollback_after` refusals in a row the learner rolls back to its last saved
@@ -86,7 +89,15 @@ pub struct Counters {
     pub rollbacks: u64,
     /// Rows of `stream.csv` (without the header).
     pub csv_rows: u64,
+    /// Inferred frames whose depth was nearly one value (within-frame std of ln depth under
+    /// [`crate::data::sample::NEARLY_ONE_DEPTH`]): what a network that has collapsed gives.
+    pub one_depth_frames: u64,
 }
+
+/// After this many inferred frames in a row with nearly one depth each, the stream warns that
+/// the network has collapsed (one second of a 30 fps camera; a single flat frame, a lens cap
+/// or a wall, is not a collapse).
+pub const ONE_DEPTH_WARN_AFTER: u64 = 30;
 
 /// Live throughput, for a progress line.
 #[derive(Clone, Debug, Default)]
@@ -206,6 +217,8 @@ struct Run {
     latency_ms: Vec<f64>,
     published: u64,
     live: Live,
+    /// Inferred frames in a row with nearly one depth ([`Run::check_depth`]).
+    one_depth_run: u64,
 }
 
 impl Run {
@@ -250,6 +263,7 @@ impl Run {
             latency_ms: Vec::new(),
             published: 0,
             live: Live::default(),
+            one_depth_run: 0,
         })
     }
 
@@ -293,6 +307,30 @@ impl Run {
         writeln!(self.csv, "{index},{},skipped,,,,,{queued},,,,", name.replace(',', ";")).map_err(|e| Error::io(&self.csv_path, e))?;
         self.c.csv_rows += 1;
         Ok(())
+    }
+
+    /// Counts frame `index`'s depth when it is nearly one value, and warns once when
+    /// [`ONE_DEPTH_WARN_AFTER`] such frames come in a row (and says when depth varies again).
+    fn check_depth(&mut self, index: u64, depth: &DepthMap) {
+        let spread = depth.log_spread();
+        if spread >= crate::data::sample::NEARLY_ONE_DEPTH {
+            if self.one_depth_run >= ONE_DEPTH_WARN_AFTER {
+                tracing::info!("frame {index}: the predicted depth varies again (within-frame std of ln depth {spread:.3})");
+            }
+            self.one_depth_run = 0;
+            return;
+        }
+        self.c.one_depth_frames += 1;
+        self.one_depth_run += 1;
+        tracing::debug!("frame {index}: nearly one depth (within-frame std of ln depth {spread:.4})");
+        if self.one_depth_run == ONE_DEPTH_WARN_AFTER {
+            tracing::warn!(
+                "frame {index}: the last {ONE_DEPTH_WARN_AFTER} frames' depth is nearly one value each (within-frame std of ln depth under {}): \
+                 the network has collapsed to a constant depth; stop the stream and restart it from a good state or pre-trained run \
+                 (its learning rate, online.lr, may be too high for this camera)",
+                crate::data::sample::NEARLY_ONE_DEPTH
+            );
+        }
     }
 
     fn frame_row(&mut self, index: u64, name: &str, status: &str, ims: f64, learn: &(String, String, String), queued: usize) -> Result<()> {
@@ -717,6 +755,35 @@ mod tests {
         let stop = AtomicBool::new(false);
         let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
         assert_eq!(sum.counters.inferred + sum.counters.dropped, 40, "{:?}", sum.counters);
+    }
+
+    #[test]
+    fn a_network_collapsed_to_one_depth_is_counted_on_every_frame_under_both_inference_paths() {
+        // dispconv_0's weights and bias at 0: the disparity is sigmoid(0) everywhere, so every
+        // frame's depth is one value. The synchronous path (infer-only) and the async inference
+        // thread both count all 12 frames; the untouched network predicts a varying depth and
+        // none is counted.
+        let mut cfg = Config::tiny();
+        cfg.online.method = crate::config::Method::Ft;
+        for (policy, zero) in [(Policy::InferOnly, true), (Policy::Async, true), (Policy::InferOnly, false)] {
+            cfg.stream.policy = policy;
+            let d = tempfile::tempdir().unwrap();
+            let l = setup(d.path(), &cfg);
+            if zero {
+                for (name, t) in l.vs().variables() {
+                    if name.contains("dispconv_0") {
+                        let _ = tch::no_grad(|| t.shallow_clone().zero_());
+                    }
+                }
+            }
+            let none: Vec<Sample> = Vec::new();
+            let mut s = OnlineSession::open(&cfg, l, &none, (0.5, 0.01), d.path()).unwrap();
+            let src = SyntheticSource::parse("city:1:12", true, cfg.data.width, cfg.data.height).unwrap();
+            let stop = AtomicBool::new(false);
+            let sum = run_stream(&cfg, &mut s, Box::new(src), &mut Outputs::default(), &stop, None, &mut |_| {}).unwrap();
+            let c = &sum.counters;
+            assert_eq!((c.inferred, c.one_depth_frames), (12, if zero { 12 } else { 0 }), "{policy} zeroed {zero}: {c:?}");
+        }
     }
 
     #[test]

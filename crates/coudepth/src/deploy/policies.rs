@@ -56,6 +56,7 @@ pub(super) fn run_sync(
             run.infer_ms.push(ims);
             run.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
             run.c.inferred += 1;
+            run.check_depth(r.index, &depth);
             let learn_this = match policy {
                 Policy::Every => true,
                 Policy::Latest => k + 1 == n_ready,
@@ -219,6 +220,7 @@ pub(super) fn run_async(
                     g.c.inferred += 1;
                     g.infer_ms.push(ims);
                     g.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
+                    g.check_depth(ready.index, &depth);
                     g.c.dropped = g.dropped0 + reader_dropped(reader);
                     g.frame_row(ready.index, &ready.name, "inferred", ims, &Default::default(), 0)?;
                     let mut waiting = false;

@@ -159,15 +159,6 @@ pub fn frame_pairs(pred: &DepthMap, gt: &DepthMap, p: &Protocol) -> Option<(Vec<
     Some((d, g, ratio))
 }
 
-/// The spread of one frame's depths: the population standard deviation of ln(depth) over
-/// `depths` (metres, all > 0; 0 for fewer than two values). Dimensionless, and unchanged by a
-/// global scale, so a median-scaled prediction and its ground truth compare directly: a depth
-/// map that is one constant has 0, a scene from 2 m to 8 m about 0.4.
-pub fn log_std(depths: &[f64]) -> f64 {
-    let ln: Vec<f64> = depths.iter().map(|d| d.ln()).collect();
-    crate::stats::mean_var(&ln).map_or(0.0, |(_, var)| var.sqrt())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,20 +177,6 @@ mod tests {
         let m = Metrics::compute(&[1.5], &[1.0]).unwrap();
         assert_eq!((m.a1, m.a2, m.a3), (0.0, 1.0, 1.0));
         assert!((m.sq_rel - 0.25).abs() < 1e-12);
-    }
-
-    #[test]
-    fn log_std_of_hand_computed_examples() {
-        // ln of (1, e, e²) is (0, 1, 2): mean 1, population variance 2/3.
-        let e = 1f64.exp();
-        assert!((log_std(&[1.0, e, e * e]) - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);
-        // A constant has no spread, whatever its value; a global scale changes nothing.
-        assert!(log_std(&[3.5; 7]).abs() < 1e-12);
-        assert!((log_std(&[2.0, 8.0]) - log_std(&[20.0, 80.0])).abs() < 1e-12);
-        // 2 m and 8 m: ln differ by ln 4, so the std is ln(4)/2 = ln 2.
-        assert!((log_std(&[2.0, 8.0]) - 2f64.ln()).abs() < 1e-12);
-        assert_eq!(log_std(&[4.0]), 0.0);
-        assert_eq!(log_std(&[]), 0.0);
     }
 
     #[test]

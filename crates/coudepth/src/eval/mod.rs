@@ -33,7 +33,7 @@ pub struct EvalResult {
     pub spread: Spread,
 }
 
-/// The within-frame spread of depth, [`metrics::log_std`] of each frame's scored pixels,
+/// The within-frame spread of depth, [`crate::stats::log_std`] of each frame's scored pixels,
 /// averaged over the frames: what tells a network that predicts one depth for every pixel (a
 /// collapsed one, whose metrics are those of a constant depth) from one that predicts a scene.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -100,8 +100,8 @@ pub fn evaluate(
         let pred = predict(s)?;
         if let Some(m) = metrics::frame_pairs(&pred, gt, protocol).and_then(|(d, g, _)| {
             let m = Metrics::compute(&d, &g)?;
-            spread_sum.pred += metrics::log_std(&d);
-            spread_sum.gt += metrics::log_std(&g);
+            spread_sum.pred += crate::stats::log_std(&d);
+            spread_sum.gt += crate::stats::log_std(&g);
             Some(m)
         }) {
             all.push(m);

@@ -8,7 +8,7 @@ use super::learner::Learner;
 use crate::config::{Config, LrSchedule, Mode};
 use crate::continual::LossTracker;
 use crate::data::augment::ColourJitter;
-use crate::data::sample::Sample;
+use crate::data::sample::{NEARLY_ONE_DEPTH, Sample};
 use crate::data::sets::SampleSet;
 use crate::data::splits::{self, Group, Split, World};
 use crate::error::{Error, Result};
@@ -26,17 +26,8 @@ const COLOUR_STREAM: u64 = 0xC010_0000_0000;
 /// ([`prediction_spread`]), evenly spaced through the group's set.
 pub const SPREAD_FRAMES: usize = 8;
 
-/// A network whose predicted depth varies within a frame by less than this (std of ln depth,
-/// the mean over [`SPREAD_FRAMES`] frames of a group) has collapsed to one depth for that
-/// group, and pre-training warns. It needs no ground truth, so it holds on a user's own video
-/// too: a frame that is all one depth would be a camera pressed against a flat wall. On the
-/// demo's world, the SfM network that collapsed indoors (README, "Three initialisations of each
-/// pose setting") is at 0.0001 there, the working SfM networks at 0.16–0.19 indoors and
-/// 0.45–0.48 outdoors, the truth at 0.32 and 0.70 (`eval`'s spreads on the test sets).
-pub const PRETRAIN_COLLAPSED_SPREAD: f64 = 0.02;
-
 /// The mean within-frame spread of `learner`'s depth (std of ln depth over each frame's
-/// finite positive pixels, [`crate::eval::metrics::log_std`]; scale-free, so unscaled SfM depth
+/// finite positive pixels, [`crate::data::sample::DepthMap::log_spread`]; scale-free, so unscaled SfM depth
 /// serves) over up to `frames` samples of `set` at indices ⌊k·count/frames⌋, in inference mode
 /// (nothing of the networks changes). `None` for an empty set.
 pub fn prediction_spread(learner: &Learner, set: &dyn SampleSet, frames: usize) -> Result<Option<f64>> {
@@ -47,16 +38,9 @@ pub fn prediction_spread(learner: &Learner, set: &dyn SampleSet, frames: usize) 
     }
     let mut sum = 0.0;
     for k in 0..frames {
-        sum += depth_map_spread(&learner.predict_depth(&set.sample(k * n / frames)?, true)?);
+        sum += learner.predict_depth(&set.sample(k * n / frames)?, true)?.log_spread();
     }
     Ok(Some(sum / frames as f64))
-}
-
-/// The std of ln depth over a depth map's finite positive pixels (metres or any unit; 0 when
-/// fewer than one is valid).
-pub fn depth_map_spread(d: &crate::data::sample::DepthMap) -> f64 {
-    let valid: Vec<f64> = d.data.iter().filter(|v| v.is_finite() && **v > 0.0).map(|&v| f64::from(v)).collect();
-    crate::eval::metrics::log_std(&valid)
 }
 
 /// The learning rate of (0-based) step `step` of `total` under `schedule` with base rate `lr`:
@@ -176,7 +160,7 @@ pub fn interleave(n_a: usize, n_b: usize, rng: &mut SeededRng) -> Vec<(u8, usize
 const PRETRAIN_LOSS_RATE: f64 = 0.1;
 
 /// Pre-trains the networks of `cfg.mode` on the pre-training splits of `data.online_group` and
-/// `data.other_group` (or of the other group only, `data.pretrain_groups = "other"`), writing `run_dir/{config.toml, pretrain.csv, pretrain_spread.csv, checkpoint/}` (the spread: [`prediction_spread`] of each group after each epoch, with a warning under [`PRETRAIN_COLLAPSED_SPREAD`]). Resumes from
+/// `data.other_group` (or of the other group only, `data.pretrain_groups = "other"`), writing `run_dir/{config.toml, pretrain.csv, pretrain_spread.csv, checkpoint/}` (the spread: [`prediction_spread`] of each group after each epoch, with a warning under [`NEARLY_ONE_DEPTH`]). Resumes from
 /// `run_dir/checkpoint` when it exists and returns at once when that run had finished.
 /// `data` supplies the two groups' samples instead of rendering them.
 pub fn pretrain(
@@ -343,9 +327,9 @@ pub fn pretrain(
             let Some(spread) = prediction_spread(&learner, set, SPREAD_FRAMES)? else { continue };
             writeln!(spread_csv, "{},{g},{spread:.6}", state.epoch).map_err(|e| Error::io(&spread_path, e))?;
             let e = state.epoch;
-            let what = format!("within-frame std of ln depth {spread:.4}, under {PRETRAIN_COLLAPSED_SPREAD}");
+            let what = format!("within-frame std of ln depth {spread:.4}, under {NEARLY_ONE_DEPTH}");
             // Warned when a group collapses and when the run ends collapsed, not every epoch.
-            match (spread < PRETRAIN_COLLAPSED_SPREAD, *since) {
+            match (spread < NEARLY_ONE_DEPTH, *since) {
                 (true, first) if state.finished => tracing::warn!(
                     "pre-training ended with the network collapsed to a constant depth on the {g} group's frames ({what}, since epoch {}): another pretrain.init_seed or a lower pretrain.lr may learn ({})",
                     first.unwrap_or(e),
@@ -359,7 +343,7 @@ pub fn pretrain(
                 }
                 _ => tracing::debug!("pre-training epoch {e}: {g} frames' within-frame std of ln depth {spread:.3}"),
             }
-            *since = if spread < PRETRAIN_COLLAPSED_SPREAD { since.or(Some(e)) } else { None };
+            *since = if spread < NEARLY_ONE_DEPTH { since.or(Some(e)) } else { None };
         }
     }
     if !checkpoint::exists(&ck, "state.json") {
@@ -521,17 +505,6 @@ mod tests {
     }
 
     #[test]
-    fn a_depth_maps_spread_is_the_std_of_ln_depth_over_its_valid_pixels() {
-        // ln of (1, e, e²) is (0, 1, 2): population std √(2/3); NaN, 0 and −1 are not depths.
-        let e = std::f32::consts::E;
-        let d = crate::data::sample::DepthMap { width: 3, height: 2, data: vec![1.0, e, e * e, f32::NAN, 0.0, -1.0] };
-        assert!((depth_map_spread(&d) - (2.0f64 / 3.0).sqrt()).abs() < 1e-6, "{}", depth_map_spread(&d));
-        // One depth everywhere, at any scale: 0.
-        let flat = crate::data::sample::DepthMap { width: 2, height: 2, data: vec![7.5; 4] };
-        assert!(depth_map_spread(&flat).abs() < 1e-12);
-    }
-
-    #[test]
     fn a_network_with_its_disparity_head_zeroed_has_no_spread() {
         // With dispconv_0's weights and bias at 0 the disparity is sigmoid(0) at every pixel, so
         // the depth is one value: spread 0, under the collapse threshold, in both modes. The
@@ -554,7 +527,7 @@ mod tests {
             }
             assert!(zeroed >= 2, "{mode:?}: {zeroed} dispconv_0 tensors");
             let after = prediction_spread(&learner, &set, SPREAD_FRAMES).unwrap().unwrap();
-            assert!(after < 1e-6 && after < PRETRAIN_COLLAPSED_SPREAD, "{mode:?}: {after}");
+            assert!(after < 1e-6 && after < NEARLY_ONE_DEPTH, "{mode:?}: {after}");
             assert!(prediction_spread(&learner, &Vec::<Sample>::new(), SPREAD_FRAMES).unwrap().is_none());
         }
     }
