@@ -309,10 +309,11 @@ impl Run {
         Ok(())
     }
 
-    /// Counts frame `index`'s depth when it is nearly one value, and warns once when
-    /// [`ONE_DEPTH_WARN_AFTER`] such frames come in a row (and says when depth varies again).
-    fn check_depth(&mut self, index: u64, depth: &DepthMap) {
-        let spread = depth.log_spread();
+    /// Counts frame `index` when its depth's [`DepthMap::log_spread`], `spread`, says it is
+    /// nearly one value, and warns once when [`ONE_DEPTH_WARN_AFTER`] such frames come in a row
+    /// (and says when depth varies again). The spread is taken by the caller, outside the lock
+    /// the async policy holds here.
+    fn check_depth(&mut self, index: u64, spread: f64) {
         if spread >= crate::data::sample::NEARLY_ONE_DEPTH {
             if self.one_depth_run >= ONE_DEPTH_WARN_AFTER {
                 tracing::info!("frame {index}: the predicted depth varies again (within-frame std of ln depth {spread:.3})");

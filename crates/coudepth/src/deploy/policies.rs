@@ -56,7 +56,7 @@ pub(super) fn run_sync(
             run.infer_ms.push(ims);
             run.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
             run.c.inferred += 1;
-            run.check_depth(r.index, &depth);
+            run.check_depth(r.index, depth.log_spread());
             let learn_this = match policy {
                 Policy::Every => true,
                 Policy::Latest => k + 1 == n_ready,
@@ -212,6 +212,7 @@ pub(super) fn run_async(
                     let depth = net.predict_depth(&ready.infer, true)?;
                     let written = write_outputs(outputs, ready.index, &depth);
                     let ims = t0.elapsed().as_secs_f64() * 1e3;
+                    let spread = depth.log_spread();
                     let mut g = locked(shared)?;
                     if let Err(e) = written {
                         g.c.next_index = ready.index;
@@ -220,7 +221,7 @@ pub(super) fn run_async(
                     g.c.inferred += 1;
                     g.infer_ms.push(ims);
                     g.latency_ms.push(t_read.elapsed().as_secs_f64() * 1e3);
-                    g.check_depth(ready.index, &depth);
+                    g.check_depth(ready.index, spread);
                     g.c.dropped = g.dropped0 + reader_dropped(reader);
                     g.frame_row(ready.index, &ready.name, "inferred", ims, &Default::default(), 0)?;
                     let mut waiting = false;
