@@ -328,7 +328,8 @@ impl Run {
             tracing::warn!(
                 "frame {index}: the last {ONE_DEPTH_WARN_AFTER} frames' depth is nearly one value each (within-frame std of ln depth under {}): \
                  the network has collapsed to a constant depth; stop the stream and restart it from a good state or pre-trained run \
-                 (its learning rate, online.lr, may be too high for this camera)",
+                 (one that started collapsed needs another pre-training; one that collapsed while learning may have online.lr too high \
+                 for this camera)",
                 crate::data::sample::NEARLY_ONE_DEPTH
             );
         }
