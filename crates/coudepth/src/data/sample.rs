@@ -84,12 +84,13 @@ impl DepthMap {
     pub fn valid(d: f32) -> bool {
         d.is_finite() && d > 0.0
     }
-    /// [`crate::stats::log_std`] of the map's valid pixels (0 when none is): how much one
+    /// [`crate::stats::log_std`] of the map's valid pixels (0 when none is; their ln gathered in
+    /// one pass, one copy of the map instead of two): how much one
     /// frame's depth varies, dimensionless and unchanged by a global scale, with no ground
     /// truth needed. A predicted frame under [`NEARLY_ONE_DEPTH`] is nearly one depth.
     pub fn log_spread(&self) -> f64 {
-        let valid: Vec<f64> = self.data.iter().filter(|d| DepthMap::valid(**d)).map(|&d| f64::from(d)).collect();
-        crate::stats::log_std(&valid)
+        let ln: Vec<f64> = self.data.iter().filter(|d| DepthMap::valid(**d)).map(|&d| f64::from(d).ln()).collect();
+        crate::stats::mean_var(&ln).map_or(0.0, |(_, var)| var.sqrt())
     }
     /// The map mirrored left–right (column `u` becomes column `W − 1 − u`).
     pub fn mirrored(&self) -> DepthMap {
